@@ -1,0 +1,120 @@
+"""The analytic U-Chain relays (paper Eq. 12 and Algorithm 1) and their variants.
+
+Eq. 12: each control step a relay moves by ``eps = (RSSI_front - RSSI_back) /
+(3 k)`` metres toward the head (negative: toward the base), where ``k`` bounds
+how fast RSSI changes with position (dB/m, a Lipschitz constant; an upper
+bound is enough for convergence). As a speed command that is ``eps / dt``,
+capped at the top speed.
+
+The choice of k (``RadioParams.lipschitz_k_db_per_m``, 10 dB/m by default):
+in line of sight, RSSI = 20 log10(d / d0) grows at 8.7 / d dB/m, i.e. under
+10 dB/m for links longer than 0.87 m, which the too-close rule (RSSI 40, 1 m)
+keeps; through rock near a corner the growth is steeper, where the top speed
+cap bounds the step anyway. A larger k converges more slowly but never
+overshoots; a smaller one reacts faster to noise.
+
+Variants (paper Fig. 4D-F): ``uchain-k`` Kalman-filtered RSSI (the U-Chain
+algorithm); ``uchain-t0`` raw RSSI; ``uchain-t5`` raw RSSI, moving only when
+the difference exceeds 5 dB; ``uchain-firmware`` the authors' Crazyflie code:
+bang-bang at +-0.3 m/s outside a +-1.5 dB dead band on the filtered RSSI.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..sim.observation import OBS_INDEX, RSSI_SCALE_DB
+from .base import Policy
+
+#: T5's tolerance, dB
+T5_TOLERANCE_DB = 5.0
+#: the firmware's dead band, dB, and its bang-bang speed, m/s
+FIRMWARE_DEAD_BAND_DB = 1.5
+FIRMWARE_SPEED_MPS = 0.3
+
+
+class UChainPolicy(Policy):
+    """Eq. 12 on filtered (``signal="filtered"``) or raw (``signal="raw"``) RSSI.
+
+    With raw RSSI a lost packet leaves the last received value in place (a
+    per-relay memory cleared by ``reset``). ``tolerance_db`` is a dead band:
+    no move while ``|front - back| <= tolerance_db``.
+    """
+
+    def __init__(self, name: str = "uchain-k", signal: str = "filtered", tolerance_db: float = 0.0,
+                 k_db_per_m: float | None = None):
+        if signal not in ("filtered", "raw"):
+            raise ValueError(f"signal: must be 'filtered' or 'raw', got {signal!r}")
+        if k_db_per_m is not None and k_db_per_m <= 0:
+            raise ValueError(f"k_db_per_m: must be > 0, got {k_db_per_m}")
+        if tolerance_db < 0:
+            raise ValueError(f"tolerance_db: must be >= 0, got {tolerance_db}")
+        self.name = name
+        self.signal = signal
+        self.base_signal = signal
+        self.tolerance_db = tolerance_db
+        self.k_override = k_db_per_m
+        self._last: np.ndarray | None = None
+
+    @property
+    def k_db_per_m(self) -> float:
+        return self.k_override if self.k_override is not None else self.params.lipschitz_k_db_per_m
+
+    def reset(self, batch_shape=None, mask=None) -> None:
+        if mask is None or self._last is None:
+            self._last = None
+        else:
+            self._last[np.asarray(mask, dtype=bool)] = np.nan
+
+    def link_difference_db(self, obs: np.ndarray) -> np.ndarray:
+        """front - back RSSI in dB (NaN where a side is unknown)."""
+        i = OBS_INDEX
+        if self.signal == "filtered":
+            front = np.where(obs[..., i["front_filtered_valid"]] > 0, obs[..., i["front_filtered"]], np.nan)
+            back = np.where(obs[..., i["back_filtered_valid"]] > 0, obs[..., i["back_filtered"]], np.nan)
+        else:
+            current = np.stack([
+                np.where(obs[..., i["front_raw_valid"]] > 0, obs[..., i["front_raw"]], np.nan),
+                np.where(obs[..., i["back_raw_valid"]] > 0, obs[..., i["back_raw"]], np.nan),
+            ], -1)
+            if self._last is None or self._last.shape != current.shape:
+                self._last = np.full(current.shape, np.nan)
+            inactive = obs[..., i["active"]] <= 0
+            self._last[inactive] = np.nan
+            self._last = np.where(np.isnan(current), self._last, current)
+            front, back = self._last[..., 0], self._last[..., 1]
+        return (front - back) * RSSI_SCALE_DB
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        prm = self.params
+        diff = self.link_difference_db(obs)
+        step_m = diff / (3.0 * self.k_db_per_m)
+        speed = step_m / prm.control_dt_s
+        speed = np.where(np.abs(diff) > self.tolerance_db, speed, 0.0)
+        action = np.clip(np.nan_to_num(speed, nan=0.0) / prm.max_speed_mps, -1.0, 1.0)
+        return action * (obs[..., OBS_INDEX["active"]] > 0)
+
+    def describe(self) -> dict:
+        return {"name": self.name, "signal": self.signal, "tolerance_db": self.tolerance_db,
+                "k_db_per_m": self.k_db_per_m if hasattr(self, "params") else self.k_override}
+
+
+class FirmwarePolicy(Policy):
+    """The authors' firmware: bang-bang outside a dead band, on filtered RSSI."""
+
+    name = "uchain-firmware"
+
+    def __init__(self, dead_band_db: float = FIRMWARE_DEAD_BAND_DB, speed_mps: float = FIRMWARE_SPEED_MPS):
+        self.dead_band_db = dead_band_db
+        self.speed_mps = speed_mps
+        self._law = UChainPolicy(signal="filtered")
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        diff = np.nan_to_num(self._law.link_difference_db(obs), nan=0.0)
+        speed = np.where(diff > self.dead_band_db, self.speed_mps,
+                         np.where(diff < -self.dead_band_db, -self.speed_mps, 0.0))
+        action = np.clip(speed / self.params.max_speed_mps, -1.0, 1.0)
+        return action * (obs[..., OBS_INDEX["active"]] > 0)
+
+    def describe(self) -> dict:
+        return {"name": self.name, "dead_band_db": self.dead_band_db, "speed_mps": self.speed_mps}

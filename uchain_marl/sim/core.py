@@ -1,0 +1,562 @@
+"""The batched simulation core: B chains of drones stepping together.
+
+Slots of every environment: ``0`` is the head, ``1..R`` the relay pool in
+launch order, ``R + 1`` the base. The chain is the head, the relays in flight
+(slot order) and the base: a relay's front neighbour is the previous member,
+its back neighbour the next, so a relay launched later joins between the base
+and the last launched relay. All state lives in arrays of shape (B, slots);
+a step has no per-drone or per-environment Python loop.
+
+One control step (``control_dt_s``):
+
+1. the head's script speed, cut by the head override;
+2. the relays' commanded forward speeds (actions in [-1, 1] x top speed),
+   replaced by the onboard safety rules (lost back link: roll back toward the
+   base; lost front link: hover; too close: push apart);
+3. ``physics_substeps`` of dynamics: velocity-controlled point masses with
+   speed and acceleration limits and yaw, and the ToF centering policy
+   (``dynamics="2d"``), or motion along the centerline only
+   (``dynamics="centerline"``, the fast training mode: drones sit exactly on
+   the centerline, facing along it, so link RSSI equals 2-D mode with perfect
+   centering);
+4. take-off: arming relays join at the base, the base may launch the next one;
+5. radio: every member hears each neighbour with noise and packet loss,
+   updates its per-link Kalman filter with the separation speed from its own
+   optic flow and the neighbour's reported speed (predict only when a packet
+   is lost).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import rng as crng
+from .kalman import kalman_step
+from .observation import OBS_INDEX, OBS_SIZE, RSSI_CENTER_DB, RSSI_SCALE_DB, VAR_SCALE_DB2
+from .radio import RadioModel, RadioParams
+from .scenario import END_CLEARANCE_M, HeadScript, Scenario
+from .tunnel import Tunnel, TunnelBatch
+
+GROUND, ARMING, FLYING, GONE = 0, 1, 2, 3
+FRONT, BACK = 0, 1
+#: ToF sensor directions relative to the body x axis: NW, NE, SW, SE
+TOF_ANGLES_RAD = np.deg2rad([45.0, -45.0, 135.0, -135.0])
+NW, NE, SW, SE = 0, 1, 2, 3
+#: minimum gap between random initial positions, metres
+RANDOM_START_GAP_M = 0.3
+
+# counter-based random streams (see rng.py); one id per use keeps them independent
+_S_MEAS_NOISE, _S_MEAS_LOSS, _S_FLOW, _S_TOF = 1, 2, 3, 4
+#: ToF draws are counted per physics sub-step: step * _MAX_SUBSTEPS + sub-step
+_MAX_SUBSTEPS = 1024
+
+
+@dataclass
+class StepResult:
+    """What one step produced (arrays over the batch)."""
+
+    #: true noiseless RSSI of each member's back link, (B, R + 1); NaN if not a member
+    link_true_db: np.ndarray
+    #: worst true link of the chain, (B,)
+    bottleneck_db: np.ndarray
+    #: every link below the lost threshold, (B,)
+    connected: np.ndarray
+    #: relays that joined the chain this step, (B, R)
+    joined: np.ndarray
+
+
+class ChainSim:
+    """B environments of one scenario (tunnels may differ when procedural).
+
+    ``noise_var_db2`` and ``packet_loss`` may be overridden per environment
+    (arrays (B,)) for domain randomisation and fault injection.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        batch_size: int = 1,
+        dynamics: str | None = None,
+        base_signal: str = "filtered",
+    ):
+        if batch_size < 1:
+            raise ValueError(f"batch_size: must be >= 1, got {batch_size}")
+        if base_signal not in ("filtered", "raw"):
+            raise ValueError(f"base_signal: must be 'filtered' or 'raw', got {base_signal!r}")
+        self.scenario = scenario
+        self.params: RadioParams = scenario.radio
+        self.batch_size = batch_size
+        self.dynamics = dynamics or scenario.dynamics
+        if self.dynamics not in ("2d", "centerline"):
+            raise ValueError(f"dynamics: must be '2d' or 'centerline', got {self.dynamics!r}")
+        self.base_signal = base_signal
+        self.n_relays = scenario.relays
+        self.n_slots = self.n_relays + 2
+        self.head: HeadScript = scenario.head
+        self.dt = self.params.control_dt_s
+        self.noise_var_db2 = np.full(batch_size, self.params.noise_var_db2)
+        self.packet_loss = np.full(batch_size, self.params.packet_loss)
+        self.tunnels: TunnelBatch | None = None
+        self._alloc()
+
+    # ------------------------------------------------------------------ setup
+    def _alloc(self) -> None:
+        b, n = self.batch_size, self.n_slots
+        self.keys = np.zeros(b, dtype=np.uint64)
+        self.step_count = np.zeros(b, dtype=np.int64)
+        self.t = np.zeros(b)
+        self.s = np.zeros((b, n))
+        self.xy = np.zeros((b, n, 2))
+        self.yaw = np.zeros((b, n))
+        self.v_body = np.zeros((b, n, 2))
+        self.v_along = np.zeros((b, n))
+        self.status = np.full((b, self.n_relays), GROUND, dtype=np.int8)
+        self.arm_timer = np.zeros((b, self.n_relays))
+        self.since_launch = np.full(b, np.inf)
+        self.est = np.zeros((b, n, 2))
+        self.var = np.full((b, n, 2), self.params.kalman_p0_db2)
+        self.init = np.zeros((b, n, 2), dtype=bool)
+        self.unheard_s = np.zeros((b, n, 2))
+        self.neigh_speed = np.zeros((b, n, 2))
+        self.neighbours = np.zeros((b, n, 2), dtype=np.int64)
+        self.raw = np.zeros((b, n, 2))
+        self.received = np.zeros((b, n, 2), dtype=bool)
+        self.flow = np.zeros((b, n))
+        self.relay_cmd = np.zeros((b, self.n_relays))
+        self.tof = np.full((b, n, 4), self.params.tof_range_m)
+        self.tof_ok = np.ones((b, n), dtype=bool)
+        self.flow_ok = np.ones((b, n), dtype=bool)
+        self.blackout = np.zeros((b, n), dtype=bool)
+        self.launches = np.zeros(b, dtype=np.int64)
+
+    def reset(self, seed: int | np.ndarray | None = None, mask: np.ndarray | None = None) -> None:
+        """Reset all environments, or those in ``mask``, with seed(s).
+
+        Environment k gets seed ``seed + k`` when one integer is given.
+        """
+        b = self.batch_size
+        if seed is None:
+            seed = self.scenario.seed
+        seeds = np.asarray(seed, dtype=np.int64)
+        if seeds.ndim == 0:
+            seeds = seeds + np.arange(b)
+        if seeds.shape != (b,):
+            raise ValueError(f"seed: expected one seed or {b}, got shape {seeds.shape}")
+        if np.any(seeds < 0):
+            raise ValueError("seed: seeds must be non-negative")
+        mask = np.ones(b, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        idx = np.flatnonzero(mask)
+        if len(idx) == 0:
+            return
+        self._reset_tunnels(idx, seeds)
+        self.keys[idx] = crng.seed_key(seeds[idx].astype(np.uint64))
+        self.step_count[idx] = 0
+        self.t[idx] = 0.0
+        self.since_launch[idx] = np.inf
+        self.launches[idx] = 0
+        n, r = self.n_slots, self.n_relays
+        s0 = np.zeros((len(idx), n))
+        s0[:, 0] = self.head.initial_position_m()
+        status = np.full((len(idx), r), GROUND, dtype=np.int8)
+        if self.scenario.start == "random" and r > 0:
+            for row, k in enumerate(idx):
+                start_rng = np.random.default_rng([int(seeds[k]), 11])
+                s0[row, 1 : r + 1] = _ordered_random(start_rng, r, self.head.initial_position_m())
+            status[:] = FLYING
+            self.launches[idx] = r
+        self.status[idx] = status
+        self.arm_timer[idx] = 0.0
+        xy, heading = self._tunnel_point(s0, idx)
+        self.s[idx] = s0
+        self.xy[idx] = xy
+        self.yaw[idx] = heading
+        self.v_body[idx] = 0.0
+        self.v_along[idx] = 0.0
+        self.relay_cmd[idx] = 0.0
+        for arr, value in ((self.est, 0.0), (self.unheard_s, 0.0), (self.neigh_speed, 0.0),
+                           (self.raw, 0.0), (self.flow, 0.0), (self.tof, self.params.tof_range_m)):
+            arr[idx] = value
+        self.var[idx] = self.params.kalman_p0_db2
+        self.init[idx] = False
+        self.received[idx] = False
+        self.tof_ok[idx] = True
+        self.flow_ok[idx] = True
+        self.blackout[idx] = False
+        self.neighbours[idx] = self._chain_neighbours()[idx]
+        if self.dynamics == "2d":
+            tof_before = self.tof.copy()
+            self._read_tof(self.step_count * _MAX_SUBSTEPS)
+            self.tof = np.where(mask[:, None, None], self.tof, tof_before)
+        self._sense(mask)
+        self._radio(mask)
+
+    def _reset_tunnels(self, idx: np.ndarray, seeds: np.ndarray) -> None:
+        """Fixed maps share one geometry row; procedural maps draw one per environment."""
+        if self.scenario.tunnel is not None:
+            if self.tunnels is None:
+                self.tunnels = TunnelBatch([self.scenario.tunnel])
+        else:
+            if self.tunnels is None:
+                self._tunnel_list: list[Tunnel] = [None] * self.batch_size  # type: ignore[list-item]
+            for k in idx:
+                self._tunnel_list[k] = self.scenario.make_tunnel(
+                    np.random.default_rng([int(seeds[k]), 7])
+                )
+            self.tunnels = TunnelBatch(self._tunnel_list)
+        self.radio = RadioModel(self.params, self.tunnels)
+
+    def _tunnel_point(self, s: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Centerline points for the environments ``idx`` (rows of s)."""
+        return self.tunnels.rows(idx).point_at(s)
+
+    # ---------------------------------------------------------------- helpers
+    @property
+    def members(self) -> np.ndarray:
+        """Chain members (B, slots): head, flying relays, base."""
+        m = np.ones((self.batch_size, self.n_slots), dtype=bool)
+        m[:, 1:-1] = self.status == FLYING
+        return m
+
+    def _chain_neighbours(self) -> np.ndarray:
+        """Front and back neighbour slot of every slot, (B, slots, 2)."""
+        member = self.members
+        n = self.n_slots
+        ar = np.arange(n)
+        prev_member = np.where(member, ar, -1)
+        front = np.maximum.accumulate(prev_member, axis=1)
+        front = np.concatenate([np.zeros((self.batch_size, 1), dtype=np.int64), front[:, :-1]], 1)
+        next_member = np.where(member, ar, n)
+        back = np.minimum.accumulate(next_member[:, ::-1], axis=1)[:, ::-1]
+        back = np.concatenate([back[:, 1:], np.full((self.batch_size, 1), n - 1)], 1)
+        return np.stack([front, back], axis=-1).astype(np.int64)
+
+    def link_true_db(self) -> np.ndarray:
+        """True RSSI of each member's back link, (B, R + 1), NaN where not a member."""
+        back = self.neighbours[:, :-1, BACK]
+        p = self.xy[:, :-1]
+        q = np.take_along_axis(self.xy, back[..., None], axis=1)
+        yaw_q = np.take_along_axis(self.yaw, back, axis=1)
+        true = self.radio.true_rssi(p, q, self.yaw[:, :-1], yaw_q)
+        return np.where(self.members[:, :-1], true, np.nan)
+
+    # ------------------------------------------------------------------- step
+    def step(self, relay_action: np.ndarray) -> StepResult:
+        """Advance one control step with relay actions (B, R) in [-1, 1]."""
+        prm = self.params
+        b, r = self.batch_size, self.n_relays
+        action = np.asarray(relay_action, dtype=float)
+        if action.shape != (b, r):
+            raise ValueError(f"relay actions: expected shape {(b, r)}, got {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise ValueError("relay actions: contain NaN or infinite values")
+        cmd = np.zeros((b, self.n_slots))
+        cmd[:, 1:-1] = np.clip(action, -1.0, 1.0) * prm.max_speed_mps
+        cmd[:, 0] = self._head_command()
+        cmd = self.apply_onboard_rules(cmd)
+        cmd[:, 1:-1] = np.where(self.status == FLYING, cmd[:, 1:-1], 0.0)
+        cmd[:, -1] = 0.0
+        self.relay_cmd = cmd[:, 1:-1].copy()
+        sub_dt = self.dt / prm.physics_substeps
+        moving = self.members.copy()
+        moving[:, -1] = False
+        for sub in range(prm.physics_substeps):
+            self._physics(cmd, moving, sub_dt, sub)
+        self.t += self.dt
+        self.step_count += 1
+        self.since_launch += self.dt
+        joined = self._takeoff()
+        self._sense(None)
+        self._radio(None)
+        true = self.link_true_db()
+        bottleneck = np.nanmax(true, axis=1)
+        connected = np.all(np.where(np.isnan(true), -np.inf, true) <= prm.rssi_lost_db, axis=1)
+        return StepResult(true, bottleneck, connected, joined)
+
+    def _head_command(self) -> np.ndarray:
+        speed = self.head.commanded_speed_mps(self.t)
+        at_end = self.s[:, 0] >= self.tunnels.length - END_CLEARANCE_M
+        at_start = self.s[:, 0] <= END_CLEARANCE_M
+        speed = np.where(at_end & (speed > 0), 0.0, speed)
+        return np.where(at_start & (speed < 0), 0.0, speed)
+
+    def lost_flags(self) -> np.ndarray:
+        """(B, slots, 2): the side is lost (not heard for the timeout, or estimate past lost)."""
+        prm = self.params
+        return (self.unheard_s >= prm.link_timeout_s) | (self.init & (self.est > prm.rssi_lost_db))
+
+    def apply_onboard_rules(self, cmd: np.ndarray) -> np.ndarray:
+        """The safety rules every drone runs on its own estimates (paper 4.3, firmware).
+
+        Priority: lost back link (roll back at ``rollback_speed``), lost front
+        link (hover), too close (push apart); the head also stops advancing
+        when its back link nears the lost threshold.
+        """
+        prm = self.params
+        lost = self.lost_flags()
+        close = self.init & (self.est < prm.rssi_too_close_db)
+        out = cmd.copy()
+        push = np.where(close[..., BACK], prm.push_speed_mps, 0.0) - np.where(
+            close[..., FRONT], prm.push_speed_mps, 0.0
+        )
+        any_close = close[..., BACK] | close[..., FRONT]
+        any_close[:, 0] = False  # the head follows its script, not the push
+        out = np.where(any_close, push, out)
+        out[:, 1:] = np.where(lost[:, 1:, FRONT], 0.0, out[:, 1:])
+        near_lost = self.init[:, 0, BACK] & (
+            self.est[:, 0, BACK] > prm.rssi_lost_db - prm.head_stop_margin_db
+        )
+        out[:, 0] = np.where(near_lost, np.minimum(out[:, 0], 0.0), out[:, 0])
+        out = np.where(lost[..., BACK], -prm.rollback_speed_mps, out)
+        # nobody rolls back past the base
+        out = np.where((self.s <= prm.takeoff_join_m) & (out < 0), 0.0, out)
+        return out
+
+    def _physics(self, cmd: np.ndarray, moving: np.ndarray, dt: float, sub: int) -> None:
+        prm = self.params
+        max_dv = prm.max_accel_mps2 * dt
+        if self.dynamics == "centerline":
+            v = self.v_along + np.clip(cmd - self.v_along, -max_dv, max_dv)
+            v = np.where(moving, np.clip(v, -prm.max_speed_mps, prm.max_speed_mps), 0.0)
+            self.v_along = v
+            self.s = np.where(moving, self.s + v * dt, self.s)
+            self.s = np.clip(self.s, 0.0, self.tunnels.length[:, None])
+            self.xy, self.yaw = self.tunnels.point_at(self.s)
+            self.v_body[..., 0] = v
+            return
+        lateral, yaw_rate = self._centering()
+        target = np.stack([cmd, lateral], axis=-1)
+        v = self.v_body + np.clip(target - self.v_body, -max_dv, max_dv)
+        v[..., 0] = np.clip(v[..., 0], -prm.max_speed_mps, prm.max_speed_mps)
+        v[..., 1] = np.clip(v[..., 1], -prm.max_lateral_mps, prm.max_lateral_mps)
+        v = np.where(moving[..., None], v, 0.0)
+        yaw = self.yaw + np.where(moving, yaw_rate, 0.0) * dt
+        c, s_ = np.cos(yaw), np.sin(yaw)
+        world_v = np.stack([c * v[..., 0] - s_ * v[..., 1], s_ * v[..., 0] + c * v[..., 1]], -1)
+        new_xy = self.xy + world_v * dt
+        inside = self.tunnels.inside(new_xy)
+        blocked = moving & ~inside
+        self.xy = np.where(blocked[..., None], self.xy, new_xy)
+        v = np.where(blocked[..., None], 0.0, v)
+        self.v_body = v
+        self.yaw = yaw
+        s_new, _, seg = self.tunnels.project(self.xy)
+        tangent_heading = self.tunnels.segment_heading(seg)
+        self.v_along = np.where(
+            blocked, 0.0, v[..., 0] * np.cos(yaw - tangent_heading)
+            - v[..., 1] * np.sin(yaw - tangent_heading),
+        )
+        self.s = s_new
+        self._read_tof(self.step_count * _MAX_SUBSTEPS + sub + 1)
+
+    def _read_tof(self, counter: np.ndarray) -> None:
+        prm = self.params
+        angles = self.yaw[..., None] + TOF_ANGLES_RAD
+        dirs = np.stack([np.cos(angles), np.sin(angles)], axis=-1)
+        dist = self.tunnels.ray_cast(self.xy, dirs, prm.tof_range_m)
+        noise = crng.normal(self.keys, counter, _S_TOF, dist.shape[1:])
+        dist = np.clip(dist + noise * prm.tof_noise_m, 0.0, prm.tof_range_m)
+        # a failed sensor deck reads its maximum range on every ray
+        self.tof = np.where(self.tof_ok[..., None], dist, prm.tof_range_m)
+
+    def _centering(self) -> tuple[np.ndarray, np.ndarray]:
+        """Paper Eq. 20-21: lateral speed and yaw rate from the four diagonal ToF."""
+        prm = self.params
+        d = self.tof
+        ct, cr = prm.centering_ct_mps_per_m, prm.centering_cr_radps_per_m
+        left_ok = _side_valid(d[..., NW], d[..., SW], prm.wall_invalid_ratio)
+        right_ok = _side_valid(d[..., NE], d[..., SE], prm.wall_invalid_ratio)
+        both_lat = ct * (d[..., NW] - d[..., NE])
+        both_yaw = cr * (d[..., NW] - d[..., SW]) + cr * (d[..., SE] - d[..., NE])
+        left_lat = ct * (d[..., NW] - prm.wall_follow_m)
+        left_yaw = 2 * cr * (d[..., NW] - d[..., SW])
+        right_lat = -ct * (d[..., NE] - prm.wall_follow_m)
+        right_yaw = 2 * cr * (d[..., SE] - d[..., NE])
+        lateral = np.where(
+            left_ok & right_ok, both_lat, np.where(left_ok, left_lat, np.where(right_ok, right_lat, 0))
+        )
+        yaw = np.where(
+            left_ok & right_ok, both_yaw, np.where(left_ok, left_yaw, np.where(right_ok, right_yaw, 0))
+        )
+        too_close_left = np.minimum(d[..., NW], d[..., SW]) < prm.wall_push_m
+        too_close_right = np.minimum(d[..., NE], d[..., SE]) < prm.wall_push_m
+        lateral = lateral - np.where(too_close_left, prm.wall_push_speed_mps, 0.0)
+        lateral = lateral + np.where(too_close_right, prm.wall_push_speed_mps, 0.0)
+        lateral = np.where(self.tof_ok, lateral, 0.0)
+        yaw = np.where(self.tof_ok, yaw, 0.0)
+        return (
+            np.clip(lateral, -prm.max_lateral_mps, prm.max_lateral_mps),
+            np.clip(yaw, -prm.max_yaw_rate_radps, prm.max_yaw_rate_radps),
+        )
+
+    def _takeoff(self) -> np.ndarray:
+        """Arming relays join the chain; the base may launch the next relay."""
+        prm = self.params
+        arming = self.status == ARMING
+        self.arm_timer = np.where(arming, self.arm_timer - self.dt, 0.0)
+        joined = arming & (self.arm_timer <= 1e-9)
+        if joined.any():
+            self.status = np.where(joined, FLYING, self.status).astype(np.int8)
+            s = self.s.copy()
+            s[:, 1:-1] = np.where(joined, prm.takeoff_join_m, s[:, 1:-1])
+            env = np.flatnonzero(joined.any(axis=1))
+            xy, heading = self._tunnel_point(s[env], env)
+            join_slots = np.concatenate([np.zeros((len(env), 1), bool), joined[env],
+                                         np.zeros((len(env), 1), bool)], axis=1)
+            self.xy[env] = np.where(join_slots[..., None], xy, self.xy[env])
+            self.yaw[env] = np.where(join_slots, heading, self.yaw[env])
+            self.s = s
+            self.since_launch = np.where(joined.any(axis=1), 0.0, self.since_launch)
+        # the base's view of its link to its airborne neighbour
+        if self.base_signal == "raw":
+            signal = np.where(self.received[:, -1, FRONT], self.raw[:, -1, FRONT], -np.inf)
+        else:
+            signal = np.where(self.init[:, -1, FRONT], self.est[:, -1, FRONT], -np.inf)
+        on_ground = self.status == GROUND
+        can_launch = (
+            on_ground.any(axis=1)
+            & ~(self.status == ARMING).any(axis=1)
+            & (self.since_launch >= prm.takeoff_cooldown_s)
+            & (signal > prm.rssi_takeoff_db)
+        )
+        if can_launch.any():
+            first = np.argmax(on_ground, axis=1)
+            launch = can_launch[:, None] & (np.arange(self.n_relays) == first[:, None])
+            self.status = np.where(launch, ARMING, self.status).astype(np.int8)
+            self.arm_timer = np.where(launch, prm.takeoff_delay_s, self.arm_timer)
+            self.launches += can_launch
+            # a zero delay joins at once (next step's take-off pass)
+            self.since_launch = np.where(can_launch, 0.0, self.since_launch)
+        return joined
+
+    def _sense(self, mask: np.ndarray | None) -> None:
+        """Optic-flow speeds (own ground speed along the body axis, noisy)."""
+        prm = self.params
+        noise = crng.normal(self.keys, self.step_count, _S_FLOW, (self.n_slots,))
+        flow = self.v_body[..., 0] + noise * prm.flow_noise_mps
+        flow = np.where(self.flow_ok, flow, 0.0)
+        flow[:, -1] = 0.0
+        self.flow = flow if mask is None else np.where(mask[:, None], flow, self.flow)
+
+    def _radio(self, mask: np.ndarray | None) -> None:
+        """Packets between neighbours, and every member's Kalman filters."""
+        prm = self.params
+        b, n = self.batch_size, self.n_slots
+        neighbours = self._chain_neighbours()
+        changed = neighbours != self.neighbours
+        if mask is not None:
+            changed |= mask[:, None, None]
+        self.init &= ~changed
+        self.unheard_s = np.where(changed, 0.0, self.unheard_s)
+        self.neigh_speed = np.where(changed, 0.0, self.neigh_speed)
+        self.neighbours = neighbours
+        true_link = self.link_true_db()  # by front-end slot 0..R
+        true_side = np.empty((b, n, 2))
+        true_side[:, :-1, BACK] = true_link
+        true_side[:, -1, BACK] = np.nan
+        front_idx = np.minimum(neighbours[..., FRONT], n - 2)
+        true_side[..., FRONT] = np.take_along_axis(true_link, front_idx, axis=1)
+        true_side[:, 0, FRONT] = np.nan
+        member = self.members
+        has_side = np.stack([member, member], -1)
+        has_side[:, 0, FRONT] = False
+        has_side[:, -1, BACK] = False
+        noise = crng.normal(self.keys, self.step_count, _S_MEAS_NOISE, (n, 2))
+        loss_u = crng.uniform(self.keys, self.step_count, _S_MEAS_LOSS, (n, 2))
+        safe_true = np.where(has_side, true_side, 0.0)
+        raw = safe_true + noise * np.sqrt(self.noise_var_db2)[:, None, None]
+        received = (
+            has_side
+            & (loss_u >= self.packet_loss[:, None, None])
+            & (raw <= prm.rssi_lost_db)
+            & ~self.blackout[..., None]
+        )
+        # a blacked-out drone also cannot be heard by its neighbours
+        nb_black = np.take_along_axis(self.blackout, neighbours.reshape(b, -1), 1).reshape(b, n, 2)
+        received &= ~nb_black
+        nb_flow = np.take_along_axis(self.flow, neighbours.reshape(b, -1), 1).reshape(b, n, 2)
+        neigh_speed = np.where(received, nb_flow, self.neigh_speed)
+        own = self.flow[..., None]
+        separation = np.stack([neigh_speed[..., FRONT] - own[..., 0],
+                               own[..., 0] - neigh_speed[..., BACK]], -1)
+        est, var, init = kalman_step(
+            self.est, self.var, self.init, raw, received, separation,
+            prm.kalman_a_db_per_m, self.dt, prm.kalman_q_db2, prm.kalman_r_db2, prm.kalman_p0_db2,
+        )
+        unheard = np.where(received, 0.0, self.unheard_s + self.dt)
+        if mask is not None:
+            keep = ~mask[:, None, None]
+            est = np.where(keep, self.est, est)
+            var = np.where(keep, self.var, var)
+            init = np.where(keep, self.init, init)
+            unheard = np.where(keep, self.unheard_s, unheard)
+            neigh_speed = np.where(keep, self.neigh_speed, neigh_speed)
+            raw = np.where(keep, self.raw, raw)
+            received = np.where(keep, self.received, received)
+        self.est, self.var, self.init = est, var, init
+        self.unheard_s = np.where(has_side, unheard, 0.0)
+        self.neigh_speed = neigh_speed
+        self.raw = np.where(received, raw, 0.0)
+        self.received = received
+
+    # ------------------------------------------------------------ observation
+    def observations(self) -> np.ndarray:
+        """Relay observations (B, R, OBS_SIZE) float32 (see observation.py)."""
+        prm = self.params
+        b, r = self.batch_size, self.n_relays
+        obs = np.zeros((b, r, OBS_SIZE), dtype=np.float32)
+        sl = slice(1, r + 1)
+        active = self.status == FLYING
+        est = self.est[:, sl]
+        init = self.init[:, sl]
+        scaled_est = np.where(init, (est - RSSI_CENTER_DB) / RSSI_SCALE_DB, 0.0)
+        lost = self.lost_flags()[:, sl]
+        i = OBS_INDEX
+        obs[..., i["active"]] = active
+        obs[..., i["front_raw_valid"]] = self.received[:, sl, FRONT]
+        obs[..., i["front_raw"]] = np.where(
+            self.received[:, sl, FRONT], (self.raw[:, sl, FRONT] - RSSI_CENTER_DB) / RSSI_SCALE_DB, 0
+        )
+        obs[..., i["back_raw_valid"]] = self.received[:, sl, BACK]
+        obs[..., i["back_raw"]] = np.where(
+            self.received[:, sl, BACK], (self.raw[:, sl, BACK] - RSSI_CENTER_DB) / RSSI_SCALE_DB, 0
+        )
+        obs[..., i["front_filtered_valid"]] = init[..., FRONT]
+        obs[..., i["back_filtered_valid"]] = init[..., BACK]
+        obs[..., i["front_filtered"]] = scaled_est[..., FRONT]
+        obs[..., i["back_filtered"]] = scaled_est[..., BACK]
+        obs[..., i["front_variance"]] = self.var[:, sl, FRONT] / VAR_SCALE_DB2
+        obs[..., i["back_variance"]] = self.var[:, sl, BACK] / VAR_SCALE_DB2
+        obs[..., i["own_speed"]] = self.flow[:, sl] / prm.max_speed_mps
+        obs[..., i["front_speed"]] = self.neigh_speed[:, sl, FRONT] / prm.max_speed_mps
+        obs[..., i["back_speed"]] = self.neigh_speed[:, sl, BACK] / prm.max_speed_mps
+        obs[..., i["front_is_head"]] = self.neighbours[:, sl, FRONT] == 0
+        obs[..., i["back_is_base"]] = self.neighbours[:, sl, BACK] == self.n_slots - 1
+        for side, name in ((FRONT, "front"), (BACK, "back")):
+            obs[..., i[f"{name}_margin_takeoff"]] = np.where(
+                init[..., side], (prm.rssi_takeoff_db - est[..., side]) / RSSI_SCALE_DB, 0.0
+            )
+            obs[..., i[f"{name}_margin_lost"]] = np.where(
+                init[..., side], (prm.rssi_lost_db - est[..., side]) / RSSI_SCALE_DB, 0.0
+            )
+            obs[..., i[f"{name}_lost"]] = lost[..., side]
+        obs *= active[..., None]
+        obs[..., i["active"]] = active
+        return np.clip(obs, -30.0, 30.0)
+
+
+def _side_valid(front: np.ndarray, back: np.ndarray, ratio: float) -> np.ndarray:
+    """A wall is valid when its two readings differ by at most ``ratio``."""
+    return np.abs(front - back) <= ratio * np.maximum(np.maximum(front, back), 1e-6)
+
+
+def _ordered_random(rng: np.random.Generator, n: int, head_m: float) -> np.ndarray:
+    """n ordered positions in (gap, head - gap), decreasing with the slot index."""
+    low, high = RANDOM_START_GAP_M, head_m - RANDOM_START_GAP_M
+    for _ in range(1000):
+        pos = np.sort(rng.uniform(low, high, n))[::-1]
+        gaps = np.diff(np.concatenate([[head_m], pos, [0.0]]))
+        if np.all(-gaps >= RANDOM_START_GAP_M):
+            return pos
+    return np.linspace(high, low, n)

@@ -1,0 +1,71 @@
+"""The relay observation: only what a real relay knows, as one float32 vector.
+
+The layout is a contract between the simulator, the policies, saved policy
+files and the exported onboard code (``OBS_LAYOUT_VERSION`` changes whenever
+it does). RSSI-valued fields are scaled as ``(rssi_db - RSSI_CENTER_DB) /
+RSSI_SCALE_DB``; speeds as a fraction of the top speed; variances by
+``VAR_SCALE_DB2``. A relay on the ground or gone reads all zeros except
+``active = 0``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+OBS_LAYOUT_VERSION = 1
+RSSI_CENTER_DB = 60.0
+RSSI_SCALE_DB = 10.0
+VAR_SCALE_DB2 = 10.0
+
+#: (name, meaning) in vector order
+OBS_FIELDS: tuple[tuple[str, str], ...] = (
+    ("active", "1 while flying in the chain, 0 on the ground or gone"),
+    ("front_raw_valid", "1 if a packet from the front neighbour arrived this step"),
+    ("front_raw", "raw RSSI of that packet (scaled), 0 if none"),
+    ("back_raw_valid", "1 if a packet from the back neighbour arrived this step"),
+    ("back_raw", "raw RSSI of that packet (scaled), 0 if none"),
+    ("front_filtered_valid", "1 once the front link's Kalman filter has a measurement"),
+    ("front_filtered", "Kalman estimate of the front link RSSI (scaled), 0 if not valid"),
+    ("back_filtered_valid", "1 once the back link's Kalman filter has a measurement"),
+    ("back_filtered", "Kalman estimate of the back link RSSI (scaled), 0 if not valid"),
+    ("front_variance", "Kalman variance of the front estimate (/ VAR_SCALE_DB2)"),
+    ("back_variance", "Kalman variance of the back estimate (/ VAR_SCALE_DB2)"),
+    ("own_speed", "own optic-flow ground speed along the body x axis (/ top speed)"),
+    ("front_speed", "front neighbour's last reported speed (/ top speed)"),
+    ("back_speed", "back neighbour's last reported speed (/ top speed)"),
+    ("front_is_head", "1 if the front neighbour is the head"),
+    ("back_is_base", "1 if the back neighbour is the base"),
+    ("front_margin_takeoff", "(s_min - front estimate) / RSSI_SCALE_DB"),
+    ("back_margin_takeoff", "(s_min - back estimate) / RSSI_SCALE_DB"),
+    ("front_margin_lost", "(lost threshold - front estimate) / RSSI_SCALE_DB"),
+    ("back_margin_lost", "(lost threshold - back estimate) / RSSI_SCALE_DB"),
+    ("front_lost", "1 if the front link counts as lost (timeout or estimate past lost)"),
+    ("back_lost", "1 if the back link counts as lost"),
+)
+OBS_INDEX: dict[str, int] = {name: i for i, (name, _) in enumerate(OBS_FIELDS)}
+OBS_SIZE = len(OBS_FIELDS)
+#: bounds of the observation space (scaled RSSI of 250 dB is far beyond any map)
+OBS_LOW = -30.0
+OBS_HIGH = 30.0
+
+
+def obs_field(obs: np.ndarray, name: str) -> np.ndarray:
+    """One field of an observation array (..., OBS_SIZE)."""
+    return obs[..., OBS_INDEX[name]]
+
+
+def rssi_from_obs(obs: np.ndarray, name: str) -> np.ndarray:
+    """An RSSI field back in dB."""
+    return obs[..., OBS_INDEX[name]] * RSSI_SCALE_DB + RSSI_CENTER_DB
+
+
+def layout_description() -> dict:
+    """JSON description of the layout (saved with policy files and exports)."""
+    return {
+        "version": OBS_LAYOUT_VERSION,
+        "size": OBS_SIZE,
+        "fields": [name for name, _ in OBS_FIELDS],
+        "rssi_center_db": RSSI_CENTER_DB,
+        "rssi_scale_db": RSSI_SCALE_DB,
+        "var_scale_db2": VAR_SCALE_DB2,
+    }

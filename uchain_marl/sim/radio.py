@@ -1,0 +1,284 @@
+"""Radio model: link RSSI between two drones in a tunnel.
+
+RSSI is a positive attenuation in dB (40 means -40 dBm): larger is worse.
+Paper Eq. 22 (after Vinogradov et al. 2018)::
+
+    RSSI(p1, p2) = 10 * alpha * log10(d / d0) + eps,   eps ~ N(0, noise_var)
+
+``alpha`` is ``alpha_los`` in line of sight and grows to ``alpha_max`` with the
+rock between the drones, either by counting walls (the paper) or continuously
+with the length of the segment inside rock (keeps RSSI continuous, which the
+convergence proof assumes). Optional extensions beyond the paper (off in the
+paper preset): corner loss per wall pair, a two-slope model, log-normal
+correlated shadowing along the tunnel, and a yaw-dependent antenna term.
+
+Every parameter lives in one validated :class:`RadioParams`; presets are
+``paper`` (5 Hz loop) and ``firmware`` (the authors' Crazyflie firmware: 10 Hz,
+thresholds 40 / 60 / 65).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .tunnel import TunnelBatch
+
+SHADOWING_MODES = ("walls", "continuous")
+
+
+@dataclass(frozen=True)
+class RadioParams:
+    """Radio, control-loop and onboard-filter parameters (one source of truth)."""
+
+    #: control loop period of every drone, seconds (paper 5 Hz, firmware 10 Hz)
+    control_dt_s: float = 0.2
+    #: reference distance of the path-loss law, metres (1 cm: 40 at 1 m, 60 at 10 m)
+    d0_m: float = 0.01
+    #: attenuation factor in line of sight
+    alpha_los: float = 2.0
+    #: attenuation factor cap through rock
+    alpha_max: float = 6.0
+    #: "walls" (paper: alpha grows per wall crossed) or "continuous" (per metre of rock)
+    shadowing: str = "continuous"
+    #: alpha added per wall crossed ("walls" mode)
+    alpha_per_wall: float = 1.0
+    #: alpha added per metre of rock crossed ("continuous" mode)
+    alpha_per_rock_m: float = 1.0
+    #: measurement noise variance, dB^2 (paper: 3)
+    noise_var_db2: float = 3.0
+    #: probability that a packet is lost
+    packet_loss: float = 0.2
+    #: a packet whose RSSI would read above this is never received, dB
+    rssi_lost_db: float = 70.0
+    #: take-off threshold s_min: the base launches a relay above this, dB
+    rssi_takeoff_db: float = 60.0
+    #: too-close threshold: a link better (lower) than this pushes drones apart, dB
+    rssi_too_close_db: float = 40.0
+    #: a side not heard from for this long counts as lost, seconds
+    link_timeout_s: float = 1.0
+    #: head override: the head stops advancing when its back link is within this of lost, dB
+    head_stop_margin_db: float = 3.0
+    # --- extensions beyond the paper (0 = off) ---
+    #: extra loss per pair of walls crossed (corner loss), dB
+    corner_loss_db: float = 0.0
+    #: two-slope model: breakpoint distance, metres (0 = single slope)
+    breakpoint_m: float = 0.0
+    #: two-slope model: alpha beyond the breakpoint in line of sight
+    alpha_far: float = 4.0
+    #: correlated shadowing standard deviation, dB (Gudmundson)
+    shadowing_std_db: float = 0.0
+    #: correlated shadowing decorrelation distance, metres
+    shadowing_corr_m: float = 2.0
+    #: yaw-dependent antenna loss amplitude, dB (peaks when the path crosses the motors)
+    antenna_loss_db: float = 0.0
+    # --- onboard Kalman filter (paper Eq. 16-19) ---
+    #: A: dB of RSSI change per metre of separation (A * u * dt per step)
+    kalman_a_db_per_m: float = 1.5
+    #: process noise Q, dB^2 per step
+    kalman_q_db2: float = 0.1
+    #: measurement noise R, dB^2
+    kalman_r_db2: float = 3.0
+    #: initial variance P0, dB^2 (the paper initialises P with Q)
+    kalman_p0_db2: float = 0.1
+    # --- drones ---
+    #: top forward speed along the tunnel, m/s
+    max_speed_mps: float = 0.3
+    #: acceleration limit, m/s^2
+    max_accel_mps2: float = 1.0
+    #: optic-flow ground-speed noise standard deviation, m/s
+    flow_noise_mps: float = 0.02
+    #: speed of the lost-link rollback toward the base, m/s
+    rollback_speed_mps: float = 0.2
+    #: speed of the too-close push apart, m/s
+    push_speed_mps: float = 0.1
+    #: physics and centering sub-steps per control step (centering runs faster than positioning)
+    physics_substeps: int = 4
+    #: centering lateral gain Ct, (m/s) per metre of ToF difference (firmware 0.02 per cm)
+    centering_ct_mps_per_m: float = 2.0
+    #: centering yaw gain Cr, (rad/s) per metre of ToF difference
+    centering_cr_radps_per_m: float = 1.0
+    #: wall-following distance D of the ToF reading kept, metres (firmware 20 cm)
+    wall_follow_m: float = 0.2
+    #: a side whose two readings differ by more than this fraction is ignored
+    wall_invalid_ratio: float = 0.4
+    #: any ToF reading under this pushes the drone away, metres
+    wall_push_m: float = 0.2
+    #: speed of that push, m/s
+    wall_push_speed_mps: float = 0.2
+    #: lateral speed limit, m/s
+    max_lateral_mps: float = 0.3
+    #: yaw-rate limit, rad/s
+    max_yaw_rate_radps: float = 1.5
+    #: ToF usable range, metres, and noise standard deviation, metres
+    tof_range_m: float = 2.0
+    tof_noise_m: float = 0.01
+    #: Lipschitz bound k of RSSI in position used by the Eq. 12 law, dB/m
+    lipschitz_k_db_per_m: float = 10.0
+    # --- take-off (firmware: 3 s arming, climb at 0.2 m/s to 0.3 m, 1 s hold) ---
+    #: time from the launch decision to joining the chain, seconds
+    takeoff_delay_s: float = 1.0
+    #: abscissa at which a launched relay joins the chain, metres
+    takeoff_join_m: float = 0.3
+    #: minimum time between two launch decisions, seconds
+    takeoff_cooldown_s: float = 5.0
+    name: str = field(default="custom", compare=False)
+
+    def __post_init__(self) -> None:
+        problems = []
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name in ("name", "shadowing"):
+                continue
+            if f.name == "physics_substeps":
+                if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                    problems.append(f"radio.{f.name}: must be an integer >= 1, got {value!r}")
+                continue
+            if not isinstance(value, int | float) or isinstance(value, bool):
+                problems.append(f"radio.{f.name}: must be a number, got {value!r}")
+            elif not math.isfinite(value):
+                problems.append(f"radio.{f.name}: must be finite, got {value!r}")
+            elif value < 0:
+                problems.append(f"radio.{f.name}: must be >= 0, got {value!r}")
+        if problems:
+            raise ValueError(problems[0])
+        if self.shadowing not in SHADOWING_MODES:
+            raise ValueError(f"radio.shadowing: must be one of {SHADOWING_MODES}, got {self.shadowing!r}")
+        positive = ("control_dt_s", "d0_m", "alpha_los", "kalman_r_db2", "max_speed_mps",
+                    "lipschitz_k_db_per_m", "max_accel_mps2", "shadowing_corr_m")
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ValueError(f"radio.{name}: must be > 0, got {getattr(self, name)!r}")
+        if not 0.0 <= self.packet_loss <= 1.0:
+            raise ValueError(f"radio.packet_loss: must be in [0, 1], got {self.packet_loss!r}")
+        if self.alpha_max < self.alpha_los:
+            raise ValueError("radio.alpha_max: must be >= alpha_los")
+        if not self.rssi_too_close_db < self.rssi_takeoff_db < self.rssi_lost_db:
+            raise ValueError(
+                "radio.rssi_takeoff_db: thresholds must satisfy too_close < takeoff < lost"
+            )
+
+    def replace(self, **overrides: Any) -> RadioParams:
+        """A copy with overrides; unknown keys raise ValueError with a suggestion."""
+        names = {f.name for f in dataclasses.fields(self)}
+        for key in overrides:
+            if key not in names:
+                close = difflib.get_close_matches(key, sorted(names), n=1)
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                raise ValueError(f"radio.{key}: unknown radio parameter{hint}")
+        return dataclasses.replace(self, **overrides)
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+RADIO_PRESETS: dict[str, RadioParams] = {
+    "paper": RadioParams(name="paper"),
+    "firmware": RadioParams(
+        name="firmware",
+        control_dt_s=0.1,
+        physics_substeps=2,
+        rssi_lost_db=65.0,
+        rssi_takeoff_db=60.0,
+        rssi_too_close_db=40.0,
+        kalman_q_db2=0.5,
+        kalman_r_db2=5.0,
+        kalman_p0_db2=5.0,
+        max_speed_mps=0.4,
+        takeoff_delay_s=5.5,
+        flow_noise_mps=0.03,
+    ),
+}
+
+
+def radio_preset(spec: str | dict | RadioParams | None) -> RadioParams:
+    """A preset by name, a dict of overrides (optionally with ``preset``), or params."""
+    if spec is None:
+        return RADIO_PRESETS["paper"]
+    if isinstance(spec, RadioParams):
+        return spec
+    if isinstance(spec, str):
+        if spec not in RADIO_PRESETS:
+            close = difflib.get_close_matches(spec, list(RADIO_PRESETS), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ValueError(f"radio: unknown preset {spec!r}{hint}; one of {sorted(RADIO_PRESETS)}")
+        return RADIO_PRESETS[spec]
+    if isinstance(spec, dict):
+        overrides = dict(spec)
+        base = radio_preset(overrides.pop("preset", "paper"))
+        return base.replace(**overrides)
+    raise ValueError(f"radio: expected a preset name or an object, got {type(spec).__name__}")
+
+
+class RadioModel:
+    """Vectorised link RSSI over a :class:`TunnelBatch`."""
+
+    def __init__(self, params: RadioParams, tunnels: TunnelBatch):
+        self.params = params
+        self.tunnels = tunnels
+
+    def alpha(self, p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Attenuation factor (B, L) and walls crossed (B, L) of links p -> q."""
+        prm = self.params
+        walls, rock_m = self.tunnels.obstruction(p, q)
+        if prm.shadowing == "walls":
+            extra = prm.alpha_per_wall * walls
+        else:
+            extra = prm.alpha_per_rock_m * rock_m
+        return np.minimum(prm.alpha_los + extra, prm.alpha_max), walls
+
+    def true_rssi(
+        self,
+        p: np.ndarray,
+        q: np.ndarray,
+        yaw_p: np.ndarray | None = None,
+        yaw_q: np.ndarray | None = None,
+        shadowing_db: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Noiseless RSSI (B, L) of links between points p and q (B, L, 2)."""
+        prm = self.params
+        d = np.maximum(np.linalg.norm(q - p, axis=-1), prm.d0_m)
+        alpha, walls = self.alpha(p, q)
+        if prm.breakpoint_m > 0:
+            near = np.minimum(d, prm.breakpoint_m)
+            far = np.maximum(d / prm.breakpoint_m, 1.0)
+            rssi = 10 * alpha * np.log10(near / prm.d0_m)
+            rssi += 10 * np.maximum(alpha, prm.alpha_far) * np.log10(far)
+        else:
+            rssi = 10 * alpha * np.log10(d / prm.d0_m)
+        if prm.corner_loss_db > 0:
+            rssi = rssi + prm.corner_loss_db * (walls // 2)
+        if prm.antenna_loss_db > 0 and yaw_p is not None and yaw_q is not None:
+            bearing = np.arctan2(q[..., 1] - p[..., 1], q[..., 0] - p[..., 0])
+            # motors sit at +-45 and +-135 degrees: |sin(2 theta)| peaks there
+            rssi = rssi + 0.5 * prm.antenna_loss_db * (
+                np.abs(np.sin(2 * (bearing - yaw_p))) + np.abs(np.sin(2 * (bearing + np.pi - yaw_q)))
+            )
+        if shadowing_db is not None:
+            rssi = rssi + shadowing_db
+        return rssi
+
+    def measure(
+        self,
+        rng: np.random.Generator,
+        true_db: np.ndarray,
+        noise_var_db2: np.ndarray | float,
+        packet_loss: np.ndarray | float,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One received packet per link: (raw RSSI, received mask), both (B, L).
+
+        A packet is lost with probability ``packet_loss`` and always when the
+        RSSI it would carry is above ``rssi_lost_db``. Noise variance and loss
+        probability are per environment (arrays broadcasting to (B, L)) so that
+        a batch can randomise them or inject loss bursts.
+        """
+        prm = self.params
+        noise = rng.standard_normal(true_db.shape) * np.sqrt(noise_var_db2)
+        raw = true_db + noise
+        received = (rng.random(true_db.shape) >= packet_loss) & (raw <= prm.rssi_lost_db)
+        return raw, received

@@ -1,0 +1,281 @@
+"""Scenario files: the one format for presets and users' maps (DESIGN.md section 5).
+
+A scenario names a tunnel (a centerline and width, or a procedural recipe), a
+head script, a relay pool, a start mode, a duration, a radio preset (or
+overrides) and a seed. Presets are JSON files in ``uchain_marl/scenarios``.
+
+Every problem raises :class:`ScenarioError` naming the file and the field, with
+the closest valid key suggested for unknown keys.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import json
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .radio import RadioParams, radio_preset
+from .tunnel import Tunnel, TunnelError, random_tunnel
+
+SCENARIO_KEYS = {
+    "name", "description", "tunnel", "head", "relays", "start", "duration_s", "radio",
+    "seed", "dynamics", "faults",
+}
+TUNNEL_KEYS = {"centerline", "width_m", "procedural"}
+PROCEDURAL_KEYS = {
+    "n_segments", "segment_m", "width_m", "max_turn_deg", "room_probability", "room_width_m",
+    "min_length_m",
+}
+HEAD_KEYS = {"mode", "position_m", "speed_mps", "travel_s", "start_m", "period_s"}
+HEAD_MODES = ("static", "explore", "back_and_forth")
+START_MODES = ("random", "base")
+DYNAMICS_MODES = ("2d", "centerline")
+#: keep the head and random starts this far from the tunnel's ends, metres
+END_CLEARANCE_M = 0.5
+#: maximum relay pool size a scenario may ask for
+MAX_RELAYS = 32
+
+
+class ScenarioError(ValueError):
+    """A scenario file or dict that cannot be used; the message names the field."""
+
+
+@dataclass(frozen=True)
+class HeadScript:
+    """How the head moves. ``explore``: forward from ``start_m`` at ``speed_mps``
+    for ``travel_s`` then still; ``back_and_forth``: forward and back between
+    ``start_m`` and ``start_m + speed * travel_s`` forever; ``static``: at
+    ``position_m``."""
+
+    mode: str = "static"
+    position_m: float = 0.0
+    speed_mps: float = 0.2
+    travel_s: float = 50.0
+    start_m: float = 0.5
+
+    @property
+    def reach_m(self) -> float:
+        """Farthest abscissa the script asks for."""
+        if self.mode == "static":
+            return self.position_m
+        return self.start_m + self.speed_mps * self.travel_s
+
+    def initial_position_m(self) -> float:
+        return self.position_m if self.mode == "static" else self.start_m
+
+    def commanded_speed_mps(self, t_s: np.ndarray | float) -> np.ndarray:
+        """Forward speed the script asks for at time t (the head override may cut it)."""
+        t = np.asarray(t_s, dtype=float)
+        if self.mode == "static":
+            return np.zeros_like(t)
+        if self.mode == "explore":
+            return np.where(t < self.travel_s, self.speed_mps, 0.0)
+        leg = np.floor(t / self.travel_s).astype(int)
+        return np.where(leg % 2 == 0, self.speed_mps, -self.speed_mps)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario. ``tunnel`` is None for procedural maps (see ``make_tunnel``)."""
+
+    name: str
+    tunnel: Tunnel | None
+    head: HeadScript
+    relays: int
+    start: str
+    duration_s: float
+    radio: RadioParams
+    seed: int = 0
+    dynamics: str = "2d"
+    procedural: dict | None = None
+    faults: tuple = ()
+    description: str = ""
+    source: str = "<dict>"
+    raw: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def make_tunnel(self, rng: np.random.Generator) -> Tunnel:
+        """The fixed tunnel, or a procedural one drawn from rng."""
+        if self.tunnel is not None:
+            return self.tunnel
+        recipe = dict(self.procedural or {})
+        min_length = float(recipe.pop("min_length_m", self.head.reach_m + 2 * END_CLEARANCE_M))
+        for _ in range(200):
+            tunnel = random_tunnel(rng, **{k: _tuple(v) for k, v in recipe.items()})
+            if tunnel.length_m >= max(min_length, self.head.reach_m + END_CLEARANCE_M):
+                return tunnel
+        raise ScenarioError(
+            f"{self.source}: tunnel.procedural: cannot draw a tunnel longer than {min_length} m"
+        )
+
+    def with_overrides(self, **overrides: Any) -> Scenario:
+        """Re-validate the scenario with top-level keys replaced."""
+        raw = copy.deepcopy(self.raw)
+        for key, value in overrides.items():
+            if key == "radio" and isinstance(value, dict) and isinstance(raw.get("radio"), dict):
+                raw["radio"] = {**raw["radio"], **value}
+            elif key == "radio" and isinstance(value, dict):
+                raw["radio"] = {"preset": raw.get("radio", "paper"), **value}
+            else:
+                raw[key] = value
+        return parse_scenario(raw, self.source)
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration_s / self.radio.control_dt_s))
+
+
+def _tuple(value: Any) -> Any:
+    return tuple(value) if isinstance(value, list) else value
+
+
+def _unknown(keys: set, valid: set, where: str, source: str) -> None:
+    for key in sorted(keys - valid):
+        close = difflib.get_close_matches(key, sorted(valid), n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ScenarioError(f"{source}: {where}{key}: unknown key{hint}")
+
+
+def _number(value: Any, field_name: str, source: str, minimum: float | None = None,
+            strict: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ScenarioError(f"{source}: {field_name}: must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise ScenarioError(f"{source}: {field_name}: must be finite, got {value!r}")
+    if minimum is not None and (value <= minimum if strict else value < minimum):
+        op = ">" if strict else ">="
+        raise ScenarioError(f"{source}: {field_name}: must be {op} {minimum}, got {value!r}")
+    return float(value)
+
+
+def parse_scenario(data: Any, source: str = "<dict>") -> Scenario:
+    """Validate a scenario dict (see module docstring)."""
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{source}: a scenario must be a JSON object")
+    _unknown(set(data), SCENARIO_KEYS, "", source)
+    for key in ("tunnel", "head", "relays"):
+        if key not in data:
+            raise ScenarioError(f"{source}: {key}: missing required key")
+    name = data.get("name", Path(source).stem if source != "<dict>" else "scenario")
+    if not isinstance(name, str):
+        raise ScenarioError(f"{source}: name: must be a string")
+
+    tunnel_spec = data["tunnel"]
+    if not isinstance(tunnel_spec, dict):
+        raise ScenarioError(f"{source}: tunnel: must be an object")
+    _unknown(set(tunnel_spec), TUNNEL_KEYS, "tunnel.", source)
+    tunnel = None
+    procedural = None
+    if "procedural" in tunnel_spec:
+        procedural = tunnel_spec["procedural"]
+        if not isinstance(procedural, dict):
+            raise ScenarioError(f"{source}: tunnel.procedural: must be an object")
+        _unknown(set(procedural), PROCEDURAL_KEYS, "tunnel.procedural.", source)
+    else:
+        for key in ("centerline", "width_m"):
+            if key not in tunnel_spec:
+                raise ScenarioError(f"{source}: tunnel.{key}: missing required key")
+        try:
+            tunnel = Tunnel.from_centerline(tunnel_spec["centerline"], tunnel_spec["width_m"], name)
+        except TunnelError as exc:
+            raise ScenarioError(f"{source}: {exc}") from None
+        except (TypeError, ValueError) as exc:
+            raise ScenarioError(f"{source}: tunnel: {exc}") from None
+
+    head_spec = data["head"]
+    if not isinstance(head_spec, dict):
+        raise ScenarioError(f"{source}: head: must be an object")
+    _unknown(set(head_spec), HEAD_KEYS, "head.", source)
+    mode = head_spec.get("mode", "static")
+    if mode not in HEAD_MODES:
+        raise ScenarioError(f"{source}: head.mode: must be one of {HEAD_MODES}, got {mode!r}")
+    head_kwargs: dict[str, Any] = {"mode": mode}
+    if mode == "static":
+        if "position_m" not in head_spec:
+            raise ScenarioError(f"{source}: head.position_m: missing (required for static)")
+        head_kwargs["position_m"] = _number(head_spec["position_m"], "head.position_m", source,
+                                            0.0, strict=True)
+    else:
+        for key in ("speed_mps", "travel_s"):
+            if key not in head_spec:
+                raise ScenarioError(f"{source}: head.{key}: missing (required for {mode})")
+            head_kwargs[key] = _number(head_spec[key], f"head.{key}", source, 0.0, strict=True)
+        if "start_m" in head_spec:
+            head_kwargs["start_m"] = _number(head_spec["start_m"], "head.start_m", source, 0.0,
+                                             strict=True)
+    head = HeadScript(**head_kwargs)
+    if tunnel is not None and head.reach_m > tunnel.length_m:
+        raise ScenarioError(
+            f"{source}: head: the head would reach {head.reach_m:.2f} m, past the tunnel's end "
+            f"at {tunnel.length_m:.2f} m"
+        )
+
+    relays = data["relays"]
+    if isinstance(relays, bool) or not isinstance(relays, int) or not 0 <= relays <= MAX_RELAYS:
+        raise ScenarioError(f"{source}: relays: must be an integer in [0, {MAX_RELAYS}], "
+                            f"got {relays!r}")
+    start = data.get("start", "base")
+    if start not in START_MODES:
+        raise ScenarioError(f"{source}: start: must be one of {START_MODES}, got {start!r}")
+    if start == "random" and head.initial_position_m() < 2 * END_CLEARANCE_M:
+        raise ScenarioError(f"{source}: start: random starts need the head beyond "
+                            f"{2 * END_CLEARANCE_M} m")
+    duration = _number(data.get("duration_s", 120.0), "duration_s", source, 0.0, strict=True)
+    try:
+        radio = radio_preset(data.get("radio", "paper"))
+    except ValueError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+    seed = data.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ScenarioError(f"{source}: seed: must be a non-negative integer, got {seed!r}")
+    dynamics = data.get("dynamics", "2d")
+    if dynamics not in DYNAMICS_MODES:
+        raise ScenarioError(f"{source}: dynamics: must be one of {DYNAMICS_MODES}, "
+                            f"got {dynamics!r}")
+    faults = data.get("faults", [])
+    if not isinstance(faults, list):
+        raise ScenarioError(f"{source}: faults: must be a list")
+    return Scenario(
+        name=name, tunnel=tunnel, head=head, relays=relays, start=start, duration_s=duration,
+        radio=radio, seed=seed, dynamics=dynamics, procedural=procedural, faults=tuple(faults),
+        description=str(data.get("description", "")), source=source, raw=copy.deepcopy(data),
+    )
+
+
+def preset_names() -> list[str]:
+    """Names of the scenario presets shipped in the package."""
+    folder = resources.files("uchain_marl") / "scenarios"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".json"))
+
+
+def load_scenario(spec: str | Path | dict | Scenario) -> Scenario:
+    """A preset name, a path to a scenario JSON file, a dict, or a Scenario."""
+    if isinstance(spec, Scenario):
+        return spec
+    if isinstance(spec, dict):
+        return parse_scenario(spec)
+    text_spec = str(spec)
+    if text_spec in preset_names():
+        path = resources.files("uchain_marl") / "scenarios" / f"{text_spec}.json"
+        return parse_scenario(json.loads(path.read_text()), f"{text_spec}")
+    path = Path(text_spec)
+    if not path.exists():
+        names = preset_names()
+        close = difflib.get_close_matches(text_spec, names, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ScenarioError(f"{text_spec}: no such scenario preset or file{hint}; "
+                            f"presets: {', '.join(names)}")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid JSON: {exc.msg} at line {exc.lineno} "
+                            f"column {exc.colno}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc}") from None
+    return parse_scenario(data, str(path))

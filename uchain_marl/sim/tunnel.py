@@ -1,0 +1,419 @@
+"""Tunnel geometry: a 2-D corridor around a centerline polyline.
+
+A tunnel is a centerline polyline with a width per segment. The walls are the
+two offset polylines (mitred at the vertices); together with a cap behind the
+base and one past the far end they close a polygon, the free space. Everything
+outside the polygon is rock.
+
+Geometry of many tunnels is held in one :class:`TunnelBatch` of padded arrays so
+that a batch of environments with different maps steps without a Python loop.
+A batch made of a single tunnel broadcasts over any number of environments.
+
+Units: metres and radians. Abscissa ``s`` is the curvilinear position along the
+centerline, 0 at the base (the first centerline point).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: How far the free-space polygon extends behind the base and past the last
+#: centerline point, in metres (so that a drone sitting at s = 0 is inside).
+END_CAP_MARGIN_M = 0.5
+#: Segments shorter than this are merged away when a tunnel is built, in metres.
+MIN_SEGMENT_M = 1e-6
+#: Below this |sin(turn)|, two consecutive segments are treated as collinear.
+COLLINEAR_SIN = 1e-9
+#: Padding coordinate for unused polygon edges: far from any map, never hit.
+PAD_COORD_M = 1e7
+
+
+class TunnelError(ValueError):
+    """An impossible tunnel (names the offending field)."""
+
+
+@dataclass(frozen=True)
+class Tunnel:
+    """One tunnel: centerline ``points_m`` (K, 2) and ``widths_m`` (K-1,)."""
+
+    points_m: np.ndarray
+    widths_m: np.ndarray
+    name: str = "tunnel"
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @staticmethod
+    def from_centerline(
+        centerline: Sequence[Sequence[float]],
+        width_m: float | Sequence[float],
+        name: str = "tunnel",
+    ) -> Tunnel:
+        """Build and validate a tunnel (raises :class:`TunnelError`)."""
+        try:
+            points = np.asarray(centerline, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise TunnelError(f"tunnel.centerline: not a list of [x, y] pairs ({exc})") from None
+        if points.ndim != 2 or points.shape[1] != 2:
+            raise TunnelError("tunnel.centerline: must be a list of [x, y] pairs")
+        if len(points) < 2:
+            raise TunnelError("tunnel.centerline: needs at least two points")
+        if not np.all(np.isfinite(points)):
+            raise TunnelError("tunnel.centerline: contains NaN or infinite coordinates")
+        seg = np.diff(points, axis=0)
+        lengths = np.hypot(seg[:, 0], seg[:, 1])
+        keep = np.concatenate([[True], lengths > MIN_SEGMENT_M])
+        if np.isscalar(width_m) or np.ndim(width_m) == 0:
+            widths = np.full(len(points) - 1, float(width_m))
+        else:
+            widths = np.asarray(width_m, dtype=float)
+            if widths.shape != (len(points) - 1,):
+                raise TunnelError(
+                    f"tunnel.width_m: expected one width or {len(points) - 1} (one per segment),"
+                    f" got {widths.size}"
+                )
+        if not np.all(np.isfinite(widths)) or np.any(widths <= 0):
+            raise TunnelError("tunnel.width_m: every width must be a finite number > 0")
+        widths = widths[keep[1:]]
+        points = points[keep]
+        if len(points) < 2:
+            raise TunnelError("tunnel.centerline: all points coincide")
+        tunnel = Tunnel(points, widths, name)
+        tunnel._validate_shape()
+        return tunnel
+
+    # ----------------------------------------------------------------- derived
+    @property
+    def segment_lengths_m(self) -> np.ndarray:
+        d = np.diff(self.points_m, axis=0)
+        return np.hypot(d[:, 0], d[:, 1])
+
+    @property
+    def length_m(self) -> float:
+        return float(self.segment_lengths_m.sum())
+
+    @property
+    def cum_s_m(self) -> np.ndarray:
+        return np.concatenate([[0.0], np.cumsum(self.segment_lengths_m)])
+
+    def walls(self) -> tuple[np.ndarray, np.ndarray]:
+        """Left and right wall polylines (each (K', 2)), mitred at the vertices.
+
+        "Left" is the left-hand side when facing away from the base.
+        """
+        if "walls" not in self._cache:
+            self._cache["walls"] = (self._offset_line(+1.0), self._offset_line(-1.0))
+        return self._cache["walls"]
+
+    def polygon(self) -> np.ndarray:
+        """Closed free-space polygon (P, 2): left wall out, end cap, right wall back."""
+        if "polygon" not in self._cache:
+            left, right = self.walls()
+            self._cache["polygon"] = np.concatenate([left, right[::-1]])
+        return self._cache["polygon"]
+
+    def polygon_edges(self) -> np.ndarray:
+        """Edges of the free-space polygon, (E, 2, 2) as [start, end]."""
+        poly = self.polygon()
+        return np.stack([poly, np.roll(poly, -1, axis=0)], axis=1)
+
+    def _offset_line(self, side: float) -> np.ndarray:
+        """Offset polyline at +-width/2, extended by the end-cap margin."""
+        pts = self.points_m.copy()
+        seg = np.diff(pts, axis=0)
+        tangents = seg / np.hypot(seg[:, 0], seg[:, 1])[:, None]
+        normals = np.stack([-tangents[:, 1], tangents[:, 0]], axis=1) * side
+        half = self.widths_m / 2.0
+        out = [pts[0] - tangents[0] * END_CAP_MARGIN_M + normals[0] * half[0]]
+        for j in range(1, len(pts) - 1):
+            a0 = pts[j] + normals[j - 1] * half[j - 1]
+            b0 = pts[j] + normals[j] * half[j]
+            t_prev, t_next = tangents[j - 1], tangents[j]
+            cross = t_prev[0] * t_next[1] - t_prev[1] * t_next[0]
+            if abs(cross) < COLLINEAR_SIN:
+                # collinear segments of different widths: a step in the wall
+                out.extend([a0, b0] if abs(half[j - 1] - half[j]) > MIN_SEGMENT_M else [a0])
+                continue
+            # intersection of the two offset lines a0 + u t_prev and b0 + v t_next
+            diff = b0 - a0
+            u = (diff[0] * t_next[1] - diff[1] * t_next[0]) / cross
+            out.append(a0 + u * t_prev)
+        out.append(pts[-1] + tangents[-1] * END_CAP_MARGIN_M + normals[-1] * half[-1])
+        return np.asarray(out)
+
+    def _validate_shape(self) -> None:
+        seg = np.diff(self.points_m, axis=0)
+        tangents = seg / np.hypot(seg[:, 0], seg[:, 1])[:, None]
+        dots = np.einsum("ij,ij->i", tangents[:-1], tangents[1:])
+        if np.any(dots < -1.0 + 1e-9):
+            raise TunnelError("tunnel.centerline: doubles back on itself (a 180 degree turn)")
+        n = len(seg)
+        for i in range(n):
+            for j in range(i + 2, n):
+                if _segments_intersect(
+                    self.points_m[i], self.points_m[i + 1], self.points_m[j], self.points_m[j + 1]
+                ):
+                    raise TunnelError(
+                        f"tunnel.centerline: self-intersecting (segment {i} crosses segment {j})"
+                    )
+        edges = self.polygon_edges()
+        m = len(edges)
+        for i in range(m):
+            for j in range(i + 2, m):
+                if i == 0 and j == m - 1:
+                    continue
+                if _segments_intersect(edges[i, 0], edges[i, 1], edges[j, 0], edges[j, 1]):
+                    raise TunnelError(
+                        "tunnel: the walls cross each other (a turn too sharp for the width, "
+                        "or two parts of the tunnel overlap)"
+                    )
+
+    def to_json(self) -> dict:
+        widths = self.widths_m
+        width = float(widths[0]) if np.all(widths == widths[0]) else widths.tolist()
+        return {"centerline": self.points_m.tolist(), "width_m": width}
+
+
+def _segments_intersect(p1: np.ndarray, p2: np.ndarray, q1: np.ndarray, q2: np.ndarray) -> bool:
+    """Proper or touching intersection of two closed segments."""
+
+    def orient(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
+        return float((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
+
+    d1, d2 = orient(q1, q2, p1), orient(q1, q2, p2)
+    d3, d4 = orient(p1, p2, q1), orient(p1, p2, q2)
+    return (d1 * d2 < 0) and (d3 * d4 < 0)
+
+
+# ====================================================================== batch
+class TunnelBatch:
+    """Padded geometry of G tunnels, G = 1 (shared map) or G = batch size.
+
+    Arrays (``G`` leading): centerline points (G, M+1, 2), segment starts and
+    unit tangents (G, M, 2), lengths (G, M), cumulative abscissa (G, M+1), half
+    widths (G, M), segment mask (G, M), polygon edges (G, E, 2, 2).
+    """
+
+    def __init__(self, tunnels: Sequence[Tunnel]):
+        if not tunnels:
+            raise TunnelError("a tunnel batch needs at least one tunnel")
+        self.tunnels = list(tunnels)
+        g = len(tunnels)
+        m = max(len(t.widths_m) for t in tunnels)
+        e = max(len(t.polygon_edges()) for t in tunnels)
+        self.seg_start = np.zeros((g, m, 2))
+        self.seg_tangent = np.zeros((g, m, 2))
+        self.seg_tangent[..., 0] = 1.0
+        self.seg_length = np.zeros((g, m))
+        self.cum_s = np.zeros((g, m + 1))
+        self.half_width = np.ones((g, m))
+        self.seg_mask = np.zeros((g, m), dtype=bool)
+        self.edges = np.full((g, e, 2, 2), PAD_COORD_M)
+        self.edges[:, :, 1, :] += 1.0  # non-degenerate pads far away
+        self.length = np.zeros(g)
+        for k, t in enumerate(tunnels):
+            nseg = len(t.widths_m)
+            seg = np.diff(t.points_m, axis=0)
+            lengths = t.segment_lengths_m
+            self.seg_start[k, :nseg] = t.points_m[:-1]
+            self.seg_tangent[k, :nseg] = seg / lengths[:, None]
+            self.seg_length[k, :nseg] = lengths
+            self.cum_s[k, : nseg + 1] = t.cum_s_m
+            self.cum_s[k, nseg + 1 :] = t.cum_s_m[-1]
+            self.half_width[k, :nseg] = t.widths_m / 2
+            self.seg_mask[k, :nseg] = True
+            edges = t.polygon_edges()
+            self.edges[k, : len(edges)] = edges
+            self.length[k] = t.length_m
+            # pad segments continue the last one (zero length, never nearest)
+            self.seg_start[k, nseg:] = t.points_m[-1]
+            self.seg_tangent[k, nseg:] = self.seg_tangent[k, nseg - 1]
+            self.half_width[k, nseg:] = t.widths_m[-1] / 2
+        self.seg_heading = np.arctan2(self.seg_tangent[..., 1], self.seg_tangent[..., 0])
+
+    @property
+    def size(self) -> int:
+        return len(self.tunnels)
+
+    _ARRAYS = ("seg_start", "seg_tangent", "seg_length", "cum_s", "half_width", "seg_mask",
+               "edges", "length", "seg_heading")
+
+    def rows(self, idx: np.ndarray) -> TunnelBatch:
+        """The geometry of environments ``idx`` (itself when the map is shared)."""
+        if self.size == 1:
+            return self
+        sub = TunnelBatch.__new__(TunnelBatch)
+        sub.tunnels = [self.tunnels[k] for k in idx]
+        for name in self._ARRAYS:
+            setattr(sub, name, getattr(self, name)[idx])
+        return sub
+
+    def segment_heading(self, seg: np.ndarray) -> np.ndarray:
+        """Heading (B, K) of segments ``seg`` (B, K)."""
+        return _gather(self.seg_heading, seg)
+
+    # --------------------------------------------------------------- abscissa
+    def _segment_of(self, s: np.ndarray) -> np.ndarray:
+        """Segment index holding abscissa s (B, K) -> (B, K) int."""
+        nseg = self.seg_mask.sum(axis=1)  # (G,)
+        idx = (s[..., None] >= self.cum_s[:, None, 1:]).sum(-1)
+        return np.minimum(idx, nseg[:, None] - 1)
+
+    def point_at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Point (B, K, 2) and heading (B, K) on the centerline at abscissa s (B, K).
+
+        Abscissae before the base or past the end extend the first/last segment.
+        """
+        idx = self._segment_of(s)
+        start = _gather(self.seg_start, idx)
+        tangent = _gather(self.seg_tangent, idx)
+        s0 = _gather(self.cum_s[:, :-1], idx)
+        return start + tangent * (s - s0)[..., None], _gather(self.seg_heading, idx)
+
+    def half_width_at(self, s: np.ndarray) -> np.ndarray:
+        return _gather(self.half_width, self._segment_of(s))
+
+    def project(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Nearest centerline point of xy (B, K, 2).
+
+        Returns abscissa (B, K), signed lateral offset (B, K; + is left) and the
+        segment index (B, K).
+        """
+        rel = xy[:, :, None, :] - self.seg_start[:, None, :, :]  # (B, K, M, 2)
+        t = self.seg_tangent[:, None]
+        along = np.einsum("bkmi,bkmi->bkm", rel, np.broadcast_to(t, rel.shape))
+        clipped = np.clip(along, 0.0, self.seg_length[:, None])
+        foot = rel - clipped[..., None] * t
+        dist2 = np.einsum("bkmi,bkmi->bkm", foot, foot)
+        dist2 = np.where(self.seg_mask[:, None], dist2, np.inf)
+        idx = np.argmin(dist2, axis=-1)
+        along_best = np.take_along_axis(clipped, idx[..., None], -1)[..., 0]
+        s = _gather(self.cum_s[:, :-1], idx) + along_best
+        # extend the first and last segments for points behind the base / past the end
+        along_raw = np.take_along_axis(along, idx[..., None], -1)[..., 0]
+        first = idx == 0
+        last = idx == (self.seg_mask.sum(axis=1)[:, None] - 1)
+        s = np.where(first & (along_raw < 0), along_raw, s)
+        seg_len = _gather(self.seg_length, idx)
+        s = np.where(last & (along_raw > seg_len), s + (along_raw - seg_len), s)
+        tan = _gather(self.seg_tangent, idx)
+        rel_best = np.take_along_axis(rel, idx[..., None, None], 2)[:, :, 0]
+        lateral = tan[..., 0] * rel_best[..., 1] - tan[..., 1] * rel_best[..., 0]
+        return s, lateral, idx
+
+    # -------------------------------------------------------------- obstacles
+    def ray_cast(self, origin: np.ndarray, direction: np.ndarray, max_range_m: float) -> np.ndarray:
+        """Distance to the first wall along rays, capped at max_range_m.
+
+        origin (B, K, 2), direction (B, K, R, 2) unit vectors -> (B, K, R).
+        """
+        e0 = self.edges[:, None, None, :, 0, :]  # (G, 1, 1, E, 2)
+        ed = self.edges[:, None, None, :, 1, :] - e0
+        o = origin[:, :, None, None, :]
+        d = direction[:, :, :, None, :]
+        denom = _cross(d, ed)
+        diff = e0 - o
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = _cross(diff, ed) / denom  # along the ray
+            u = _cross(diff, d) / denom  # along the edge
+        hit = (np.abs(denom) > 1e-12) & (t >= 0) & (u >= 0) & (u <= 1)
+        t = np.where(hit, t, np.inf)
+        return np.minimum(t.min(axis=-1), max_range_m)
+
+    def inside(self, xy: np.ndarray) -> np.ndarray:
+        """Whether points (B, K, 2) lie in the free space (crossing parity)."""
+        ray = np.zeros(xy.shape[:-1] + (1, 2))
+        ray[..., 0, 0] = 0.6  # an irrational-ish direction avoids vertex hits
+        ray[..., 0, 1] = 0.8
+        hits = self._crossing_params(xy, xy[..., None, :] + ray * 1e6)[..., 0, :]
+        return (np.isfinite(hits).sum(-1) % 2) == 1
+
+    def _crossing_params(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Parameters in [0, 1] where segments p->q cross polygon edges, else inf.
+
+        p (B, K, 2), q (B, K, R, 2) -> (B, K, R, E).
+        """
+        e0 = self.edges[:, None, None, :, 0, :]
+        ed = self.edges[:, None, None, :, 1, :] - e0
+        o = p[:, :, None, None, :]
+        d = q[:, :, :, None, :] - o
+        denom = _cross(d, ed)
+        diff = e0 - o
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = _cross(diff, ed) / denom
+            u = _cross(diff, d) / denom
+        hit = (np.abs(denom) > 1e-15) & (t > 0) & (t < 1) & (u >= 0) & (u < 1)
+        return np.where(hit, t, np.inf)
+
+    def obstruction(self, p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Walls crossed and length inside rock of the segments p -> q.
+
+        p, q (B, L, 2) -> (wall count (B, L) int, rock length (B, L) metres).
+        The start point decides the first interval (inside or rock); each
+        crossing flips it, so the rock length is exact for the polygon.
+        """
+        t = self._crossing_params(p, q[:, :, None, :])[:, :, 0, :]  # (B, L, E)
+        count = np.isfinite(t).sum(-1)
+        t_sorted = np.sort(np.where(np.isfinite(t), t, 1.0), axis=-1)
+        bounds = np.concatenate([np.zeros(t_sorted.shape[:-1] + (1,)), t_sorted], axis=-1)
+        widths = np.diff(np.concatenate([bounds, np.ones(bounds.shape[:-1] + (1,))], -1), axis=-1)
+        start_inside = self.inside(p)
+        interval_inside = (np.arange(widths.shape[-1]) % 2 == 0) == start_inside[..., None]
+        frac_rock = np.where(interval_inside, 0.0, widths).sum(-1)
+        length = np.linalg.norm(q - p, axis=-1)
+        return count, frac_rock * length
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def _gather(table: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """table (G, M, ...) indexed by idx (B, K) along axis 1, G broadcast to B."""
+    table_b = np.broadcast_to(table, (idx.shape[0],) + table.shape[1:])
+    if table_b.ndim == 2:
+        return np.take_along_axis(table_b, idx, axis=1)
+    return np.take_along_axis(table_b, idx[..., None], axis=1)
+
+
+# ============================================================ procedural maps
+def random_tunnel(
+    rng: np.random.Generator,
+    n_segments: tuple[int, int] = (3, 6),
+    segment_m: tuple[float, float] = (4.0, 10.0),
+    width_m: tuple[float, float] = (1.0, 2.0),
+    max_turn_deg: float = 90.0,
+    room_probability: float = 0.2,
+    room_width_m: tuple[float, float] = (2.5, 4.0),
+    max_tries: int = 100,
+) -> Tunnel:
+    """A seeded procedural tunnel: straight runs, turns, width changes, rooms.
+
+    The heading stays within +-80 degrees of the entrance direction, so the
+    centerline never doubles back; candidates whose walls cross are redrawn.
+    """
+    max_heading = np.deg2rad(80.0)
+    for _ in range(max_tries):
+        n = int(rng.integers(n_segments[0], n_segments[1] + 1))
+        heading = 0.0
+        points = [np.zeros(2)]
+        widths = []
+        base_width = rng.uniform(*width_m)
+        for k in range(n):
+            length = rng.uniform(*segment_m)
+            if k > 0:
+                turn = np.deg2rad(rng.uniform(-max_turn_deg, max_turn_deg))
+                heading = float(np.clip(heading + turn, -max_heading, max_heading))
+            if k > 0 and rng.random() < room_probability:
+                width = rng.uniform(*room_width_m)
+                length = min(length, 2.5 * width)
+            else:
+                width = float(np.clip(base_width + rng.normal(0.0, 0.2), *width_m))
+            points.append(points[-1] + length * np.array([np.cos(heading), np.sin(heading)]))
+            widths.append(width)
+        try:
+            return Tunnel.from_centerline(np.asarray(points), np.asarray(widths), "random")
+        except TunnelError:
+            continue
+    raise TunnelError("random tunnel: could not draw a valid tunnel (relax the ranges)")
