@@ -36,6 +36,7 @@ from . import rng as crng
 from .kalman import kalman_step
 from .observation import OBS_INDEX, OBS_SIZE, RSSI_CENTER_DB, RSSI_SCALE_DB, VAR_SCALE_DB2
 from .radio import RadioModel, RadioParams
+from .rules import lost_flags, onboard_rules
 from .scenario import END_CLEARANCE_M, HeadScript, Scenario
 from .tunnel import Tunnel, TunnelBatch
 
@@ -283,35 +284,13 @@ class ChainSim:
 
     def lost_flags(self) -> np.ndarray:
         """(B, slots, 2): the side is lost (not heard for the timeout, or estimate past lost)."""
-        prm = self.params
-        return (self.unheard_s >= prm.link_timeout_s) | (self.init & (self.est > prm.rssi_lost_db))
+        return lost_flags(self.params, self.est, self.init, self.unheard_s)
 
     def apply_onboard_rules(self, cmd: np.ndarray) -> np.ndarray:
-        """The safety rules every drone runs on its own estimates (paper 4.3, firmware).
-
-        Priority: lost back link (roll back at ``rollback_speed``), lost front
-        link (hover), too close (push apart); the head also stops advancing
-        when its back link nears the lost threshold.
-        """
-        prm = self.params
-        lost = self.lost_flags()
-        close = self.init & (self.est < prm.rssi_too_close_db)
-        out = cmd.copy()
-        push = np.where(close[..., BACK], prm.push_speed_mps, 0.0) - np.where(
-            close[..., FRONT], prm.push_speed_mps, 0.0
-        )
-        any_close = close[..., BACK] | close[..., FRONT]
-        any_close[:, 0] = False  # the head follows its script, not the push
-        out = np.where(any_close, push, out)
-        out[:, 1:] = np.where(lost[:, 1:, FRONT], 0.0, out[:, 1:])
-        near_lost = self.init[:, 0, BACK] & (
-            self.est[:, 0, BACK] > prm.rssi_lost_db - prm.head_stop_margin_db
-        )
-        out[:, 0] = np.where(near_lost, np.minimum(out[:, 0], 0.0), out[:, 0])
-        out = np.where(lost[..., BACK], -prm.rollback_speed_mps, out)
-        # nobody rolls back past the base
-        out = np.where((self.s <= prm.takeoff_join_m) & (out < 0), 0.0, out)
-        return out
+        """The onboard safety rules (see :func:`uchain_marl.sim.rules.onboard_rules`)."""
+        is_head = np.zeros(cmd.shape, dtype=bool)
+        is_head[:, 0] = True
+        return onboard_rules(self.params, cmd, self.est, self.init, self.unheard_s, is_head)
 
     def _physics(self, cmd: np.ndarray, moving: np.ndarray, dt: float, sub: int) -> None:
         prm = self.params
@@ -373,12 +352,13 @@ class ChainSim:
         left_yaw = 2 * cr * (d[..., NW] - d[..., SW])
         right_lat = -ct * (d[..., NE] - prm.wall_follow_m)
         right_yaw = 2 * cr * (d[..., SE] - d[..., NE])
-        lateral = np.where(
-            left_ok & right_ok, both_lat, np.where(left_ok, left_lat, np.where(right_ok, right_lat, 0))
-        )
-        yaw = np.where(
-            left_ok & right_ok, both_yaw, np.where(left_ok, left_yaw, np.where(right_ok, right_yaw, 0))
-        )
+        # neither wall valid (inside a turn or a room): turn toward the more open
+        # front diagonal, the way out of the corner (beyond the paper's Eq. 21)
+        open_yaw = cr * (d[..., NW] - d[..., NE])
+        lateral = np.where(left_ok & right_ok, both_lat,
+                           np.where(left_ok, left_lat, np.where(right_ok, right_lat, 0.0)))
+        yaw = np.where(left_ok & right_ok, both_yaw,
+                       np.where(left_ok, left_yaw, np.where(right_ok, right_yaw, open_yaw)))
         too_close_left = np.minimum(d[..., NW], d[..., SW]) < prm.wall_push_m
         too_close_right = np.minimum(d[..., NE], d[..., SE]) < prm.wall_push_m
         lateral = lateral - np.where(too_close_left, prm.wall_push_speed_mps, 0.0)
