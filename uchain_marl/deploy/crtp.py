@@ -255,6 +255,9 @@ def _pack_float(value: float, vtype: ValueType) -> bytes:
 
 # --- TOC ------------------------------------------------------------------------------------
 
+TOC_ID_FORMAT = "<H"
+"""TOC v2 ids (log variables, params) are u16."""
+TOC_ID_BYTES = 2
 CMD_TOC_ITEM_V2 = 2
 """TOC command: get one entry, v2 (``<u16 id>``)."""
 CMD_TOC_INFO_V2 = 3
@@ -265,7 +268,7 @@ TOC_ITEM_HEADER_BYTES = 4
 MAX_TOC_NAME_BYTES = MAX_PAYLOAD_BYTES - TOC_ITEM_HEADER_BYTES - 2
 """Room for ``group`` + ``name`` in one TOC item reply (two NUL terminators), bytes."""
 MAX_TOC_ENTRIES = 0xFFFF
-"""TOC v2 ids are u16."""
+"""Ids 0..0xFFFE; 0xFFFF marks a raw-memory log variable."""
 
 LOG_MAX_BLOCKS = 16
 """Firmware ``LOG_MAX_BLOCKS``: log blocks that can exist at once."""
@@ -285,7 +288,8 @@ class TocEntry:
     name: str
     vtype: ValueType
     read_only: bool = False
-    """Params only; log variables are always read-only."""
+    """Params only. Log TOC type bytes carry no flags: cflib looks the whole byte up
+    in its type table."""
 
     @property
     def complete_name(self) -> str:
@@ -387,7 +391,7 @@ def build_log_toc(variables: Iterable[tuple[str, str, str]]) -> Toc:
     """
     return _build_toc(
         Port.LOG,
-        ((group, name, ctype, True) for group, name, ctype in variables),
+        ((group, name, ctype, False) for group, name, ctype in variables),
         LOG_TYPES,
         info_suffix=bytes((LOG_MAX_BLOCKS, LOG_MAX_OPS)),
     )

@@ -5,11 +5,12 @@ from __future__ import annotations
 import difflib
 from collections.abc import Callable
 
+from ..errors import UChainError
 from .base import Policy
 from .uchain import T5_TOLERANCE_DB, FirmwarePolicy, UChainPolicy
 
 
-class PolicyError(ValueError):
+class PolicyError(UChainError):
     """Unknown policy name or unusable policy file."""
 
 

@@ -6,12 +6,14 @@ how fast RSSI changes with position (dB/m, a Lipschitz constant; an upper
 bound is enough for convergence). As a speed command that is ``eps / dt``,
 capped at the top speed.
 
-The choice of k (``RadioParams.lipschitz_k_db_per_m``, 10 dB/m by default):
+The choice of k (``RadioParams.lipschitz_k_db_per_m``, 20 dB/m by default):
 in line of sight, RSSI = 20 log10(d / d0) grows at 8.7 / d dB/m, i.e. under
-10 dB/m for links longer than 0.87 m, which the too-close rule (RSSI 40, 1 m)
-keeps; through rock near a corner the growth is steeper, where the top speed
-cap bounds the step anyway. A larger k converges more slowly but never
-overshoots; a smaller one reacts faster to noise.
+9 dB/m for links longer than 1 m, which the too-close rule (RSSI 40, 1 m)
+keeps; past a corner the continuous shadowing adds about 0.5 x 10 log10(d / d0)
+~ 13 dB per metre of rock, so 20 dB/m bounds both for the paper's maps. A
+larger k converges more slowly but never overshoots; a smaller one turns the
+filtered noise into a random walk of the relays (measured on paper-a/b/c,
+centerline mode: position std 0.15 m at k = 10, 0.10 m at k = 20).
 
 Variants (paper Fig. 4D-F): ``uchain-k`` Kalman-filtered RSSI (the U-Chain
 algorithm); ``uchain-t0`` raw RSSI; ``uchain-t5`` raw RSSI, moving only when

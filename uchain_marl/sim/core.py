@@ -47,6 +47,9 @@ TOF_ANGLES_RAD = np.deg2rad([45.0, -45.0, 135.0, -135.0])
 NW, NE, SW, SE = 0, 1, 2, 3
 #: minimum gap between random initial positions, metres
 RANDOM_START_GAP_M = 0.3
+#: candidates drawn for a connected random start, and the margin under the lost threshold, dB
+RANDOM_START_CANDIDATES = 256
+RANDOM_START_MARGIN_DB = 3.0
 
 # counter-based random streams (see rng.py); one id per use keeps them independent
 _S_MEAS_NOISE, _S_MEAS_LOSS, _S_FLOW, _S_TOF = 1, 2, 3, 4
@@ -126,6 +129,7 @@ class ChainSim:
         self.received = np.zeros((b, n, 2), dtype=bool)
         self.flow = np.zeros((b, n))
         self.relay_cmd = np.zeros((b, self.n_relays))
+        self.head_cmd = np.zeros(b)
         self.tof = np.full((b, n, 4), self.params.tof_range_m)
         self.tof_ok = np.ones((b, n), dtype=bool)
         self.flow_ok = np.ones((b, n), dtype=bool)
@@ -163,8 +167,7 @@ class ChainSim:
         status = np.full((len(idx), r), GROUND, dtype=np.int8)
         if self.scenario.start == "random" and r > 0:
             for row, k in enumerate(idx):
-                start_rng = np.random.default_rng([int(seeds[k]), 11])
-                s0[row, 1 : r + 1] = _ordered_random(start_rng, r, self.head.initial_position_m())
+                s0[row, 1 : r + 1] = self._connected_random_start(int(seeds[k]), int(k))
             status[:] = FLYING
             self.launches[idx] = r
         self.status[idx] = status
@@ -176,6 +179,7 @@ class ChainSim:
         self.v_body[idx] = 0.0
         self.v_along[idx] = 0.0
         self.relay_cmd[idx] = 0.0
+        self.head_cmd[idx] = 0.0
         for arr, value in ((self.est, 0.0), (self.unheard_s, 0.0), (self.neigh_speed, 0.0),
                            (self.raw, 0.0), (self.flow, 0.0), (self.tof, self.params.tof_range_m)):
             arr[idx] = value
@@ -207,6 +211,27 @@ class ChainSim:
                 )
             self.tunnels = TunnelBatch(self._tunnel_list)
         self.radio = RadioModel(self.params, self.tunnels)
+
+    def _connected_random_start(self, seed: int, env: int) -> np.ndarray:
+        """Random ordered relay positions whose chain is connected.
+
+        Candidates are drawn uniformly (ordered, at least RANDOM_START_GAP_M
+        apart) and the first whose true links all read under the lost
+        threshold (less RANDOM_START_MARGIN_DB) is kept: a relay that hears
+        nobody hovers, so a disconnected start says nothing about convergence.
+        If none of the candidates qualifies, the one with the best bottleneck.
+        """
+        rng = np.random.default_rng([seed, 11])
+        head_m = self.head.initial_position_m()
+        cand = np.stack([_ordered_random(rng, self.n_relays, head_m)
+                         for _ in range(RANDOM_START_CANDIDATES)])
+        s = np.concatenate([np.full((len(cand), 1), head_m), cand, np.zeros((len(cand), 1))], 1)
+        rows = self.tunnels.rows(np.full(len(cand), env))
+        xy, _ = rows.point_at(s)
+        true = RadioModel(self.params, rows).true_rssi(xy[:, :-1], xy[:, 1:])
+        bottleneck = true.max(axis=1)
+        ok = np.flatnonzero(bottleneck <= self.params.rssi_lost_db - RANDOM_START_MARGIN_DB)
+        return cand[ok[0]] if len(ok) else cand[int(np.argmin(bottleneck))]
 
     def _tunnel_point(self, s: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Centerline points for the environments ``idx`` (rows of s)."""
@@ -256,9 +281,12 @@ class ChainSim:
         cmd[:, 1:-1] = np.clip(action, -1.0, 1.0) * prm.max_speed_mps
         cmd[:, 0] = self._head_command()
         cmd = self.apply_onboard_rules(cmd)
+        if self.head.mode == "static":
+            cmd[:, 0] = 0.0  # a static head holds its position (paper Fig. 4A-C)
         cmd[:, 1:-1] = np.where(self.status == FLYING, cmd[:, 1:-1], 0.0)
         cmd[:, -1] = 0.0
         self.relay_cmd = cmd[:, 1:-1].copy()
+        self.head_cmd = cmd[:, 0].copy()
         sub_dt = self.dt / prm.physics_substeps
         moving = self.members.copy()
         moving[:, -1] = False

@@ -49,7 +49,7 @@ class RadioParams:
     #: alpha added per wall crossed ("walls" mode)
     alpha_per_wall: float = 1.0
     #: alpha added per metre of rock crossed ("continuous" mode)
-    alpha_per_rock_m: float = 1.0
+    alpha_per_rock_m: float = 0.5
     #: measurement noise variance, dB^2 (paper: 3)
     noise_var_db2: float = 3.0
     #: probability that a packet is lost
@@ -119,7 +119,7 @@ class RadioParams:
     tof_range_m: float = 2.0
     tof_noise_m: float = 0.01
     #: Lipschitz bound k of RSSI in position used by the Eq. 12 law, dB/m
-    lipschitz_k_db_per_m: float = 10.0
+    lipschitz_k_db_per_m: float = 20.0
     # --- take-off (firmware: 3 s arming, climb at 0.2 m/s to 0.3 m, 1 s hold) ---
     #: time from the launch decision to joining the chain, seconds
     takeoff_delay_s: float = 1.0

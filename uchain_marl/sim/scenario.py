@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import UChainError
 from .radio import RadioParams, radio_preset
 from .tunnel import Tunnel, TunnelError, random_tunnel
 
@@ -43,7 +44,7 @@ END_CLEARANCE_M = 0.5
 MAX_RELAYS = 32
 
 
-class ScenarioError(ValueError):
+class ScenarioError(UChainError):
     """A scenario file or dict that cannot be used; the message names the field."""
 
 

@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import UChainError
+
 #: How far the free-space polygon extends behind the base and past the last
 #: centerline point, in metres (so that a drone sitting at s = 0 is inside).
 END_CAP_MARGIN_M = 0.5
@@ -31,7 +33,7 @@ COLLINEAR_SIN = 1e-9
 PAD_COORD_M = 1e7
 
 
-class TunnelError(ValueError):
+class TunnelError(UChainError):
     """An impossible tunnel (names the offending field)."""
 
 

@@ -1,0 +1,118 @@
+"""Connecting cflib to a Crazyflie without hanging forever.
+
+``SyncCrazyflie.open_link()`` waits without a timeout for the TOCs, and the UDP
+driver never resends: one lost reply (or no server at all) hangs the caller. The
+helpers here run the connect in a worker thread and give up after a deadline, failing
+the pending connection through cflib's own ``connection_failed`` event so that cflib
+closes the link and its threads end.
+
+Call ``cflib.crtp.init_drivers()`` once before using them.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+from cflib.crazyflie import Crazyflie
+from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
+
+__all__ = ["LinkTimeoutError", "connect_with_timeout", "connected"]
+
+DEFAULT_CONNECT_TIMEOUT_S = 10.0
+"""Default deadline for a connect, s."""
+ABORT_POLL_S = 0.1
+"""Interval at which an abandoned connect is told again to fail, s."""
+ABORT_GRACE_S = 5.0
+"""How long an abandoned connect may take to close its link, s (cflib's close joins
+threads that poll once a second)."""
+
+
+class LinkTimeoutError(TimeoutError):
+    """The Crazyflie did not finish the connection handshake in time."""
+
+
+def connect_with_timeout(
+    uri: str,
+    timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S,
+    *,
+    wait_for_params: bool = True,
+    rw_cache: str | None = None,
+) -> SyncCrazyflie:
+    """Open a link to ``uri`` and return the open :class:`SyncCrazyflie`.
+
+    Waits for the log and param TOCs and, with ``wait_for_params``, for every
+    parameter value, all within ``timeout_s`` seconds. ``rw_cache`` is a directory for
+    cflib's TOC cache; by default nothing is cached or written. The caller closes the
+    link with ``close_link()`` (or uses :func:`connected`).
+
+    Raises :class:`LinkTimeoutError` when the deadline passes (the link is closed
+    then) and :class:`ConnectionError` when cflib reports a failure.
+    """
+    deadline = time.monotonic() + timeout_s
+    cf = Crazyflie(rw_cache=rw_cache)
+    scf = SyncCrazyflie(uri, cf=cf)
+    params_ready = threading.Event()
+
+    def on_fully_connected(_uri: str) -> None:
+        params_ready.set()
+
+    cf.fully_connected.add_callback(on_fully_connected)
+    outcome: list[Exception | None] = []
+
+    def open_link() -> None:
+        try:
+            scf.open_link()
+        except Exception as err:  # cflib raises a bare Exception with its message
+            outcome.append(err)
+        else:
+            outcome.append(None)
+
+    opener = threading.Thread(target=open_link, name=f"cflink-connect {uri}", daemon=True)
+    try:
+        opener.start()
+        opener.join(timeout_s)
+        if opener.is_alive():
+            _abort(cf, opener, uri, timeout_s)
+            if outcome == [None]:  # connected just as the deadline passed
+                cf.close_link()
+            raise LinkTimeoutError(f"{uri}: no connection within {timeout_s} s")
+        if outcome[0] is not None:
+            raise ConnectionError(f"{uri}: {outcome[0]}") from outcome[0]
+        if wait_for_params and not params_ready.wait(max(0.0, deadline - time.monotonic())):
+            scf.close_link()
+            raise LinkTimeoutError(f"{uri}: parameter values not received within {timeout_s} s")
+    finally:
+        cf.fully_connected.remove_callback(on_fully_connected)
+    return scf
+
+
+@contextmanager
+def connected(
+    uri: str,
+    timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S,
+    *,
+    wait_for_params: bool = True,
+    rw_cache: str | None = None,
+) -> Iterator[SyncCrazyflie]:
+    """:func:`connect_with_timeout` as a context manager that closes the link."""
+    scf = connect_with_timeout(uri, timeout_s, wait_for_params=wait_for_params, rw_cache=rw_cache)
+    try:
+        yield scf
+    finally:
+        scf.close_link()
+
+
+def _abort(cf: Crazyflie, opener: threading.Thread, uri: str, timeout_s: float) -> None:
+    """Fail the connect that ``opener`` is waiting on, and wait for it to end.
+
+    ``SyncCrazyflie.open_link`` returns when ``connection_failed`` fires, then closes
+    the link itself. The event is fired until the thread ends, in case the thread had
+    not yet started waiting.
+    """
+    give_up = time.monotonic() + ABORT_GRACE_S
+    while opener.is_alive() and time.monotonic() < give_up:
+        cf.connection_failed.call(uri, f"no answer within {timeout_s} s")
+        opener.join(ABORT_POLL_S)

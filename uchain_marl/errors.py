@@ -1,0 +1,9 @@
+"""The project's error base: every expected, user-facing problem is a UChainError.
+
+It subclasses ValueError so that API users can catch ValueError as documented;
+the CLI turns it into one line on stderr and exit code 2.
+"""
+
+
+class UChainError(ValueError):
+    """A problem with the user's input (a file, a name, a parameter)."""

@@ -1,0 +1,128 @@
+"""Episode traces: what happened, step by step, in one format for every path.
+
+``uchain simulate``, ``uchain eval``, the PettingZoo environment and the
+Crazyflie bridge all produce a :class:`Trace`, and the harness computes every
+metric from it. Links are indexed by their front-end slot: link ``i`` joins
+slot ``i`` (0 = head, 1..R relays) to its back neighbour; NaN where slot ``i``
+is not in the chain. Saved as a compressed ``.npz`` plus JSON metadata.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .sim.core import BACK, ChainSim, StepResult
+
+TRACE_VERSION = 1
+#: per-step arrays and their shapes (T steps, N slots, L = N - 1 links)
+TRACE_ARRAYS = {
+    "time_s": "(T,)",
+    "position_m": "(T, N) abscissa of every slot (head, relays, base)",
+    "xy_m": "(T, N, 2)",
+    "status": "(T, R) 0 ground, 1 arming, 2 flying, 3 gone",
+    "link_true_db": "(T, L) true noiseless RSSI of each member's back link",
+    "link_raw_db": "(T, L) raw RSSI that slot i received from its back neighbour (NaN if lost)",
+    "link_filtered_db": "(T, L) slot i's Kalman estimate of its back link (NaN if none)",
+    "head_command_mps": "(T,) the head's commanded speed after the override",
+    "relay_command_mps": "(T, R) relays' commanded speeds after the safety rules",
+    "connected": "(T,) every link below the lost threshold",
+    "delivered": "(T,) a packet sent by the head this step would reach the base",
+}
+
+
+@dataclass
+class Trace:
+    """One episode; arrays as in TRACE_ARRAYS, ``meta`` JSON-able."""
+
+    arrays: dict[str, np.ndarray]
+    meta: dict = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.arrays[name]
+
+    @property
+    def n_steps(self) -> int:
+        return len(self.arrays["time_s"])
+
+    def launch_times_s(self) -> list[float]:
+        """Times at which each relay joined the chain (start: random ones at 0)."""
+        status = self.arrays["status"]
+        t = self.arrays["time_s"]
+        out = []
+        for r in range(status.shape[1]):
+            flying = np.flatnonzero(status[:, r] >= 2)
+            if len(flying):
+                out.append(float(t[flying[0]]))
+        return sorted(out)
+
+    def save(self, path: str | Path) -> Path:
+        """Write atomically (a temp file renamed into place)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
+        os.close(fd)
+        try:
+            meta = {"trace_version": TRACE_VERSION, **self.meta}
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, meta=np.array(json.dumps(meta)), **self.arrays)
+            os.replace(tmp, path)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        return path
+
+    @staticmethod
+    def load(path: str | Path) -> Trace:
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                meta = json.loads(str(data["meta"]))
+                arrays = {k: data[k] for k in data.files if k != "meta"}
+        except (OSError, ValueError, KeyError) as exc:
+            raise ValueError(f"{path}: not a uchain trace ({exc})") from None
+        missing = set(TRACE_ARRAYS) - set(arrays)
+        if missing:
+            raise ValueError(f"{path}: trace lacks {sorted(missing)}")
+        return Trace(arrays, meta)
+
+
+class TraceRecorder:
+    """Collects one environment of a ChainSim batch, one row per step."""
+
+    def __init__(self, sim: ChainSim, env_index: int = 0):
+        self.sim = sim
+        self.k = env_index
+        self.rows: dict[str, list] = {name: [] for name in TRACE_ARRAYS}
+
+    def record(self, result: StepResult | None, head_cmd: float, relay_cmd: np.ndarray) -> None:
+        sim, k = self.sim, self.k
+        true = sim.link_true_db()[k] if result is None else result.link_true_db[k]
+        lost = sim.params.rssi_lost_db
+        rows = self.rows
+        rows["time_s"].append(float(sim.t[k]))
+        rows["position_m"].append(sim.s[k].copy())
+        rows["xy_m"].append(sim.xy[k].copy())
+        rows["status"].append(sim.status[k].copy())
+        rows["link_true_db"].append(true.copy())
+        received = sim.received[k, :-1, BACK]
+        rows["link_raw_db"].append(np.where(received, sim.raw[k, :-1, BACK], np.nan))
+        rows["link_filtered_db"].append(np.where(sim.init[k, :-1, BACK], sim.est[k, :-1, BACK], np.nan))
+        rows["head_command_mps"].append(float(head_cmd))
+        rows["relay_command_mps"].append(np.asarray(relay_cmd, dtype=float).copy())
+        valid = true[~np.isnan(true)]
+        rows["connected"].append(bool(np.all(valid <= lost)))
+        # a head packet crosses every hop: each hop's packet must arrive (both ends hear)
+        members = ~np.isnan(true)
+        hop_ok = sim.received[k, :-1, BACK][members]
+        rows["delivered"].append(bool(np.all(hop_ok)))
+
+    def trace(self, meta: dict) -> Trace:
+        arrays = {}
+        for name, rows in self.rows.items():
+            arrays[name] = np.asarray(rows)
+        return Trace(arrays, meta)
