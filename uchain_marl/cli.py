@@ -99,6 +99,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     final = trace["link_true_db"][-1]
     final = final[~np.isnan(final)]
     conv = metrics["convergence_time_s"]
+    spread = metrics["position_std_m"]
     print(f"{scenario.name} / {metrics['policy']} / seed {metrics['seed']}: "
           f"{metrics['duration_s']:.0f} s, {metrics['relays_launched']} relays launched "
           f"(at {', '.join(f'{x:.1f}' for x in launches) or 'none'} s)")
@@ -106,7 +107,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
           f"bottleneck mean {metrics['bottleneck_rssi_mean']:.1f} dB")
     print(f"  converged: {'yes' if metrics['converged'] else 'no'}"
           + (f" after {conv:.1f} s" if conv is not None else "")
-          + (f", position std {metrics['position_std_m']:.3f} m" if metrics["position_std_m"] is not None else "")
+          + (f", position std {spread:.3f} m" if spread is not None else "")
           + f"; connected {100 * metrics['connected_fraction']:.1f} % of steps")
     if metrics.get("bottleneck_gap_db") is not None:
         print(f"  bottleneck gap to the oracle: {metrics['bottleneck_gap_db']:.2f} dB; "

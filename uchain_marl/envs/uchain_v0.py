@@ -1,0 +1,320 @@
+"""uchain_v0: the U-Chain relay chain as a PettingZoo parallel environment.
+
+Usage::
+
+    from uchain_marl.envs import uchain_v0
+    env = uchain_v0.parallel_env(scenario="paper-explore", relays=4)
+    observations, infos = env.reset(seed=0)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+from pettingzoo.utils import parallel_to_aec, wrappers
+
+from ..errors import UChainError
+from ..sim.core import FLYING, ChainSim
+from ..sim.observation import OBS_HIGH, OBS_LOW, OBS_SIZE, RSSI_SCALE_DB
+from ..sim.scenario import SCENARIO_KEYS, Scenario, load_scenario
+from ..trace import Trace, TraceRecorder
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Weights of the team reward (see ``raw_env`` docstring)."""
+
+    #: weight of the bottleneck quality (s_min - worst link) / RSSI_SCALE_DB
+    quality: float = 1.0
+    #: the quality term is clipped to [-quality_clip, quality_clip]
+    quality_clip: float = 3.0
+    #: cost per airborne relay per step
+    relay_cost: float = 0.05
+    #: cost per unit of mean |action change| over flying relays
+    oscillation: float = 0.2
+    #: cost per step with a link past the lost threshold
+    disconnection: float = 1.0
+
+
+class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
+    """A chain of relays keeping a head drone connected to the base in a tunnel.
+
+    ## Description
+    The head explores a tunnel (scripted); relays take off from the base when
+    the base's link to its airborne neighbour weakens past s_min, and each
+    relay decides how fast to move along the tunnel from what it knows: the
+    RSSI of its links to its two neighbours (raw and Kalman-filtered), its own
+    optic-flow speed and its neighbours' reported speeds. A reactive ToF
+    centering policy keeps every drone in the tunnel, so no drone knows the
+    map. The goal (paper Eq. 1): minimise the worst link, with as few relays
+    as possible. Agents are the relays ``relay_1 ... relay_R`` in launch order.
+
+    ## Action Space
+    ``Box(-1, 1, (1,), float32)`` per relay: the forward-speed command as a
+    fraction of the top speed (positive toward the head). Actions of relays
+    on the ground or gone are ignored. The onboard safety rules (lost links,
+    too close) may override the command, as on the real drones.
+
+    ## Observation Space
+    ``Box(-30, 30, (OBS_SIZE,), float32)`` per relay, laid out as
+    ``uchain_marl.sim.observation.OBS_FIELDS``: active flag, raw front/back
+    RSSI with validity flags, filtered RSSI with validity flags, filter
+    variances, own speed, neighbours' reported speeds, whether the neighbours
+    are the head / the base, margins to the take-off and lost thresholds, and
+    lost-link flags. RSSI fields are ``(rssi_db - 60) / 10``. Inactive relays
+    observe zeros with ``active = 0``.
+
+    ## Rewards
+    One team reward, the same for every relay, each step::
+
+        quality * clip((s_min - bottleneck_db) / 10, -clip, clip)
+        - relay_cost * airborne_relays
+        - oscillation * mean |a_t - a_(t-1)| over flying relays
+        - disconnection * [some link is past the lost threshold]
+
+    with ``bottleneck_db`` the worst true link. Weights: ``RewardWeights``.
+
+    ## Starting State
+    As the scenario says: ``start: base`` (relays on the ground, head at the
+    entrance) or ``start: random`` (all relays flying at random ordered
+    positions whose chain is connected). The seed draws the start, the noise
+    and, for procedural scenarios, the tunnel.
+
+    ## Episode End
+    Truncation after ``duration_s`` of simulated time (``max_cycles`` steps);
+    no termination. ``infos`` carry the true link RSSI, positions and the
+    bottleneck; ``env.trace()`` returns the episode's trace for the harness.
+
+    ## Arguments
+    ``scenario``: preset name, scenario file, dict or Scenario (default
+    ``paper-explore``); ``render_mode``: ``rgb_array`` or ``human``;
+    ``dynamics``: ``2d`` or ``centerline`` (fast, exact centering);
+    ``base_signal``: ``filtered`` or ``raw`` (what the base's take-off rule
+    reads); ``reward``: a RewardWeights or dict; ``max_cycles``: steps per
+    episode (default from the duration); ``record_trace``: keep the trace
+    (default True); any scenario key (``relays``, ``radio``, ``head``,
+    ``duration_s``, ...) as an override.
+
+    ## Version History
+    * v0: initial release.
+    """
+
+    metadata = {
+        "name": "uchain_v0",
+        "render_modes": ["rgb_array", "human"],
+        "is_parallelizable": True,
+        "render_fps": 5,
+    }
+
+    def __init__(
+        self,
+        scenario: str | dict | Scenario = "paper-explore",
+        render_mode: str | None = None,
+        dynamics: str | None = None,
+        base_signal: str = "filtered",
+        reward: RewardWeights | dict | None = None,
+        max_cycles: int | None = None,
+        record_trace: bool = True,
+        **overrides: Any,
+    ):
+        unknown = set(overrides) - SCENARIO_KEYS
+        if unknown:
+            import difflib
+
+            key = sorted(unknown)[0]
+            close = difflib.get_close_matches(key, sorted(SCENARIO_KEYS), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise UChainError(f"uchain_v0: unknown argument {key!r}{hint}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise UChainError(f"render_mode: must be one of {self.metadata['render_modes']}, "
+                              f"got {render_mode!r}")
+        scn = load_scenario(scenario)
+        if overrides:
+            scn = scn.with_overrides(**overrides)
+        self.scenario = scn
+        if isinstance(reward, dict):
+            try:
+                reward = RewardWeights(**reward)
+            except TypeError as exc:
+                raise UChainError(f"reward: {exc}") from None
+        self.reward_weights = reward or RewardWeights()
+        for f in dataclasses.fields(self.reward_weights):
+            if getattr(self.reward_weights, f.name) < 0:
+                raise UChainError(f"reward.{f.name}: must be >= 0")
+        self.render_mode = render_mode
+        self.sim = ChainSim(scn, 1, dynamics=dynamics, base_signal=base_signal)
+        self.max_cycles = int(max_cycles) if max_cycles is not None else scn.n_steps
+        if self.max_cycles < 1:
+            raise UChainError(f"max_cycles: must be >= 1, got {max_cycles}")
+        self.record_trace = record_trace
+        self.possible_agents = [f"relay_{i + 1}" for i in range(scn.relays)]
+        self.agents: list[str] = []
+        self._obs_space = spaces.Box(OBS_LOW, OBS_HIGH, (OBS_SIZE,), np.float32)
+        self._act_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self.observation_spaces = {a: self._obs_space for a in self.possible_agents}
+        self.action_spaces = {a: self._act_space for a in self.possible_agents}
+        self._episode = 0
+        self._base_seed = scn.seed
+        self._prev_action = np.zeros(scn.relays)
+        self._recorder: TraceRecorder | None = None
+        self._figure = None
+        self.steps = 0
+        self.seed_used: int | None = None
+
+    # PettingZoo API -------------------------------------------------------
+    @functools.cache  # noqa: B019 - one space object per agent
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self._obs_space
+
+    @functools.cache  # noqa: B019
+    def action_space(self, agent: str) -> spaces.Box:
+        return self._act_space
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is None:
+            seed = self._base_seed + self._episode
+        else:
+            self._base_seed = int(seed)
+            self._episode = 0
+        self._episode += 1
+        self.seed_used = int(seed)
+        self.sim.reset(int(seed))
+        self.agents = list(self.possible_agents)
+        self.steps = 0
+        self._prev_action = np.zeros(self.scenario.relays)
+        if self.record_trace:
+            self._recorder = TraceRecorder(self.sim)
+            self._recorder.record(None, 0.0, np.zeros(self.scenario.relays))
+        obs = self.sim.observations()[0]
+        return self._obs_dict(obs), self._infos(self.sim.link_true_db()[0])
+
+    def step(self, actions: dict[str, np.ndarray]):
+        if not self.agents:
+            raise UChainError("step() called on a finished episode: call reset() first")
+        action = np.zeros(self.scenario.relays)
+        for i, agent in enumerate(self.possible_agents):
+            if agent in actions:
+                value = np.asarray(actions[agent], dtype=float).reshape(-1)
+                if value.size != 1 or not np.isfinite(value[0]):
+                    raise UChainError(
+                        f"action of {agent}: expected one finite number, got {actions[agent]!r}"
+                    )
+                action[i] = value[0]
+        result = self.sim.step(action[None, :])
+        self.steps += 1
+        if self._recorder is not None:
+            self._recorder.record(result, float(self.sim.head_cmd[0]), self.sim.relay_cmd[0])
+        reward = self._team_reward(action, result.bottleneck_db[0], bool(result.connected[0]))
+        obs = self._obs_dict(self.sim.observations()[0])
+        truncated = self.steps >= self.max_cycles
+        rewards = {a: reward for a in self.agents}
+        terminations = {a: False for a in self.agents}
+        truncations = {a: truncated for a in self.agents}
+        infos = self._infos(result.link_true_db[0])
+        if truncated:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return obs, rewards, terminations, truncations, infos
+
+    def _team_reward(self, action: np.ndarray, bottleneck_db: float, connected: bool) -> float:
+        w = self.reward_weights
+        prm = self.sim.params
+        flying = self.sim.status[0] == FLYING
+        quality = np.clip(
+            (prm.rssi_takeoff_db - bottleneck_db) / RSSI_SCALE_DB, -w.quality_clip, w.quality_clip
+        )
+        clipped = np.clip(action, -1.0, 1.0)
+        change = np.abs(clipped - self._prev_action)[flying].mean() if flying.any() else 0.0
+        self._prev_action = np.where(flying, clipped, 0.0)
+        reward = (w.quality * quality - w.relay_cost * flying.sum() - w.oscillation * change
+                  - w.disconnection * (not connected))
+        return float(reward)
+
+    def _obs_dict(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        return {a: obs[i] for i, a in enumerate(self.possible_agents) if a in self.agents}
+
+    def _infos(self, link_true: np.ndarray) -> dict[str, dict]:
+        sim = self.sim
+        neighbours = sim.neighbours[0]
+        out = {}
+        for i, agent in enumerate(self.possible_agents):
+            if agent not in self.agents:
+                continue
+            slot = i + 1
+            front = neighbours[slot, 0]
+            out[agent] = {
+                "position_m": float(sim.s[0, slot]),
+                "xy_m": sim.xy[0, slot].copy(),
+                "flying": bool(sim.status[0, i] == FLYING),
+                "link_front_true_db": float(link_true[front]) if sim.status[0, i] == FLYING else None,
+                "link_back_true_db": float(link_true[slot]) if sim.status[0, i] == FLYING else None,
+                "bottleneck_db": float(np.nanmax(link_true)),
+                "head_position_m": float(sim.s[0, 0]),
+            }
+        return out
+
+    def trace(self) -> Trace:
+        """The episode so far, in the harness's trace format."""
+        if self._recorder is None:
+            raise UChainError("no trace: reset() the environment with record_trace=True first")
+        meta = {
+            "scenario": self.scenario.name, "policy": "external", "seed": self.seed_used,
+            "dynamics": self.sim.dynamics, "duration_s": self.scenario.duration_s,
+            "relays": self.scenario.relays, "start": self.scenario.start,
+            "head": {"mode": self.scenario.head.mode, "travel_s": self.scenario.head.travel_s},
+            "radio": self.scenario.radio.to_json(), "tunnel": self.sim.tunnels.tunnels[0].to_json(),
+        }
+        return self._recorder.trace(meta)
+
+    # rendering --------------------------------------------------------------
+    def render(self):
+        if self.render_mode is None:
+            import gymnasium
+
+            gymnasium.logger.warn("render() called without a render_mode")
+            return None
+        from ..plots import _pyplot, draw_map
+
+        plt = _pyplot()
+        if self._figure is None:
+            self._figure = plt.figure(figsize=(6, 5), dpi=80)
+        fig = self._figure
+        fig.clf()
+        ax = fig.add_subplot(111)
+        sim = self.sim
+        prm = sim.params
+        draw_map(ax, sim.tunnels.tunnels[0], sim.xy[0], sim.link_true_db()[0], sim.members[0],
+                 lost_db=prm.rssi_lost_db, good_db=prm.rssi_too_close_db)
+        ax.set_title(f"t = {sim.t[0]:.1f} s, bottleneck {np.nanmax(sim.link_true_db()[0]):.1f} dB")
+        fig.canvas.draw()
+        if self.render_mode == "human":
+            plt.pause(0.001)
+            return None
+        buffer = np.asarray(fig.canvas.buffer_rgba())
+        return buffer[..., :3].copy()
+
+    def close(self):
+        if self._figure is not None:
+            from ..plots import _pyplot
+
+            _pyplot().close(self._figure)
+            self._figure = None
+
+
+def parallel_env(**kwargs: Any) -> raw_env:
+    """The parallel environment (see ``raw_env`` for the arguments)."""
+    return raw_env(**kwargs)
+
+
+def env(**kwargs: Any):
+    """The AEC version, with PettingZoo's standard wrappers."""
+    aec = parallel_to_aec(raw_env(**kwargs))
+    aec = wrappers.ClipOutOfBoundsWrapper(aec)
+    return wrappers.OrderEnforcingWrapper(aec)
