@@ -157,7 +157,9 @@ class OnboardStep:
             obs[i[f"{name}_margin_takeoff"]] = (
                 (prm.rssi_takeoff_db - est[side]) / RSSI_SCALE_DB if init[side] else 0.0
             )
-            obs[i[f"{name}_margin_lost"]] = (prm.rssi_lost_db - est[side]) / RSSI_SCALE_DB if init[side] else 0.0
+            obs[i[f"{name}_margin_lost"]] = (
+                (prm.rssi_lost_db - est[side]) / RSSI_SCALE_DB if init[side] else 0.0
+            )
             obs[i[f"{name}_lost"]] = lost[side]
         obs[i["own_speed"]] = self._own_speed_mps / prm.max_speed_mps
         obs[i["front_is_head"]] = x[INPUT_INDEX["front_is_head"]] > 0
