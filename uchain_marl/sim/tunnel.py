@@ -178,14 +178,29 @@ class Tunnel:
 
 
 def _segments_intersect(p1: np.ndarray, p2: np.ndarray, q1: np.ndarray, q2: np.ndarray) -> bool:
-    """Proper or touching intersection of two closed segments."""
+    """Proper or touching intersection of two closed segments.
+
+    Touching counts (an end on the other segment, or collinear overlap): two
+    non-adjacent walls that merely touch already make the free space degenerate.
+    """
 
     def orient(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
         return float((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
 
+    def on_segment(a: np.ndarray, b: np.ndarray, c: np.ndarray, area: float) -> bool:
+        """c lies on the closed segment a-b, given orient(a, b, c) = area."""
+        scale = float(np.hypot(*(b - a))) * max(float(np.hypot(*(c - a))), MIN_SEGMENT_M)
+        if abs(area) > COLLINEAR_SIN * scale:
+            return False
+        return (min(a[0], b[0]) - MIN_SEGMENT_M <= c[0] <= max(a[0], b[0]) + MIN_SEGMENT_M
+                and min(a[1], b[1]) - MIN_SEGMENT_M <= c[1] <= max(a[1], b[1]) + MIN_SEGMENT_M)
+
     d1, d2 = orient(q1, q2, p1), orient(q1, q2, p2)
     d3, d4 = orient(p1, p2, q1), orient(p1, p2, q2)
-    return (d1 * d2 < 0) and (d3 * d4 < 0)
+    if (d1 * d2 < 0) and (d3 * d4 < 0):
+        return True
+    return (on_segment(q1, q2, p1, d1) or on_segment(q1, q2, p2, d2)
+            or on_segment(p1, p2, q1, d3) or on_segment(p1, p2, q2, d4))
 
 
 # ====================================================================== batch
