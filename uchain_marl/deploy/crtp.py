@@ -31,6 +31,16 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 __all__ = [
+    "MAX_PAYLOAD_BYTES",
+    "MAX_DATAGRAM_BYTES",
+    "LINK_BITS",
+    "TOC_ID_FORMAT",
+    "TOC_ID_BYTES",
+    "CMD_TOC_ITEM_V2",
+    "CMD_TOC_INFO_V2",
+    "LOG_MAX_BLOCKS",
+    "LOG_MAX_OPS",
+    "LOG_MAX_BLOCK_BYTES",
     "CRTPError",
     "Port",
     "Packet",

@@ -63,7 +63,6 @@ from uchain_marl.deploy.crtp import (
     TOC_ID_FORMAT,
     CRTPError,
     LogSetting,
-    Packet,
     Port,
     Toc,
     TocEntry,
@@ -127,8 +126,8 @@ LOG_CMD_STOP = 4
 LOG_CMD_RESET = 5
 LOG_CMD_CREATE_V2 = 6
 LOG_CMD_APPEND_V2 = 7
-LOG_PERIOD_UNIT_S = 0.010
-"""Unit of the period byte of a log start command (cflib ``period_in_ms / 10``), s."""
+LOG_PERIOD_UNIT_MS = 10
+"""Unit of the period byte of a log start command (cflib ``period_in_ms / 10``), ms."""
 LOG_ONE_SHOT_PERIOD = 0
 """A start period of 0 sends the block once, now (firmware ``logStartBlock``)."""
 
@@ -285,9 +284,9 @@ class _LogVariable:
 class _LogBlock:
     block_id: int
     variables: list[_LogVariable]
-    period_s: float | None = None
-    """None while stopped."""
-    next_due_s: float = 0.0
+    period_ms: int | None = None
+    """None while stopped. Scheduling is in whole milliseconds, like the firmware's."""
+    next_due_ms: int = 0
 
     @property
     def size_bytes(self) -> int:
@@ -393,14 +392,15 @@ class SoftCrazyflie:
         now = self._clock()
         self._run_watchdog(now)
         self._backend.step(now)
+        now_ms = _to_ms(now)
         out: list[bytes] = []
         for block in self._log_blocks.values():
-            if block.period_s is None or now < block.next_due_s:
+            if block.period_ms is None or now_ms < block.next_due_ms:
                 continue
             out.append(self._sample(block, now))
-            block.next_due_s += block.period_s
-            if block.next_due_s <= now:  # fell behind: skip the missed samples
-                block.next_due_s = now + block.period_s
+            block.next_due_ms += block.period_ms
+            if block.next_due_ms <= now_ms:  # fell behind: skip the missed samples
+                block.next_due_ms = now_ms + block.period_ms
         self.counters.sent += len(out)
         return out
 
@@ -422,12 +422,8 @@ class SoftCrazyflie:
     def _on_version(self, payload: bytes, now: float) -> list[bytes]:
         if payload[:1] != bytes((VERSION_GET_PROTOCOL,)):
             raise _Unhandled(f"platform version command {payload[:1]!r}")
-        reply = Packet(
-            Port.PLATFORM,
-            PLATFORM_VERSION_CHANNEL,
-            struct.pack(PROTOCOL_VERSION_FORMAT, VERSION_GET_PROTOCOL, PROTOCOL_VERSION),
-        )
-        return [reply.encode()]
+        body = struct.pack(PROTOCOL_VERSION_FORMAT, VERSION_GET_PROTOCOL, PROTOCOL_VERSION)
+        return [encode_packet(Port.PLATFORM, PLATFORM_VERSION_CHANNEL, body)]
 
     def _on_mem_info(self, payload: bytes, now: float) -> list[bytes]:
         if payload[:1] != bytes((MEM_CMD_INFO_NBR,)):
@@ -524,15 +520,15 @@ class SoftCrazyflie:
             return ENOENT, []
         if period == LOG_ONE_SHOT_PERIOD:
             return ERR_OK, [self._sample(block, now)]
-        block.period_s = period * LOG_PERIOD_UNIT_S
-        block.next_due_s = now + block.period_s
+        block.period_ms = period * LOG_PERIOD_UNIT_MS
+        block.next_due_ms = _to_ms(now) + block.period_ms
         return ERR_OK, []
 
     def _stop_block(self, block_id: int) -> int:
         block = self._log_blocks.get(block_id)
         if block is None:
             return ENOENT
-        block.period_s = None
+        block.period_ms = None
         return ERR_OK
 
     def _sample(self, block: _LogBlock, now: float) -> bytes:
@@ -542,21 +538,21 @@ class SoftCrazyflie:
             )
             for v in block.variables
         )
-        timestamp_ms = int(now * MS_PER_S)
         return encode_packet(
-            Port.LOG, LOG_DATA_CHANNEL, encode_log_data(block.block_id, timestamp_ms, values)
+            Port.LOG, LOG_DATA_CHANNEL, encode_log_data(block.block_id, _to_ms(now), values)
         )
 
     # --- Params -----------------------------------------------------------------------------
 
-    def _param_entry(self, payload: bytes) -> tuple[int, TocEntry | None]:
+    def _param_entry(self, payload: bytes) -> TocEntry | None:
+        """The parameter a read or write names by its leading u16 id."""
         if len(payload) < TOC_ID_BYTES:
             raise CRTPError("param packet without an id")
         (ident,) = unpack_exact(TOC_ID_FORMAT, payload[:TOC_ID_BYTES])
-        return ident, self.param_toc.entry(ident)
+        return self.param_toc.entry(ident)
 
     def _on_param_read(self, payload: bytes, now: float) -> list[bytes]:
-        ident, entry = self._param_entry(payload)
+        entry = self._param_entry(payload)
         head = payload[:TOC_ID_BYTES]
         if entry is None:
             body = head + bytes((ENOENT,))
@@ -566,7 +562,7 @@ class SoftCrazyflie:
         return [encode_packet(Port.PARAM, PARAM_READ_CHANNEL, body)]
 
     def _on_param_write(self, payload: bytes, now: float) -> list[bytes]:
-        ident, entry = self._param_entry(payload)
+        entry = self._param_entry(payload)
         if entry is None:
             body = payload[:TOC_ID_BYTES] + bytes((ENOENT,))
             return [encode_packet(Port.PARAM, PARAM_WRITE_CHANNEL, body)]
@@ -638,6 +634,11 @@ class SoftCrazyflie:
         elif age > WATCHDOG_HOVER_S and commander.state is CommanderState.ACTIVE:
             commander.state = CommanderState.HOVER
             self._backend.on_watchdog("hover", now)
+
+
+def _to_ms(t_s: float) -> int:
+    """Whole milliseconds of a time in seconds."""
+    return round(t_s * MS_PER_S)
 
 
 def _toc_reply(toc: Toc, payload: bytes) -> bytes:
