@@ -18,6 +18,8 @@ _MIX2 = np.uint64(0x94D049BB133111EB)
 _STEP_MUL = np.uint64(0xD6E8FEB86659FD93)
 _STREAM_MUL = np.uint64(0xA0761D6478BD642F)
 _INV_2_53 = 1.0 / (1 << 53)
+#: first uniform stream id used by :func:`normal` (uniform callers use ids below it)
+_NORMAL_STREAM_BASE = 1 << 32
 
 
 def _mix(z: np.ndarray) -> np.ndarray:
@@ -44,7 +46,12 @@ def uniform(keys: np.ndarray, step: np.ndarray, stream: int, shape: tuple[int, .
 
 
 def normal(keys: np.ndarray, step: np.ndarray, stream: int, shape: tuple[int, ...]) -> np.ndarray:
-    """Standard normal numbers (Box-Muller on two uniform streams)."""
-    u1 = uniform(keys, step, 2 * stream, shape)
-    u2 = uniform(keys, step, 2 * stream + 1, shape)
+    """Standard normal numbers (Box-Muller on two uniform streams).
+
+    Its uniform streams live apart from those :func:`uniform` is called with
+    (offset by ``_NORMAL_STREAM_BASE``), so ``normal(.., s)`` and
+    ``uniform(.., t)`` are independent for any ids s and t.
+    """
+    u1 = uniform(keys, step, _NORMAL_STREAM_BASE + 2 * stream, shape)
+    u2 = uniform(keys, step, _NORMAL_STREAM_BASE + 2 * stream + 1, shape)
     return np.sqrt(-2.0 * np.log1p(-u1)) * np.cos(2.0 * np.pi * u2)
