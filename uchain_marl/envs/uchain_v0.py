@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -21,25 +20,10 @@ from pettingzoo.utils import parallel_to_aec, wrappers
 
 from ..errors import UChainError
 from ..sim.core import FLYING, ChainSim
-from ..sim.observation import OBS_HIGH, OBS_LOW, OBS_SIZE, RSSI_SCALE_DB
+from ..sim.observation import OBS_HIGH, OBS_LOW, OBS_SIZE
 from ..sim.scenario import SCENARIO_KEYS, Scenario, load_scenario
 from ..trace import Trace, TraceRecorder
-
-
-@dataclass(frozen=True)
-class RewardWeights:
-    """Weights of the team reward (see ``raw_env`` docstring)."""
-
-    #: weight of the bottleneck quality (s_min - worst link) / RSSI_SCALE_DB
-    quality: float = 1.0
-    #: the quality term is clipped to [-quality_clip, quality_clip]
-    quality_clip: float = 3.0
-    #: cost per airborne relay per step
-    relay_cost: float = 0.05
-    #: cost per unit of mean |action change| over flying relays
-    oscillation: float = 0.2
-    #: cost per step with a link past the lost threshold
-    disconnection: float = 1.0
+from .reward import RewardWeights, team_reward
 
 
 class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
@@ -224,18 +208,12 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
         return obs, rewards, terminations, truncations, infos
 
     def _team_reward(self, action: np.ndarray, bottleneck_db: float, connected: bool) -> float:
-        w = self.reward_weights
-        prm = self.sim.params
-        flying = self.sim.status[0] == FLYING
-        quality = np.clip(
-            (prm.rssi_takeoff_db - bottleneck_db) / RSSI_SCALE_DB, -w.quality_clip, w.quality_clip
-        )
-        clipped = np.clip(action, -1.0, 1.0)
-        change = np.abs(clipped - self._prev_action)[flying].mean() if flying.any() else 0.0
-        self._prev_action = np.where(flying, clipped, 0.0)
-        reward = (w.quality * quality - w.relay_cost * flying.sum() - w.oscillation * change
-                  - w.disconnection * (not connected))
-        return float(reward)
+        flying = self.sim.status[:1] == FLYING
+        reward, prev = team_reward(self.reward_weights, self.sim.params, flying, action[None, :],
+                                   self._prev_action[None, :], np.array([bottleneck_db]),
+                                   np.array([connected]))
+        self._prev_action = prev[0]
+        return float(reward[0])
 
     def _obs_dict(self, obs: np.ndarray) -> dict[str, np.ndarray]:
         return {a: obs[i] for i, a in enumerate(self.possible_agents) if a in self.agents}

@@ -1,0 +1,68 @@
+"""The team reward of the relay chain: one implementation for every adapter.
+
+The PettingZoo environment (one chain) and the batched SB3 VecEnv (B chains)
+both call :func:`team_reward`, so the same seed and actions give the same
+rewards through either path. Each step::
+
+    quality * clip((s_min - bottleneck_db) / RSSI_SCALE_DB, -quality_clip, quality_clip)
+    - relay_cost * airborne_relays
+    - oscillation * mean |a_t - a_(t-1)| over flying relays
+    - disconnection * [some link is past the lost threshold]
+
+with ``bottleneck_db`` the worst true link after the step and actions clipped
+to [-1, 1]. A relay that is not flying has a previous action of 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..sim.observation import RSSI_SCALE_DB
+from ..sim.radio import RadioParams
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Weights of the team reward (see the module docstring)."""
+
+    #: weight of the bottleneck quality (s_min - worst link) / RSSI_SCALE_DB
+    quality: float = 1.0
+    #: the quality term is clipped to [-quality_clip, quality_clip]
+    quality_clip: float = 3.0
+    #: cost per airborne relay per step
+    relay_cost: float = 0.05
+    #: cost per unit of mean |action change| over flying relays
+    oscillation: float = 0.2
+    #: cost per step with a link past the lost threshold
+    disconnection: float = 1.0
+
+
+def team_reward(
+    weights: RewardWeights,
+    params: RadioParams,
+    flying: np.ndarray,
+    action: np.ndarray,
+    prev_action: np.ndarray,
+    bottleneck_db: np.ndarray,
+    connected: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Team rewards (B,) and the next previous actions (B, R).
+
+    ``flying`` (B, R) is the relays' flying status after the step, ``action``
+    (B, R) the actions sent, ``prev_action`` (B, R) the clipped actions of the
+    last step (0 where not flying), ``bottleneck_db`` and ``connected`` (B,)
+    the step's worst true link and connectivity.
+    """
+    w = weights
+    quality = np.clip(
+        (params.rssi_takeoff_db - bottleneck_db) / RSSI_SCALE_DB, -w.quality_clip, w.quality_clip
+    )
+    clipped = np.clip(action, -1.0, 1.0)
+    n_flying = flying.sum(axis=1)
+    change_sum = np.where(flying, np.abs(clipped - prev_action), 0.0).sum(axis=1)
+    change = np.where(n_flying > 0, change_sum / np.maximum(n_flying, 1), 0.0)
+    reward = (w.quality * quality - w.relay_cost * n_flying - w.oscillation * change
+              - w.disconnection * ~np.asarray(connected, dtype=bool))
+    return reward, np.where(flying, clipped, 0.0)
