@@ -27,6 +27,7 @@ COMMAND_MODULES = (
     "uchain_marl.eval.cli",
     "uchain_marl.train.cli",
     "uchain_marl.deploy.cli",
+    "uchain_marl.robust.cli",
 )
 
 

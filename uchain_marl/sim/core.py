@@ -104,6 +104,11 @@ class ChainSim:
         self.packet_loss = np.full(batch_size, self.params.packet_loss)
         self.tunnels: TunnelBatch | None = None
         self._alloc()
+        self.faults = None
+        if scenario.faults:
+            from .faults import FaultInjector
+
+            self.faults = FaultInjector(self, scenario.faults)
 
     # ------------------------------------------------------------------ setup
     def _alloc(self) -> None:
@@ -134,6 +139,10 @@ class ChainSim:
         self.tof_ok = np.ones((b, n), dtype=bool)
         self.flow_ok = np.ones((b, n), dtype=bool)
         self.blackout = np.zeros((b, n), dtype=bool)
+        #: per-slot speed limit (the head_too_fast fault raises the head's), m/s
+        self.speed_limit_mps = np.full((b, n), self.params.max_speed_mps)
+        #: the head's commanded speed when a fault overrides its script (NaN: no override), m/s
+        self.head_speed_override_mps = np.full(b, np.nan)
         self.launches = np.zeros(b, dtype=np.int64)
 
     def reset(self, seed: int | np.ndarray | None = None, mask: np.ndarray | None = None) -> None:
@@ -189,6 +198,10 @@ class ChainSim:
         self.tof_ok[idx] = True
         self.flow_ok[idx] = True
         self.blackout[idx] = False
+        self.speed_limit_mps[idx] = self.params.max_speed_mps
+        self.head_speed_override_mps[idx] = np.nan
+        if self.faults is not None:
+            self.faults.reset(self, mask)
         self.neighbours[idx] = self._chain_neighbours()[idx]
         if self.dynamics == "2d":
             tof_before = self.tof.copy()
@@ -277,12 +290,15 @@ class ChainSim:
             raise ValueError(f"relay actions: expected shape {(b, r)}, got {action.shape}")
         if not np.all(np.isfinite(action)):
             raise ValueError("relay actions: contain NaN or infinite values")
+        if self.faults is not None:
+            self.faults.apply(self)
         cmd = np.zeros((b, self.n_slots))
         cmd[:, 1:-1] = np.clip(action, -1.0, 1.0) * prm.max_speed_mps
         cmd[:, 0] = self._head_command()
         cmd = self.apply_onboard_rules(cmd)
         if self.head.mode == "static":
-            cmd[:, 0] = 0.0  # a static head holds its position (paper Fig. 4A-C)
+            # a static head holds its position (paper Fig. 4A-C) unless a fault drives it
+            cmd[:, 0] = np.where(np.isnan(self.head_speed_override_mps), 0.0, cmd[:, 0])
         cmd[:, 1:-1] = np.where(self.status == FLYING, cmd[:, 1:-1], 0.0)
         cmd[:, -1] = 0.0
         self.relay_cmd = cmd[:, 1:-1].copy()
@@ -305,6 +321,7 @@ class ChainSim:
 
     def _head_command(self) -> np.ndarray:
         speed = self.head.commanded_speed_mps(self.t)
+        speed = np.where(np.isnan(self.head_speed_override_mps), speed, self.head_speed_override_mps)
         at_end = self.s[:, 0] >= self.tunnels.length - END_CLEARANCE_M
         at_start = self.s[:, 0] <= END_CLEARANCE_M
         speed = np.where(at_end & (speed > 0), 0.0, speed)
@@ -325,7 +342,7 @@ class ChainSim:
         max_dv = prm.max_accel_mps2 * dt
         if self.dynamics == "centerline":
             v = self.v_along + np.clip(cmd - self.v_along, -max_dv, max_dv)
-            v = np.where(moving, np.clip(v, -prm.max_speed_mps, prm.max_speed_mps), 0.0)
+            v = np.where(moving, np.clip(v, -self.speed_limit_mps, self.speed_limit_mps), 0.0)
             self.v_along = v
             self.s = np.where(moving, self.s + v * dt, self.s)
             self.s = np.clip(self.s, 0.0, self.tunnels.length[:, None])
@@ -335,7 +352,7 @@ class ChainSim:
         lateral, yaw_rate = self._centering()
         target = np.stack([cmd, lateral], axis=-1)
         v = self.v_body + np.clip(target - self.v_body, -max_dv, max_dv)
-        v[..., 0] = np.clip(v[..., 0], -prm.max_speed_mps, prm.max_speed_mps)
+        v[..., 0] = np.clip(v[..., 0], -self.speed_limit_mps, self.speed_limit_mps)
         v[..., 1] = np.clip(v[..., 1], -prm.max_lateral_mps, prm.max_lateral_mps)
         v = np.where(moving[..., None], v, 0.0)
         yaw = self.yaw + np.where(moving, yaw_rate, 0.0) * dt

@@ -239,12 +239,12 @@ def parse_scenario(data: Any, source: str = "<dict>") -> Scenario:
     if dynamics not in DYNAMICS_MODES:
         raise ScenarioError(f"{source}: dynamics: must be one of {DYNAMICS_MODES}, "
                             f"got {dynamics!r}")
-    faults = data.get("faults", [])
-    if not isinstance(faults, list):
-        raise ScenarioError(f"{source}: faults: must be a list")
+    from .faults import parse_faults  # faults.py builds on this module's ScenarioError
+
+    faults = parse_faults(data.get("faults", []), relays, duration, source)
     return Scenario(
         name=name, tunnel=tunnel, head=head, relays=relays, start=start, duration_s=duration,
-        radio=radio, seed=seed, dynamics=dynamics, procedural=procedural, faults=tuple(faults),
+        radio=radio, seed=seed, dynamics=dynamics, procedural=procedural, faults=faults,
         description=str(data.get("description", "")), source=source, raw=copy.deepcopy(data),
     )
 

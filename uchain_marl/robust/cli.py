@@ -1,0 +1,56 @@
+"""``uchain faults``: the fault table (every fault kind x policy, averaged over seeds)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from ..errors import UChainError
+from .harness import ROBUST_POLICIES, available_policies, fault_table_markdown, fault_table_rows
+
+#: seeds per (fault, policy) unless --seeds says otherwise
+DEFAULT_SEEDS = 10
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("faults", help="fly the faults-* scenarios and write the fault table")
+    p.add_argument("--out", required=True, help="output folder (faults.md, faults.json)")
+    p.add_argument("--seeds", type=_positive_int, default=DEFAULT_SEEDS,
+                   help=f"episodes per fault and policy, seeds 0..N-1 (default {DEFAULT_SEEDS})")
+    p.add_argument("--policies", default=",".join(ROBUST_POLICIES),
+                   help="comma-separated policy names; missing ones are reported in the table")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    wanted = [name.strip() for name in args.policies.split(",") if name.strip()]
+    if not wanted:
+        raise UChainError("--policies: expected at least one policy name")
+    present, missing = available_policies(wanted)
+    if not present:
+        raise UChainError(f"--policies: none of {', '.join(wanted)} is available "
+                          "(see `uchain policies`)")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UChainError(f"--out: {out} exists and is not a folder")
+    rows = fault_table_rows(present, list(range(args.seeds)))
+    table = fault_table_markdown(rows, missing)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "faults.md").write_text(table)
+    (out / "faults.json").write_text(json.dumps({"seeds": args.seeds, "missing_policies": missing,
+                                                 "rows": rows}, indent=2) + "\n")
+    sys.stdout.write(table)
+    print(f"wrote {out}/faults.md, faults.json")
+    return 0

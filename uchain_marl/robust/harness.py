@@ -1,0 +1,258 @@
+"""Robustness measurements: batched episodes, the fault table and the noise sweeps.
+
+Episodes of one scenario and policy fly together in one batched
+:class:`~uchain_marl.sim.core.ChainSim` (one environment per seed); environment
+``k`` of a batch gives the same trace as ``run_episode`` with its seed (tested),
+so batching changes only the speed.
+
+Per fault (SPEC section 4 measures, on the true noiseless links), from the
+fault's onset ``at_s`` to the end of the episode:
+
+- a step is **usable** when every link is under the lost threshold and no
+  chain member is blacked out (a blackout cuts the chain however good the
+  true links are);
+- **time to reconnect**: 0 when the chain stays usable; otherwise the time
+  from the onset until the chain is usable again and stays so for
+  ``RECONNECT_HOLD_S`` (or to the end); ``None`` when it never does;
+- **worst bottleneck**: the worst link while the fault is active (to the end
+  for faults that last);
+- **relays lost**: relays that flew and ended gone (the fault) or stranded
+  (flying, their back link past the lost threshold at the end); relays the
+  pool lost on the ground do not count;
+- **spares launched**: relays that joined the chain after the onset;
+- **connected fraction**: the share of usable steps after the onset;
+- **delivery while active**: the share of steps, while the fault is active,
+  in which a packet from the head would have reached the base (packet loss
+  and blackouts cut it even when the true links are good).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..policies.base import Policy
+from ..policies.registry import make_policy, policy_names
+from ..sim.core import FLYING, GONE, ChainSim
+from ..sim.faults import FAULT_KINDS, FaultSpec
+from ..sim.scenario import Scenario, load_scenario
+from ..trace import Trace, TraceRecorder
+
+#: a reconnection counts once the chain stays usable this long, seconds
+RECONNECT_HOLD_S = 5.0
+#: the policies of the fault table and the sweeps; missing ones are reported as such
+ROBUST_POLICIES = ("uchain-k", "uchain-t0", "uchain-t5", "ppo")
+#: sweep grids: packet-loss probability and measurement-noise variance (dB^2)
+PACKET_LOSS_GRID = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
+NOISE_VAR_GRID_DB2 = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.0)
+
+
+@dataclass
+class BatchEpisodes:
+    """Traces of a batch, and per step whether a chain member was blacked out (B, T)."""
+
+    traces: list[Trace]
+    member_blackout: np.ndarray
+
+
+def run_batch(
+    scenario: str | Scenario | dict,
+    policy: str | Policy,
+    seeds: Sequence[int],
+    dynamics: str | None = None,
+    packet_loss: Sequence[float] | None = None,
+    noise_var_db2: Sequence[float] | None = None,
+) -> BatchEpisodes:
+    """Fly one episode per seed in one batch; optional per-episode loss and noise."""
+    scn = load_scenario(scenario)
+    pol = make_policy(policy).bind(scn.radio)
+    seeds = np.asarray(seeds, dtype=np.int64)
+    if seeds.ndim != 1 or len(seeds) == 0:
+        raise ValueError("seeds: expected a non-empty list of seeds")
+    sim = ChainSim(scn, len(seeds), dynamics=dynamics, base_signal=pol.base_signal)
+    for name, values in (("packet_loss", packet_loss), ("noise_var_db2", noise_var_db2)):
+        if values is not None:
+            values = np.asarray(values, dtype=float)
+            if values.shape != seeds.shape or not np.all(np.isfinite(values)) or np.any(values < 0):
+                raise ValueError(f"{name}: expected {len(seeds)} finite values >= 0")
+            getattr(sim, name)[:] = values
+    if np.any(sim.packet_loss > 1.0):
+        raise ValueError("packet_loss: must be in [0, 1]")
+    sim.reset(seeds)
+    pol.reset()
+    recorders = [TraceRecorder(sim, k) for k in range(len(seeds))]
+    no_command = np.zeros(scn.relays)
+    for rec in recorders:
+        rec.record(None, 0.0, no_command)
+    blackout = np.zeros((len(seeds), scn.n_steps + 1), dtype=bool)
+    for step in range(scn.n_steps):
+        action = np.asarray(pol.act(sim.observations()), dtype=float)
+        result = sim.step(action.reshape(len(seeds), scn.relays))
+        for k, rec in enumerate(recorders):
+            rec.record(result, float(sim.head_cmd[k]), sim.relay_cmd[k])
+        blackout[:, step + 1] = np.any(sim.blackout & sim.members, axis=1)
+    traces = []
+    for k, rec in enumerate(recorders):
+        traces.append(rec.trace(episode_meta(scn, pol, int(seeds[k]), sim, k)))
+    return BatchEpisodes(traces, blackout)
+
+
+def episode_meta(scn: Scenario, pol: Policy, seed: int, sim: ChainSim, env: int = 0) -> dict:
+    """The trace metadata ``run_episode`` writes, for environment ``env`` of ``sim``."""
+    return {
+        "scenario": scn.name,
+        "policy": pol.name,
+        "seed": seed,
+        "dynamics": sim.dynamics,
+        "duration_s": scn.duration_s,
+        "relays": scn.relays,
+        "start": scn.start,
+        "head": {"mode": scn.head.mode, "travel_s": scn.head.travel_s},
+        "radio": scn.radio.to_json(),
+        "tunnel": sim.tunnels.tunnels[min(env, len(sim.tunnels.tunnels) - 1)].to_json(),
+    }
+
+
+def fault_metrics(trace: Trace, member_blackout: np.ndarray, fault: FaultSpec) -> dict:
+    """The fault measures of one episode (see the module docstring)."""
+    t = trace["time_s"]
+    links = trace["link_true_db"]
+    lost_db = trace.meta["radio"]["rssi_lost_db"]
+    usable = trace["connected"] & ~member_blackout
+    onset = int(np.searchsorted(t, fault.at_s - 1e-9))
+    active_end = int(np.searchsorted(t, fault.end_s - 1e-9)) if math.isfinite(fault.end_s) else len(t)
+    after = usable[onset:]
+    dt = float(t[1] - t[0])
+    hold = max(1, int(round(RECONNECT_HOLD_S / dt)))
+    reconnect: float | None
+    if after.all():
+        reconnect = 0.0
+    else:
+        reconnect = None
+        first_break = int(np.argmin(after))
+        for i in np.flatnonzero(after[first_break:]) + first_break:
+            window = after[i: i + hold]
+            if window.all() and (len(window) == hold or i + len(window) == len(after)):
+                reconnect = float(t[onset + i] - t[onset])
+                break
+    bottleneck = np.nanmax(links, axis=1)
+    window = slice(onset, max(active_end, onset + 1))
+    status = trace["status"]
+    final_links = links[-1, 1:]
+    stranded = (status[-1] == FLYING) & (final_links > lost_db)
+    flew = np.any(status == FLYING, axis=0)
+    joined_after = (status[onset:] == FLYING).any(axis=0) & ~(status[: onset + 1] >= FLYING).any(axis=0)
+    return {
+        "reconnect_time_s": reconnect,
+        "worst_bottleneck_db": float(np.max(bottleneck[window])),
+        "delivery_while_active": float(np.mean(trace["delivered"][window])),
+        "relays_lost": int(np.sum(flew & (status[-1] == GONE)) + np.sum(stranded)),
+        "spares_launched": int(np.sum(joined_after)),
+        "connected_fraction": float(np.mean(after)),
+    }
+
+
+def fault_scenario_names() -> list[str]:
+    """The ``faults-<kind>`` scenario presets, in FAULT_KINDS order."""
+    return [f"faults-{kind}" for kind in FAULT_KINDS]
+
+
+def available_policies(wanted: Sequence[str] = ROBUST_POLICIES) -> tuple[list[str], list[str]]:
+    """(present, missing) among the wanted policy names."""
+    names = policy_names()
+    return [p for p in wanted if p in names], [p for p in wanted if p not in names]
+
+
+def fault_table_rows(policies: Sequence[str], seeds: Sequence[int]) -> list[dict]:
+    """One row per (fault kind, policy): the measures averaged over the seeds."""
+    rows = []
+    for name in fault_scenario_names():
+        scn = load_scenario(name)
+        for policy in policies:
+            batch = run_batch(scn, policy, seeds)
+            runs = [fault_metrics(tr, batch.member_blackout[k], scn.faults[0])
+                    for k, tr in enumerate(batch.traces)]
+            reconnects = [r["reconnect_time_s"] for r in runs if r["reconnect_time_s"] is not None]
+            rows.append({
+                "fault": scn.faults[0].kind,
+                "policy": policy,
+                "runs": len(runs),
+                "reconnect_time_s": float(np.mean(reconnects)) if reconnects else None,
+                "never_reconnected": len(runs) - len(reconnects),
+                "worst_bottleneck_db": float(np.mean([r["worst_bottleneck_db"] for r in runs])),
+                "relays_lost": float(np.mean([r["relays_lost"] for r in runs])),
+                "spares_launched": float(np.mean([r["spares_launched"] for r in runs])),
+                "connected_fraction": float(np.mean([r["connected_fraction"] for r in runs])),
+                "delivery_while_active": float(np.mean([r["delivery_while_active"] for r in runs])),
+            })
+    return rows
+
+
+def _fmt(value, spec: str) -> str:
+    return "n/a" if value is None else format(value, spec)
+
+
+def fault_table_markdown(rows: list[dict], missing: Sequence[str]) -> str:
+    """The fault table as markdown (means over the runs of each row)."""
+    lines = [
+        "| fault | policy | runs | time to reconnect (s) | never reconnected | worst bottleneck (dB) "
+        "| relays lost | spares launched | connected fraction | delivery while active |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['fault']} | {r['policy']} | {r['runs']} | {_fmt(r['reconnect_time_s'], '.1f')} "
+            f"| {r['never_reconnected']} | {r['worst_bottleneck_db']:.1f} | {r['relays_lost']:.2f} "
+            f"| {r['spares_launched']:.2f} | {r['connected_fraction']:.3f} "
+            f"| {r['delivery_while_active']:.3f} |"
+        )
+    for policy in missing:
+        lines.append(f"| (all) | {policy} | 0 | missing: `uchain policies` does not list it "
+                     f"| | | | | | |")
+    return "\n".join(lines) + "\n"
+
+
+def sweep_rows(scenario: str | Scenario, policies: Sequence[str], seeds: Sequence[int],
+               parameter: str, grid: Sequence[float]) -> list[dict]:
+    """Connected fraction and bottleneck (gap to the oracle when it exists) vs one parameter.
+
+    ``parameter`` is ``packet_loss`` or ``noise_var_db2``; each grid value
+    flies every seed, all in one batch per policy.
+    """
+    if parameter not in ("packet_loss", "noise_var_db2"):
+        raise ValueError(f"parameter: must be 'packet_loss' or 'noise_var_db2', got {parameter!r}")
+    oracle_series = _oracle_series()
+    scn = load_scenario(scenario)
+    values = np.repeat(np.asarray(grid, dtype=float), len(seeds))
+    all_seeds = np.tile(np.asarray(seeds, dtype=np.int64), len(grid))
+    rows = []
+    for policy in policies:
+        batch = run_batch(scn, policy, all_seeds, **{parameter: values})
+        for g, level in enumerate(grid):
+            traces = batch.traces[g * len(seeds):(g + 1) * len(seeds)]
+            bottleneck = [float(np.mean(np.nanmax(tr["link_true_db"], axis=1))) for tr in traces]
+            gap = None
+            if oracle_series is not None:
+                gap = float(np.mean([np.mean(np.nanmax(tr["link_true_db"], axis=1) - oracle_series(tr))
+                                     for tr in traces]))
+            rows.append({
+                "policy": policy, parameter: float(level), "runs": len(traces),
+                "connected_fraction": float(np.mean([np.mean(tr["connected"]) for tr in traces])),
+                "bottleneck_rssi_mean": float(np.mean(bottleneck)),
+                "bottleneck_gap_db": gap,
+                "relays_launched": float(np.mean([np.sum(np.any(tr["status"] >= FLYING, axis=0))
+                                                  for tr in traces])),
+            })
+    return rows
+
+
+def _oracle_series():
+    """The harness's per-step oracle bottleneck, when the harness provides it."""
+    try:
+        from ..eval.oracle import oracle_bottleneck_series_db
+    except ImportError:
+        return None
+    return oracle_bottleneck_series_db
