@@ -144,6 +144,9 @@ class ChainSim:
         #: the head's commanded speed when a fault overrides its script (NaN: no override), m/s
         self.head_speed_override_mps = np.full(b, np.nan)
         self.launches = np.zeros(b, dtype=np.int64)
+        #: the head's forward speed set from outside (the Crazyflie bridge's setpoints), used
+        #: instead of the script where not NaN; an input, so reset() leaves it alone, m/s
+        self.external_head_speed_mps = np.full(b, np.nan)
 
     def reset(self, seed: int | np.ndarray | None = None, mask: np.ndarray | None = None) -> None:
         """Reset all environments, or those in ``mask``, with seed(s).
@@ -297,8 +300,10 @@ class ChainSim:
         cmd[:, 0] = self._head_command()
         cmd = self.apply_onboard_rules(cmd)
         if self.head.mode == "static":
-            # a static head holds its position (paper Fig. 4A-C) unless a fault drives it
-            cmd[:, 0] = np.where(np.isnan(self.head_speed_override_mps), 0.0, cmd[:, 0])
+            # a static head holds its position (paper Fig. 4A-C) unless a fault or the
+            # bridge drives it
+            scripted = np.isnan(self.head_speed_override_mps) & np.isnan(self.external_head_speed_mps)
+            cmd[:, 0] = np.where(scripted, 0.0, cmd[:, 0])
         cmd[:, 1:-1] = np.where(self.status == FLYING, cmd[:, 1:-1], 0.0)
         cmd[:, -1] = 0.0
         self.relay_cmd = cmd[:, 1:-1].copy()
@@ -321,6 +326,7 @@ class ChainSim:
 
     def _head_command(self) -> np.ndarray:
         speed = self.head.commanded_speed_mps(self.t)
+        speed = np.where(np.isnan(self.external_head_speed_mps), speed, self.external_head_speed_mps)
         speed = np.where(np.isnan(self.head_speed_override_mps), speed, self.head_speed_override_mps)
         at_end = self.s[:, 0] >= self.tunnels.length - END_CLEARANCE_M
         at_start = self.s[:, 0] <= END_CLEARANCE_M
