@@ -1,0 +1,252 @@
+"""Learned relay policies: a small MLP in a file that loads without unpickling.
+
+File format (``FORMAT_NAME`` version ``FORMAT_VERSION``): two files side by
+side, ``NAME.json`` (the description) and ``NAME.npz`` (the weights, plain
+float32 arrays read with ``allow_pickle=False``). ``load_policy`` takes either
+path, or a folder holding ``policy.json``.
+
+``NAME.json``::
+
+    {
+      "format": "uchain-mlp", "format_version": 1,
+      "name": "ppo",
+      "weights": "NAME.npz",                       # relative to the JSON file
+      "observation_layout": {...},                 # observation.layout_description()
+      "normalisation": {"mean": [...], "var": [...], "epsilon": 1e-8, "clip": 10.0},
+      "layers": [{"weight": "w0", "bias": "b0", "activation": "tanh"}, ...,
+                 {"weight": "wK", "bias": "bK", "activation": "linear"}],
+      "action": "clip(mean, -1, 1) * active",
+      "training": {...}                            # free-form provenance
+    }
+
+Evaluation of one observation ``obs`` (OBS_SIZE,), in float32:
+
+1. ``x = clip((obs - mean) / sqrt(var + epsilon), -clip, clip)``
+   (stable-baselines3's VecNormalize);
+2. for every layer: ``x = activation(W @ x + b)`` with ``W`` of shape
+   (out, in) (torch's ``Linear`` convention), ``tanh`` or ``linear``;
+3. the last layer has one output, the mean of the Gaussian policy; the
+   deterministic action is ``clip(mean, -1, 1)``, times the ``active`` field
+   (a relay on the ground or gone commands nothing).
+
+A description whose observation layout differs from this build's, a missing
+or corrupt file, or arrays of the wrong shapes raise :class:`PolicyError`
+naming what differs.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..sim.observation import OBS_INDEX, OBS_SIZE, layout_description
+from .base import Policy
+from .registry import PolicyError, register_policy
+
+FORMAT_NAME = "uchain-mlp"
+FORMAT_VERSION = 1
+ACTIVATIONS = ("tanh", "linear")
+ACTION_RULE = "clip(mean, -1, 1) * active"
+#: the shipped policy, in uchain_marl/policies/data/
+SHIPPED_NAME = "ppo"
+
+
+class MLPPolicy(Policy):
+    """A deterministic MLP relay policy (see the module docstring)."""
+
+    base_signal = "filtered"
+
+    def __init__(
+        self,
+        layers: list[tuple[np.ndarray, np.ndarray, str]],
+        obs_mean: np.ndarray,
+        obs_var: np.ndarray,
+        obs_epsilon: float = 1e-8,
+        obs_clip: float = 10.0,
+        name: str = "mlp",
+        training: dict | None = None,
+    ):
+        self.name = name
+        self.layers = [(np.asarray(w, np.float32), np.asarray(b, np.float32), act)
+                       for w, b, act in layers]
+        self.obs_mean = np.asarray(obs_mean, np.float32)
+        self.obs_var = np.asarray(obs_var, np.float32)
+        self.obs_epsilon = float(obs_epsilon)
+        self.obs_clip = float(obs_clip)
+        self.training = dict(training or {})
+        self._check()
+        self._inv_std = (1.0 / np.sqrt(self.obs_var + np.float32(self.obs_epsilon))).astype(np.float32)
+
+    def _check(self) -> None:
+        if self.obs_mean.shape != (OBS_SIZE,) or self.obs_var.shape != (OBS_SIZE,):
+            raise PolicyError(f"{self.name}: normalisation: expected mean and var of size {OBS_SIZE}, "
+                              f"got {self.obs_mean.shape} and {self.obs_var.shape}")
+        if not (np.all(np.isfinite(self.obs_mean)) and np.all(np.isfinite(self.obs_var))
+                and np.all(self.obs_var >= 0)):
+            raise PolicyError(f"{self.name}: normalisation: mean/var must be finite, var >= 0")
+        if not self.layers:
+            raise PolicyError(f"{self.name}: layers: needs at least one layer")
+        width = OBS_SIZE
+        for k, (w, b, act) in enumerate(self.layers):
+            if act not in ACTIVATIONS:
+                raise PolicyError(f"{self.name}: layers[{k}].activation: must be one of "
+                                  f"{ACTIVATIONS}, got {act!r}")
+            if w.ndim != 2 or w.shape[1] != width or b.shape != (w.shape[0],):
+                raise PolicyError(f"{self.name}: layers[{k}]: expected a weight (out, {width}) and a "
+                                  f"bias (out,), got {w.shape} and {b.shape}")
+            if not (np.all(np.isfinite(w)) and np.all(np.isfinite(b))):
+                raise PolicyError(f"{self.name}: layers[{k}]: weights contain NaN or infinity")
+            width = w.shape[0]
+        if width != 1:
+            raise PolicyError(f"{self.name}: the last layer must have one output, got {width}")
+
+    def mean_action(self, obs: np.ndarray) -> np.ndarray:
+        """The Gaussian mean (...,) before clipping."""
+        x = np.asarray(obs, np.float32)
+        if x.shape[-1] != OBS_SIZE:
+            raise ValueError(f"observations: expected a last axis of {OBS_SIZE}, got {x.shape}")
+        x = np.clip((x - self.obs_mean) * self._inv_std, -self.obs_clip, self.obs_clip)
+        for w, b, act in self.layers:
+            x = x @ w.T + b
+            if act == "tanh":
+                x = np.tanh(x)
+        return x[..., 0]
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs, np.float32)
+        action = np.clip(self.mean_action(obs), -1.0, 1.0)
+        return (action * (obs[..., OBS_INDEX["active"]] > 0)).astype(float)
+
+    def describe(self) -> dict:
+        return {"name": self.name, "format": FORMAT_NAME,
+                "hidden": [int(w.shape[0]) for w, _, _ in self.layers[:-1]]}
+
+    # ------------------------------------------------------------------ files
+    def save(self, path: str | Path) -> Path:
+        """Write ``PATH.json`` and ``PATH.npz`` (PATH without suffix); returns the JSON path."""
+        path = Path(path)
+        if path.suffix in (".json", ".npz"):
+            path = path.with_suffix("")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        arrays: dict[str, np.ndarray] = {}
+        layers = []
+        for k, (w, b, act) in enumerate(self.layers):
+            arrays[f"w{k}"], arrays[f"b{k}"] = w, b
+            layers.append({"weight": f"w{k}", "bias": f"b{k}", "activation": act})
+        weights = path.with_suffix(".npz")
+        np.savez_compressed(weights, **arrays)
+        description = {
+            "format": FORMAT_NAME,
+            "format_version": FORMAT_VERSION,
+            "name": self.name,
+            "weights": weights.name,
+            "observation_layout": layout_description(),
+            "normalisation": {"mean": self.obs_mean.tolist(), "var": self.obs_var.tolist(),
+                              "epsilon": self.obs_epsilon, "clip": self.obs_clip},
+            "layers": layers,
+            "action": ACTION_RULE,
+            "training": self.training,
+        }
+        json_path = path.with_suffix(".json")
+        json_path.write_text(json.dumps(description, indent=1) + "\n")
+        return json_path
+
+
+def _description_path(path: Path) -> Path:
+    if path.is_dir():
+        return path / "policy.json"
+    if path.suffix == ".npz":
+        return path.with_suffix(".json")
+    return path
+
+
+def _layout_difference(saved: Any) -> str | None:
+    """What differs between a saved layout description and this build's, or None."""
+    current = layout_description()
+    if not isinstance(saved, dict):
+        return "observation_layout: missing or not an object"
+    for key, value in current.items():
+        if key not in saved:
+            return f"observation_layout.{key}: missing"
+        if key == "fields" and saved[key] != value:
+            saved_fields = list(saved[key]) if isinstance(saved[key], list) else []
+            missing = [f for f in value if f not in saved_fields]
+            extra = [f for f in saved_fields if f not in value]
+            if missing or extra:
+                return (f"observation_layout.fields: the file lacks {missing or 'nothing'} "
+                        f"and has {extra or 'nothing'} beyond this build's")
+            return "observation_layout.fields: same fields in a different order"
+        if saved[key] != value:
+            return f"observation_layout.{key}: the file has {saved[key]!r}, this build {value!r}"
+    return None
+
+
+def load_policy(path: str | Path, name: str | None = None) -> MLPPolicy:
+    """Load a learned policy (``.json``, ``.npz`` or a folder); never unpickles."""
+    json_path = _description_path(Path(path))
+    try:
+        description = json.loads(json_path.read_text())
+    except FileNotFoundError:
+        raise PolicyError(f"{json_path}: no such policy description file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise PolicyError(f"{json_path}: cannot read: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise PolicyError(f"{json_path}: corrupt policy description (not JSON: {exc.msg} at line "
+                          f"{exc.lineno})") from None
+    if not isinstance(description, dict):
+        raise PolicyError(f"{json_path}: corrupt policy description (not a JSON object)")
+    if description.get("format") != FORMAT_NAME:
+        raise PolicyError(f"{json_path}: format: expected {FORMAT_NAME!r}, "
+                          f"got {description.get('format')!r}")
+    if description.get("format_version") != FORMAT_VERSION:
+        raise PolicyError(f"{json_path}: format_version: this build reads {FORMAT_VERSION}, "
+                          f"the file is {description.get('format_version')!r}")
+    diff = _layout_difference(description.get("observation_layout"))
+    if diff is not None:
+        raise PolicyError(f"{json_path}: observation layout does not match: {diff}")
+    if description.get("action", ACTION_RULE) != ACTION_RULE:
+        raise PolicyError(f"{json_path}: action: this build applies {ACTION_RULE!r}, "
+                          f"the file says {description.get('action')!r}")
+    weights_path = json_path.parent / str(description.get("weights", json_path.with_suffix(".npz").name))
+    try:
+        with np.load(weights_path, allow_pickle=False) as data:
+            arrays = {key: data[key] for key in data.files}
+    except FileNotFoundError:
+        raise PolicyError(f"{weights_path}: no such weights file") from None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise PolicyError(f"{weights_path}: corrupt weights file ({exc})") from None
+    try:
+        norm = description["normalisation"]
+        layers = []
+        for k, layer in enumerate(description["layers"]):
+            for key in ("weight", "bias"):
+                if layer[key] not in arrays:
+                    raise PolicyError(f"{weights_path}: layers[{k}].{key}: array {layer[key]!r} "
+                                      f"is not in the weights file")
+            layers.append((arrays[layer["weight"]], arrays[layer["bias"]], layer["activation"]))
+        return MLPPolicy(
+            layers, np.asarray(norm["mean"], dtype=np.float32), np.asarray(norm["var"], dtype=np.float32),
+            float(norm.get("epsilon", 1e-8)), float(norm.get("clip", 10.0)),
+            name=name or str(description.get("name", json_path.stem)),
+            training=description.get("training"),
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        raise PolicyError(f"{json_path}: corrupt policy description ({type(exc).__name__}: {exc})") from None
+
+
+def shipped_policy_path() -> Path:
+    """The JSON description of the shipped ``ppo`` policy."""
+    return Path(str(resources.files("uchain_marl") / "policies" / "data" / f"{SHIPPED_NAME}.json"))
+
+
+def _shipped() -> MLPPolicy:
+    return load_policy(shipped_policy_path(), name=SHIPPED_NAME)
+
+
+register_policy(SHIPPED_NAME, _shipped,
+                "PPO-trained MLP relays shipped with the package (uchain train; see README)")

@@ -1,0 +1,201 @@
+"""Training settings: one dataclass, loadable from a JSON file.
+
+``uchain train --config FILE`` reads a JSON object whose keys are the fields
+of :class:`TrainConfig` (nested ``ppo``, ``reward``, ``groups`` and ``eval``
+objects); missing keys keep their defaults, unknown keys are an error naming
+the closest valid key. ``TrainConfig().to_json()`` is a complete example.
+
+The default scenario distribution (domain randomisation): procedural tunnels
+(the ``random`` preset's recipe: 3-6 runs, turns up to 90 degrees, widths
+1.0-2.0 m, rooms) with an exploring head and relays waiting at the base
+(pools of 3, 4 and 6 relays), and with a static head and relays at random
+starts (the paper's Fig. 4A-C situation), on the paper radio preset and, for
+one group, the firmware preset (10 Hz); noise variance drawn in 1-6 dB^2 and
+packet loss in 0.05-0.35 per chain and episode. Training seeds start at
+``seed``; evaluation uses held-out seeds from ``eval.seed_offset`` up, far
+beyond the training seeds, so evaluation tunnels are never trained on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..envs.reward import RewardWeights
+from ..errors import UChainError
+
+
+class ConfigError(UChainError):
+    """A training config that cannot be used; the message names the key."""
+
+
+#: the procedural recipe of the ``random`` preset
+_PROCEDURAL = {"n_segments": [3, 6], "segment_m": [4.0, 10.0], "width_m": [1.0, 2.0],
+               "max_turn_deg": 90.0, "room_probability": 0.2}
+
+
+def _explore(relays: int, travel_s: float, radio: str = "paper") -> dict:
+    return {"name": f"train-explore-{relays}-{radio}", "tunnel": {"procedural": dict(_PROCEDURAL)},
+            "head": {"mode": "explore", "speed_mps": 0.2, "travel_s": travel_s},
+            "relays": relays, "start": "base", "duration_s": travel_s + 60.0, "radio": radio}
+
+
+def _static(relays: int, head_m: float) -> dict:
+    return {"name": f"train-static-{relays}", "tunnel": {"procedural": dict(_PROCEDURAL)},
+            "head": {"mode": "static", "position_m": head_m},
+            "relays": relays, "start": "random", "duration_s": 90.0, "radio": "paper"}
+
+
+@dataclass
+class GroupConfig:
+    """One group of training chains: a scenario, how many chains, randomisation ranges."""
+
+    scenario: str | dict = "random"
+    n_envs: int = 64
+    noise_var_db2: list[float] | None = field(default_factory=lambda: [1.0, 6.0])
+    packet_loss: list[float] | None = field(default_factory=lambda: [0.05, 0.35])
+
+
+def _default_groups() -> list[GroupConfig]:
+    return [
+        GroupConfig(_explore(3, 60.0), 48),
+        GroupConfig(_explore(4, 80.0), 48),
+        GroupConfig(_explore(6, 100.0), 32),
+        GroupConfig(_explore(4, 80.0, "firmware"), 24),
+        GroupConfig(_static(3, 17.0), 32),
+        GroupConfig(_static(4, 22.0), 32),
+    ]
+
+
+@dataclass
+class PPOConfig:
+    """stable-baselines3 PPO hyper-parameters (see its documentation)."""
+
+    learning_rate: float = 3e-4
+    n_steps: int = 64
+    batch_size: int = 8192
+    n_epochs: int = 5
+    gamma: float = 0.98
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    #: hidden layer widths of the policy and of the value network (tanh)
+    net_arch: list[int] = field(default_factory=lambda: [64, 64])
+    #: initial log standard deviation of the Gaussian actions
+    log_std_init: float = -1.0
+    #: normalise rewards by the running return std (observations are always normalised)
+    norm_reward: bool = True
+
+
+@dataclass
+class EvalConfig:
+    """Periodic evaluation with the harness's metrics on held-out seeds."""
+
+    scenarios: list[str] = field(default_factory=lambda: ["random", "paper-explore", "paper-b"])
+    #: episodes per scenario
+    episodes: int = 2
+    #: evaluate every this many timesteps (relay steps); 0 = only at the end
+    every_timesteps: int = 2_000_000
+    #: held-out seeds start here
+    seed_offset: int = 1_000_000_000
+    #: dynamics of the evaluation episodes
+    dynamics: str = "centerline"
+
+
+@dataclass
+class TrainConfig:
+    """Everything ``uchain train`` needs (see the module docstring)."""
+
+    total_timesteps: int = 20_000_000
+    seed: int = 0
+    groups: list[GroupConfig] = field(default_factory=_default_groups)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    reward: RewardWeights = field(default_factory=RewardWeights)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    #: save a checkpoint every this many timesteps
+    checkpoint_every: int = 5_000_000
+    #: dynamics of the training chains ("centerline" is the fast mode)
+    dynamics: str = "centerline"
+    #: torch CPU threads (0: torch's default). One by default: the networks are small,
+    #: and extra threads spin against the simulation on a loaded CPU (50x slower
+    #: tanh on 2 busy cores, measured)
+    torch_threads: int = 1
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _build(cls: type, data: Any, where: str) -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where or 'config'}: must be a JSON object, got {type(data).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in fields:
+            close = difflib.get_close_matches(key, sorted(fields), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ConfigError(f"{where}{key}: unknown key{hint}")
+    kwargs = {}
+    nested = {"groups": GroupConfig, "ppo": PPOConfig, "reward": RewardWeights, "eval": EvalConfig}
+    for key, value in data.items():
+        if cls is TrainConfig and key == "groups":
+            if not isinstance(value, list) or not value:
+                raise ConfigError("groups: must be a non-empty list of objects")
+            kwargs[key] = [_build(GroupConfig, g, f"groups[{i}].") for i, g in enumerate(value)]
+        elif cls is TrainConfig and key in nested:
+            kwargs[key] = _build(nested[key], value, f"{key}.")
+        else:
+            kwargs[key] = value
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:
+        raise ConfigError(f"{where or 'config'}: {exc}") from None
+
+
+def _check(config: TrainConfig) -> TrainConfig:
+    def positive_int(value: Any, name: str) -> None:
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ConfigError(f"{name}: must be an integer >= 1, got {value!r}")
+
+    positive_int(config.total_timesteps, "total_timesteps")
+    positive_int(config.checkpoint_every, "checkpoint_every")
+    if isinstance(config.seed, bool) or not isinstance(config.seed, int) or config.seed < 0:
+        raise ConfigError(f"seed: must be a non-negative integer, got {config.seed!r}")
+    for name in ("n_steps", "batch_size", "n_epochs"):
+        positive_int(getattr(config.ppo, name), f"ppo.{name}")
+    if not config.ppo.net_arch or not all(isinstance(w, int) and w > 0 for w in config.ppo.net_arch):
+        raise ConfigError(f"ppo.net_arch: must be a list of positive widths, got {config.ppo.net_arch!r}")
+    for i, group in enumerate(config.groups):
+        positive_int(group.n_envs, f"groups[{i}].n_envs")
+    if config.dynamics not in ("2d", "centerline"):
+        raise ConfigError(f"dynamics: must be '2d' or 'centerline', got {config.dynamics!r}")
+    if config.eval.episodes < 0 or config.eval.every_timesteps < 0:
+        raise ConfigError("eval.episodes and eval.every_timesteps: must be >= 0")
+    return config
+
+
+def config_from_dict(data: dict) -> TrainConfig:
+    """A validated TrainConfig from a (partial) JSON object."""
+    return _check(_build(TrainConfig, data, ""))
+
+
+def load_config(path: str | Path | None) -> TrainConfig:
+    """The defaults, or a JSON file's settings over them."""
+    if path is None:
+        return _check(TrainConfig())
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such config file") from None
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{path}: not valid JSON: {exc.msg} at line {exc.lineno}") from None
+    try:
+        return config_from_dict(data)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None

@@ -1,0 +1,275 @@
+"""PPO training of shared relay policies with stable-baselines3, top to bottom.
+
+``train(config, out)``:
+
+1. builds the batched :class:`~uchain_marl.envs.vec_env.UChainVecEnv` from the
+   config's scenario groups, wrapped in VecNormalize (observations always,
+   rewards optionally);
+2. makes a PPO with an MLP policy (tanh), or resumes the latest checkpoint
+   of ``out/checkpoints``;
+3. learns, logging TensorBoard scalars under ``out/tb`` (SB3's own, plus
+   ``chain/*``: episode bottleneck, relays launched, connected fraction;
+   ``eval/*``: the harness's metrics on held-out seeds; ``time/steps_per_second``),
+   with a progress bar, a checkpoint every ``checkpoint_every`` timesteps,
+   a periodic evaluation that keeps the best policy in ``out/best``;
+4. writes the final policy to ``out/final`` and ``out/summary.json``
+   (timesteps, wall time, evaluation figures).
+
+Policies are written as :mod:`uchain_marl.policies.learned` files (JSON +
+npz, no pickle) beside SB3's zip. A timestep is one relay's step (one VecEnv
+slot), so ``total_timesteps`` counts relay decisions.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..envs.vec_env import ChainGroup, UChainVecEnv
+from ..errors import UChainError
+from ..policies.learned import MLPPolicy
+from .config import TrainConfig
+
+#: the evaluation score of a chain that loses its link: dB added per missing fraction
+DISCONNECTION_PENALTY_DB = 20.0
+#: dB added per excess relay in the evaluation score
+EXCESS_RELAY_PENALTY_DB = 5.0
+
+
+def make_vec_env(config: TrainConfig, seed: int | None = None) -> UChainVecEnv:
+    """The training VecEnv of a config (no normalisation wrapper)."""
+    groups = [ChainGroup(g.scenario, g.n_envs,
+                         tuple(g.noise_var_db2) if g.noise_var_db2 is not None else None,
+                         tuple(g.packet_loss) if g.packet_loss is not None else None)
+              for g in config.groups]
+    return UChainVecEnv(groups, dynamics=config.dynamics, reward=config.reward,
+                        seed=config.seed if seed is None else seed)
+
+
+def policy_from_model(model, obs_rms, clip_obs: float, epsilon: float, name: str,
+                      training: dict | None = None) -> MLPPolicy:
+    """The deterministic MLP of an SB3 PPO model and its observation statistics."""
+    import torch
+
+    layers = []
+    modules = [m for m in model.policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
+    for linear in modules:
+        layers.append((linear.weight.detach().cpu().numpy(), linear.bias.detach().cpu().numpy(), "tanh"))
+    head = model.policy.action_net
+    layers.append((head.weight.detach().cpu().numpy(), head.bias.detach().cpu().numpy(), "linear"))
+    return MLPPolicy(layers, obs_rms.mean.astype(np.float32), obs_rms.var.astype(np.float32),
+                     epsilon, clip_obs, name=name, training=training)
+
+
+def evaluate_policy(policy, config: TrainConfig, oracle=None) -> dict:
+    """Mean harness metrics per scenario over held-out seeds, and a score (lower is better)."""
+    from ..eval.metrics import compute_metrics
+    from ..runner import run_episode
+
+    per_scenario = {}
+    scores = []
+    for scenario in config.eval.scenarios:
+        rows = []
+        for k in range(config.eval.episodes):
+            trace = run_episode(scenario, policy, seed=config.eval.seed_offset + k,
+                                dynamics=config.eval.dynamics)
+            rows.append(compute_metrics(trace, oracle=oracle))
+        summary = {}
+        for key in ("bottleneck_rssi_mean", "bottleneck_gap_db", "excess_relays", "relays_launched",
+                    "position_std_m", "connected_fraction", "convergence_time_s"):
+            values = [r[key] for r in rows if r[key] is not None]
+            summary[key] = float(np.mean(values)) if values else None
+        per_scenario[scenario] = summary
+        level = summary["bottleneck_gap_db"]
+        if level is None:
+            level = summary["bottleneck_rssi_mean"]
+        score = level + DISCONNECTION_PENALTY_DB * (1.0 - summary["connected_fraction"])
+        if summary["excess_relays"] is not None:
+            score += EXCESS_RELAY_PENALTY_DB * summary["excess_relays"]
+        scores.append(score)
+    return {"scenarios": per_scenario, "score": float(np.mean(scores)) if scores else None}
+
+
+def _oracle_or_none():
+    """The harness's oracle when it is installed and usable (else gaps are not measured)."""
+    try:
+        from ..eval.oracle import trace_oracle_metrics
+    except ImportError:
+        return None
+
+    def oracle(trace):
+        try:
+            return trace_oracle_metrics(trace)
+        except ImportError:  # the harness is installed only in part: no oracle keys
+            return {}
+
+    return oracle
+
+
+def _latest_checkpoint(folder: Path) -> Path | None:
+    zips = sorted(folder.glob("model_*.zip"), key=lambda p: int(p.stem.split("_")[1]))
+    return zips[-1] if zips else None
+
+
+def _save_normaliser(venv, path: Path) -> None:
+    np.savez(path, obs_mean=venv.obs_rms.mean, obs_var=venv.obs_rms.var, obs_count=venv.obs_rms.count,
+             ret_mean=venv.ret_rms.mean, ret_var=venv.ret_rms.var, ret_count=venv.ret_rms.count)
+
+
+def _load_normaliser(venv, path: Path) -> None:
+    with np.load(path, allow_pickle=False) as data:
+        venv.obs_rms.mean, venv.obs_rms.var = data["obs_mean"], data["obs_var"]
+        venv.obs_rms.count = float(data["obs_count"])
+        venv.ret_rms.mean, venv.ret_rms.var = data["ret_mean"], data["ret_var"]
+        venv.ret_rms.count = float(data["ret_count"])
+
+
+def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True,
+          verbose: bool = True) -> dict:
+    """Train (or resume) and write policies, checkpoints, TensorBoard logs and a summary."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    out = Path(out)
+    ckpt_dir = out / "checkpoints"
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(config.to_json(), indent=1) + "\n")
+    if config.torch_threads > 0:
+        torch.set_num_threads(config.torch_threads)
+    oracle = _oracle_or_none()
+    ppo = config.ppo
+
+    base_env = make_vec_env(config)
+    venv = VecNormalize(base_env, norm_obs=True, norm_reward=ppo.norm_reward, gamma=ppo.gamma)
+    latest = _latest_checkpoint(ckpt_dir) if resume else None
+    if resume and latest is None:
+        raise UChainError(f"--resume: no checkpoint in {ckpt_dir}")
+    if latest is not None:
+        model = PPO.load(latest, env=venv, device="cpu")
+        _load_normaliser(venv, latest.with_suffix(".norm.npz"))
+        done_before = model.num_timesteps
+    else:
+        model = PPO(
+            "MlpPolicy", venv, learning_rate=ppo.learning_rate, n_steps=ppo.n_steps,
+            batch_size=ppo.batch_size, n_epochs=ppo.n_epochs, gamma=ppo.gamma,
+            gae_lambda=ppo.gae_lambda, clip_range=ppo.clip_range, ent_coef=ppo.ent_coef,
+            vf_coef=ppo.vf_coef, max_grad_norm=ppo.max_grad_norm, seed=config.seed, device="cpu",
+            policy_kwargs={"net_arch": {"pi": list(ppo.net_arch), "vf": list(ppo.net_arch)},
+                           "activation_fn": torch.nn.Tanh, "log_std_init": ppo.log_std_init},
+            tensorboard_log=str(out / "tb"), verbose=0,
+        )
+        done_before = 0
+    remaining = config.total_timesteps - done_before
+    if remaining <= 0:
+        raise UChainError(f"nothing to do: the checkpoint has {done_before} timesteps, "
+                          f"the config asks for {config.total_timesteps}")
+
+    def current_policy(name: str) -> MLPPolicy:
+        return policy_from_model(model, venv.obs_rms, venv.clip_obs, venv.epsilon, name,
+                                 training={"timesteps": int(model.num_timesteps), "seed": config.seed})
+
+    best = {"score": None, "evaluation": None, "timesteps": None}
+    history: list[dict] = []
+
+    def run_evaluation() -> dict:
+        policy = current_policy("ppo")
+        result = evaluate_policy(policy, config, oracle)
+        result["timesteps"] = int(model.num_timesteps)
+        history.append(result)
+        for scenario, summary in result["scenarios"].items():
+            for key, value in summary.items():
+                if value is not None:
+                    model.logger.record(f"eval/{scenario}/{key}", value)
+        model.logger.record("eval/score", result["score"])
+        if best["score"] is None or result["score"] < best["score"]:
+            best.update(score=result["score"], evaluation=result, timesteps=int(model.num_timesteps))
+            policy.save(out / "best" / "policy")
+            model.save(out / "best" / "sb3_model.zip")
+        return result
+
+    class TrainingCallback(BaseCallback):
+        """TensorBoard chain scalars, steps per second, checkpoints, evaluation, progress bar."""
+
+        def _on_training_start(self) -> None:
+            self.t0 = time.time()
+            self.steps0 = self.model.num_timesteps
+            every_ckpt = config.checkpoint_every
+            self.next_ckpt = (self.model.num_timesteps // every_ckpt + 1) * every_ckpt
+            every = config.eval.every_timesteps
+            self.next_eval = (self.model.num_timesteps // every + 1) * every if every else None
+            self.chain_stats: dict[str, list[float]] = {}
+            self.bar = None
+            if progress:
+                from tqdm import tqdm
+
+                self.bar = tqdm(total=config.total_timesteps, initial=self.model.num_timesteps,
+                                unit="step", unit_scale=True, smoothing=0.1)
+
+        def _on_step(self) -> bool:
+            for info in self.locals["infos"]:
+                chain = info.get("chain")
+                if chain is not None:
+                    for key in ("bottleneck_db", "relays_launched", "connected_fraction"):
+                        self.chain_stats.setdefault(key, []).append(chain[key])
+            if self.bar is not None:
+                self.bar.update(self.training_env.num_envs)
+            return True
+
+        def _on_rollout_end(self) -> None:
+            elapsed = max(time.time() - self.t0, 1e-9)
+            self.logger.record("time/steps_per_second", (self.model.num_timesteps - self.steps0) / elapsed)
+            for key, values in self.chain_stats.items():
+                self.logger.record(f"chain/{key}", float(np.mean(values)))
+            self.chain_stats = {}
+            steps = self.model.num_timesteps
+            if steps >= self.next_ckpt:
+                path = ckpt_dir / f"model_{steps}.zip"
+                self.model.save(path)
+                _save_normaliser(venv, path.with_suffix(".norm.npz"))
+                self.next_ckpt += config.checkpoint_every
+            if self.next_eval is not None and steps >= self.next_eval and config.eval.episodes > 0:
+                result = run_evaluation()
+                if self.bar is not None:
+                    self.bar.set_postfix(score=f"{result['score']:.2f}")
+                self.next_eval += config.eval.every_timesteps
+
+        def _on_training_end(self) -> None:
+            if self.bar is not None:
+                self.bar.close()
+
+    t_start = time.time()
+    model.learn(total_timesteps=remaining, callback=TrainingCallback(), reset_num_timesteps=latest is None,
+                tb_log_name="ppo")
+    wall_s = time.time() - t_start
+    final_path = ckpt_dir / f"model_{model.num_timesteps}.zip"
+    model.save(final_path)
+    _save_normaliser(venv, final_path.with_suffix(".norm.npz"))
+    final = current_policy("ppo")
+    final.save(out / "final" / "policy")
+    model.save(out / "final" / "sb3_model.zip")
+    final_eval = run_evaluation() if config.eval.episodes > 0 else None
+    summary = {
+        "timesteps": int(model.num_timesteps),
+        "timesteps_this_run": int(model.num_timesteps - done_before),
+        "wall_time_s": wall_s,
+        "steps_per_second": (model.num_timesteps - done_before) / max(wall_s, 1e-9),
+        "seed": config.seed,
+        "resumed_from": str(latest) if latest is not None else None,
+        "best": best,
+        "final_evaluation": final_eval,
+        "history": history,
+        "torch_threads": torch.get_num_threads(),
+        "cpu_count": os.cpu_count(),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    if verbose:
+        print(f"trained {summary['timesteps_this_run']} timesteps in {wall_s:.0f} s "
+              f"({summary['steps_per_second']:.0f} steps/s); best score {best['score']} at "
+              f"{best['timesteps']} timesteps; wrote {out}/best/policy.json, {out}/final/policy.json")
+    return summary
