@@ -197,3 +197,28 @@ def test_random_tunnels_are_always_valid(seed):
     batch = TunnelBatch([tunnel])
     s = np.linspace(0.0, tunnel.length_m, 41)[None]
     assert batch.inside(batch.point_at(s)[0]).all()
+
+
+def test_a_segment_grazing_a_corner_crosses_no_rock():
+    batch = TunnelBatch([L_TURN])
+    # the line from (9.34, 0) to (10, 6.6) touches the inner corner (9.4, 0.6) and stays inside
+    walls, rock = batch.obstruction(_pts((9.34, 0.0)), _pts((10.0, 6.6)))
+    assert walls[0, 0] in (0, 2)
+    np.testing.assert_allclose(rock, 0.0, atol=1e-12)
+    # and the rock length is continuous as one end slides past that corner
+    x = np.linspace(9.30, 9.38, 81)
+    p = np.stack([x, np.zeros_like(x)], -1)[None]
+    _, rock = batch.obstruction(p, np.broadcast_to(np.array([10.0, 6.6]), p.shape))
+    assert np.max(np.abs(np.diff(rock[0]))) < 0.05
+
+
+def test_a_room_after_a_slight_turn_gets_a_step_in_the_wall():
+    # 1.6 m corridor, then a 3.8 m room after a 5.7 degree turn: the mitre of the two walls would
+    # lie far behind the vertex, so the walls step from one width to the other
+    tunnel = Tunnel.from_centerline([[0, 0], [5, 0], [12, 0.7]], [1.6, 3.8])
+    batch = TunnelBatch([tunnel])
+    s = np.linspace(0.0, tunnel.length_m, 60)[None]
+    assert batch.inside(batch.point_at(s)[0]).all()
+    assert np.all(np.abs(tunnel.polygon() - [5.0, 0.0]).max(axis=1)[1:-1] < 8.0)
+    assert batch.inside(_pts((6.0, 1.8), (6.0, -1.6))).all()
+    assert not batch.inside(_pts((3.0, 1.8), (3.0, -1.6))).any()

@@ -29,6 +29,9 @@ END_CAP_MARGIN_M = 0.5
 MIN_SEGMENT_M = 1e-6
 #: Below this |sin(turn)|, two consecutive segments are treated as collinear.
 COLLINEAR_SIN = 1e-9
+#: A mitred wall corner farther than this many half widths from its centerline
+#: vertex is replaced by a step between the two walls.
+MITRE_LIMIT = 4.0
 #: Padding coordinate for unused polygon edges: far from any map, never hit.
 PAD_COORD_M = 1e7
 
@@ -124,7 +127,8 @@ class Tunnel:
         """Offset polyline at +-width/2, extended by the end-cap margin."""
         pts = self.points_m.copy()
         seg = np.diff(pts, axis=0)
-        tangents = seg / np.hypot(seg[:, 0], seg[:, 1])[:, None]
+        lengths = np.hypot(seg[:, 0], seg[:, 1])
+        tangents = seg / lengths[:, None]
         normals = np.stack([-tangents[:, 1], tangents[:, 0]], axis=1) * side
         half = self.widths_m / 2.0
         out = [pts[0] - tangents[0] * END_CAP_MARGIN_M + normals[0] * half[0]]
@@ -140,7 +144,15 @@ class Tunnel:
             # intersection of the two offset lines a0 + u t_prev and b0 + v t_next
             diff = b0 - a0
             u = (diff[0] * t_next[1] - diff[1] * t_next[0]) / cross
-            out.append(a0 + u * t_prev)
+            v = (diff[0] * t_prev[1] - diff[1] * t_prev[0]) / cross
+            mitre = a0 + u * t_prev
+            # a width change at a slight turn puts that intersection far away (past the
+            # segments): the wall then steps from one width to the other, as when collinear
+            far = np.hypot(*(mitre - pts[j])) > MITRE_LIMIT * max(half[j - 1], half[j])
+            if far or u <= -lengths[j - 1] or v >= lengths[j]:
+                out.extend([a0, b0])
+            else:
+                out.append(mitre)
         out.append(pts[-1] + tangents[-1] * END_CAP_MARGIN_M + normals[-1] * half[-1])
         return np.asarray(out)
 
@@ -170,6 +182,11 @@ class Tunnel:
                         "tunnel: the walls cross each other (a turn too sharp for the width, "
                         "or two parts of the tunnel overlap)"
                     )
+        # every vertex and segment midpoint of the centerline must be in the free space
+        probes = np.concatenate([self.points_m, (self.points_m[:-1] + self.points_m[1:]) / 2])
+        if not TunnelBatch([self]).inside(probes[None]).all():
+            raise TunnelError("tunnel: the walls do not enclose the centerline (widths changing "
+                              "too much at a turn)")
 
     def to_json(self) -> dict:
         widths = self.widths_m
@@ -350,17 +367,26 @@ class TunnelBatch:
         """Parameters in [0, 1] where segments p->q cross polygon edges, else inf.
 
         p (B, K, 2), q (B, K, R, 2) -> (B, K, R, E).
+
+        An edge counts when its two ends lie on different sides of the line
+        p-q, a polygon vertex on the line counting as "right" of it. A segment
+        through a vertex then crosses once where it passes from one side of
+        the walls to the other and zero or two times where it only grazes a
+        corner, so the parity of the count stays right (a half-open test on
+        the edge parameter counted a grazed corner once and read the rest of
+        the segment as rock).
         """
         e0 = self.edges[:, None, None, :, 0, :]
-        ed = self.edges[:, None, None, :, 1, :] - e0
+        e1 = self.edges[:, None, None, :, 1, :]
+        ed = e1 - e0
         o = p[:, :, None, None, :]
         d = q[:, :, :, None, :] - o
-        denom = _cross(d, ed)
         diff = e0 - o
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = _cross(diff, ed) / denom
-            u = _cross(diff, d) / denom
-        hit = (np.abs(denom) > 1e-15) & (t > 0) & (t < 1) & (u >= 0) & (u < 1)
+        straddles = (_cross(d, diff) > 0) != (_cross(d, e1 - o) > 0)
+        # straddling ends make the denominator non-zero
+        denom = np.where(straddles, _cross(d, ed), 1.0)
+        t = _cross(diff, ed) / denom
+        hit = straddles & (t > 0) & (t < 1)
         return np.where(hit, t, np.inf)
 
     def obstruction(self, p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
