@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from uchain_marl.deploy.export import MLPSpec, export_policy
+from uchain_marl.deploy.export import export_policy, random_mlp
 from uchain_marl.deploy.onboard import INPUT_INDEX, INPUT_SIZE, OnboardStep
 from uchain_marl.sim.observation import OBS_INDEX
 from uchain_marl.sim.radio import RADIO_PRESETS
@@ -46,7 +46,7 @@ def test_app_has_the_out_of_tree_build_files(tmp_path: Path) -> None:
 @pytest.mark.parametrize("policy", ["uchain-k", "uchain-t0", "mlp"])
 def test_app_compiles_against_the_firmware_stubs(policy: str, tmp_path: Path) -> None:
     assert CC is not None, "gcc is needed to test the app export"
-    spec = MLPSpec.random(np.random.default_rng(0), hidden=(8,)) if policy == "mlp" else policy
+    spec = random_mlp(np.random.default_rng(0), hidden=(8,)) if policy == "mlp" else policy
     out = export_policy(spec, "crazyflie-app", tmp_path / "app")
     for source in sorted((out / "src").glob("*.c")):
         subprocess.run([CC, *CFLAGS, "-I", str(out / "src"), "-I", str(STUBS), "-c", str(source),

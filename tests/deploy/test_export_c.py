@@ -13,14 +13,14 @@ import pytest
 from uchain_marl.deploy.export import (
     ONBOARD_PARAMS,
     TUNABLE_PARAMS,
-    MLPPolicy,
-    MLPSpec,
     c_float,
     export_policy,
+    random_mlp,
 )
 from uchain_marl.deploy.onboard import INPUT_SIZE, OnboardStep, link_timeout_steps, record_episode
+from uchain_marl.policies.learned import MLPPolicy
 from uchain_marl.sim.core import ChainSim
-from uchain_marl.sim.observation import OBS_FIELDS, OBS_SIZE
+from uchain_marl.sim.observation import OBS_FIELDS, OBS_INDEX, OBS_SIZE
 from uchain_marl.sim.radio import RADIO_PRESETS
 from uchain_marl.sim.scenario import load_scenario
 
@@ -114,10 +114,10 @@ def test_c_step_matches_the_reference(policy: str, radio: str, recorded, tmp_pat
 
 @pytest.mark.parametrize("hidden", [(64, 64), (16,)])
 def test_c_step_with_an_mlp_matches_the_reference(hidden, recorded, tmp_path: Path) -> None:
-    spec = MLPSpec.random(np.random.default_rng(len(hidden)), hidden=hidden)
-    out = export_policy(spec, "c", tmp_path / "c", radio="paper")
+    mlp = random_mlp(np.random.default_rng(len(hidden)), hidden=hidden)
+    out = export_policy(mlp, "c", tmp_path / "c", radio="paper")
     c_out = _run_harness(_build(out), recorded["paper"], tmp_path)
-    ref = _reference(RADIO_PRESETS["paper"], MLPPolicy(spec), recorded["paper"])
+    ref = _reference(RADIO_PRESETS["paper"], mlp, recorded["paper"])
     _compare(c_out, ref)
     actions = np.concatenate([r[:, 1] for r in ref])
     assert np.ptp(actions) > 0.1, "a random network should not be constant"
@@ -127,30 +127,32 @@ def test_c_mlp_tanh_is_accurate(tmp_path: Path) -> None:
     """A one-neuron network reads tanh on a grid: the libm-free tanh is within 1e-6."""
     xs = np.linspace(-12.0, 12.0, 97)
     weight = np.zeros((1, OBS_SIZE))
-    weight[0, 0] = 1.0
-    spec = MLPSpec([(weight, np.zeros(1)), (np.ones((1, 1)), np.zeros(1))], obs_clip=30.0)
-    out = export_policy(spec, "c", tmp_path / "c", radio="paper")
+    weight[0, OBS_INDEX["own_speed"]] = 1.0
+    mlp = MLPPolicy([(weight, np.zeros(1), "tanh"), (np.ones((1, 1)), np.zeros(1), "linear")],
+                    np.zeros(OBS_SIZE), np.ones(OBS_SIZE), obs_epsilon=0.0, obs_clip=30.0)
+    out = export_policy(mlp, "c", tmp_path / "c", radio="paper")
     src = (out / "uchain_policy.c").read_text()
-    # feed the observation directly: a harness whose only policy input is obs[0] = x
+    # feed the observation directly: the policy's only input is own_speed = x
     driver = tmp_path / "tanh_driver.c"
     driver.write_text(
         '#include <stdio.h>\n#include "uchain_step.h"\n'
         "int main(void) {\n  uchain_state_t s; float obs[UCHAIN_OBS_SIZE] = {0}; double x;\n"
-        '  while (scanf("%lf", &x) == 1) { obs[0] = (float)x;\n'
+        "  obs[UCHAIN_OBS_ACTIVE] = 1.0f;\n"
+        '  while (scanf("%lf", &x) == 1) { obs[UCHAIN_OBS_OWN_SPEED] = (float)x;\n'
         '    printf("%.9g\\n", (double)uchain_policy_act(&s, obs)); }\n  return 0;\n}\n'
     )
     assert "tanh_float" in src
     subprocess.run([CC, *CFLAGS, "-I", str(out), "-o", str(tmp_path / "tanh"), str(driver),
                     str(out / "uchain_policy.c")], check=True, capture_output=True, text=True)
-    text = subprocess.run([str(tmp_path / "tanh")], input="\n".join(repr(float(x)) for x in xs), check=True,
-                          capture_output=True, text=True).stdout
+    text = subprocess.run([str(tmp_path / "tanh")], input="\n".join(repr(float(x)) for x in xs),
+                          check=True, capture_output=True, text=True).stdout
     got = np.array([float(v) for v in text.split()])
     np.testing.assert_allclose(got, np.clip(np.tanh(xs), -1, 1), rtol=0, atol=1e-6)
 
 
 def test_c_step_needs_no_library(tmp_path: Path) -> None:
     """No malloc, no libm: the step's and the policy's objects reference nothing outside."""
-    for policy in ("uchain-k", MLPSpec.random(np.random.default_rng(0))):
+    for policy in ("uchain-k", random_mlp(np.random.default_rng(0))):
         out = export_policy(policy, "c", tmp_path / "c", radio="paper", force=True)
         for source in ("uchain_step.c", "uchain_policy.c"):
             obj = tmp_path / (source + ".o")

@@ -9,10 +9,10 @@ import onnx
 import onnxruntime as ort
 import pytest
 
-from uchain_marl.deploy.export import ExportError, MLPPolicy, MLPSpec, export_policy
+from uchain_marl.deploy.export import ExportError, export_policy, random_mlp
 from uchain_marl.deploy.onboard import record_episode
 from uchain_marl.sim.core import ChainSim
-from uchain_marl.sim.observation import OBS_SIZE
+from uchain_marl.sim.observation import OBS_INDEX, OBS_SIZE
 from uchain_marl.sim.scenario import load_scenario
 
 
@@ -28,38 +28,42 @@ def _session(path: Path) -> ort.InferenceSession:
     return ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
 
 
-@pytest.mark.parametrize("normalised", [True, False])
-def test_onnx_matches_the_network(normalised: bool, observations, tmp_path: Path) -> None:
-    spec = MLPSpec.random(np.random.default_rng(3), normalised=normalised)
-    out = export_policy(spec, "onnx", tmp_path / "onnx")
+@pytest.mark.parametrize("hidden", [(64, 64), (16,)])
+def test_onnx_matches_the_network(hidden, observations, tmp_path: Path) -> None:
+    mlp = random_mlp(np.random.default_rng(3), hidden=hidden)
+    out = export_policy(mlp, "onnx", tmp_path / "onnx")
     model = onnx.load(str(out / "policy.onnx"))
     onnx.checker.check_model(model)
     session = _session(out / "policy.onnx")
     got = session.run(["action"], {"obs": observations})[0]
     assert got.shape == (len(observations), 1) and got.dtype == np.float32
-    want = MLPPolicy(spec).act(observations)
+    want = mlp.act(observations)
     np.testing.assert_allclose(got[:, 0], want, rtol=0, atol=1e-5)
     assert np.ptp(want) > 0.1, "the recorded observations should spread the actions"
 
 
-def test_onnx_applies_normalisation_clip_and_action_clip(tmp_path: Path) -> None:
-    """Observations far from the mean saturate the clip; big outputs are squashed to [-1, 1]."""
+def test_onnx_applies_normalisation_clip_action_clip_and_active(tmp_path: Path) -> None:
+    """Far observations saturate the clip, big outputs are squashed, inactive relays get 0."""
     rng = np.random.default_rng(4)
-    spec = MLPSpec.random(rng, hidden=(8,))
-    spec.layers[-1] = (spec.layers[-1][0] * 50.0, spec.layers[-1][1])
+    mlp = random_mlp(rng, hidden=(8,))
+    weight, bias, activation = mlp.layers[-1]
+    mlp.layers[-1] = (weight * 50.0, bias, activation)
     obs = rng.normal(0, 20.0, (256, OBS_SIZE)).astype(np.float32)
-    out = export_policy(spec, "onnx", tmp_path / "onnx")
+    obs[:128, OBS_INDEX["active"]] = 1.0
+    obs[128:, OBS_INDEX["active"]] = 0.0
+    out = export_policy(mlp, "onnx", tmp_path / "onnx")
     got = _session(out / "policy.onnx").run(["action"], {"obs": obs})[0][:, 0]
-    np.testing.assert_allclose(got, spec.forward(obs), rtol=0, atol=1e-5)
-    assert np.isclose(np.abs(got), 1.0).any()
+    np.testing.assert_allclose(got, mlp.act(obs), rtol=0, atol=1e-5)
+    assert np.isclose(np.abs(got[:128]), 1.0).any() and not got[128:].any()
 
 
-def test_saved_network_file_exports_the_same(observations, tmp_path: Path) -> None:
-    spec = MLPSpec.random(np.random.default_rng(5))
-    spec.save(tmp_path / "net.npz")
-    out = export_policy(str(tmp_path / "net.npz"), "onnx", tmp_path / "onnx")
+def test_saved_policy_file_exports_the_same(observations, tmp_path: Path) -> None:
+    """A learned-policy file (uchain_marl.policies.learned format) by path."""
+    mlp = random_mlp(np.random.default_rng(5))
+    json_path = mlp.save(tmp_path / "net")
+    out = export_policy(str(json_path), "onnx", tmp_path / "onnx")
     got = _session(out / "policy.onnx").run(["action"], {"obs": observations})[0][:, 0]
-    np.testing.assert_allclose(got, spec.forward(observations), rtol=0, atol=1e-5)
+    np.testing.assert_allclose(got, mlp.act(observations), rtol=0, atol=1e-5)
 
 
 @pytest.mark.parametrize("policy", ["uchain-k", "uchain-t0", "uchain-t5", "uchain-firmware"])

@@ -14,11 +14,11 @@ Formats:
   ``c`` step (P2P neighbour packets, a control task, status broadcasts, hover
   setpoints, a ``uchain`` log group and parameters).
 
-Learned policies are multilayer perceptrons (:class:`MLPSpec`): dense layers
-with tanh between them, a linear output, observation normalisation
-``(obs - mean) / sqrt(var + eps)`` clipped to ``+-obs_clip``, the action
-clipped to [-1, 1]. Until the learned-policy file format exists, an MLP is
-read from an ``.npz`` file written by :meth:`MLPSpec.save` (no pickles).
+Learned policies are the multilayer perceptrons of
+:mod:`uchain_marl.policies.learned` (its file format, its evaluation:
+normalisation ``clip((obs - mean) / sqrt(var + eps), +-clip)``, dense layers
+with tanh or linear activations, the action ``clip(mean, -1, 1) * active``);
+the C and ONNX exports evaluate exactly that, in float32.
 
 Output is written to a temporary folder next to ``--out`` and renamed into
 place: a failed export leaves nothing half-written. An existing non-empty
@@ -32,8 +32,6 @@ import json
 import shutil
 import sys
 import tempfile
-import zipfile
-from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from string import Template
@@ -42,11 +40,13 @@ import numpy as np
 
 from ..errors import UChainError
 from ..policies.base import Policy
+from ..policies.learned import MLPPolicy
 from ..policies.registry import make_policy
 from ..policies.uchain import FirmwarePolicy, UChainPolicy
 from ..sim.observation import (
     OBS_FIELDS,
     OBS_HIGH,
+    OBS_INDEX,
     OBS_LAYOUT_VERSION,
     OBS_LOW,
     OBS_SIZE,
@@ -61,9 +61,6 @@ from .onboard import INPUT_FIELDS, INPUT_SIZE, link_timeout_steps
 FORMATS = ("onnx", "c", "crazyflie-app")
 #: the preset exports fly under unless told otherwise: the Crazyflie firmware's
 DEFAULT_RADIO = "firmware"
-#: VecNormalize's defaults (stable-baselines3): the usual source of learned policies
-DEFAULT_OBS_CLIP = 10.0
-DEFAULT_OBS_EPSILON = 1e-8
 #: ONNX opset of the exported graph (onnxruntime >= 1.17 runs it)
 ONNX_OPSET = 17
 #: the RadioParams fields the onboard step reads, emitted as UCHAIN_<NAME> in the C header
@@ -81,186 +78,37 @@ class ExportError(UChainError):
     """A policy, format or output folder the export cannot use."""
 
 
-# ------------------------------------------------------------------ learned MLP
-@dataclass
-class MLPSpec:
-    """A learned relay network: ``layers`` of (weight (out, in), bias (out,)).
-
-    The input is the observation (OBS_SIZE,), the output one action. Hidden
-    layers use tanh; ``obs_mean`` / ``obs_var`` of None mean no normalisation.
-    """
-
-    layers: list[tuple[np.ndarray, np.ndarray]]
-    obs_mean: np.ndarray | None = None
-    obs_var: np.ndarray | None = None
-    obs_clip: float = DEFAULT_OBS_CLIP
-    obs_epsilon: float = DEFAULT_OBS_EPSILON
-    name: str = "mlp"
-    #: the radio preset the policy was trained under (None: unknown)
-    radio: str | None = None
-    meta: dict = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        self.validate()
-
-    def validate(self) -> None:
-        """Shapes chain from OBS_SIZE to 1 and every number is finite; else ExportError."""
-        if not self.layers:
-            raise ExportError(f"{self.name}: the network has no layers")
-        width = OBS_SIZE
-        checked = []
-        for k, layer in enumerate(self.layers):
-            if len(layer) != 2:
-                raise ExportError(f"{self.name}: layer {k}: expected (weight, bias)")
-            weight = np.asarray(layer[0], dtype=np.float64)
-            bias = np.asarray(layer[1], dtype=np.float64)
-            if weight.ndim != 2 or weight.shape[1] != width:
-                raise ExportError(
-                    f"{self.name}: layer {k}: weight shape {weight.shape}, expected (n, {width})"
-                )
-            if bias.shape != (weight.shape[0],):
-                raise ExportError(
-                    f"{self.name}: layer {k}: bias shape {bias.shape}, expected ({weight.shape[0]},)"
-                )
-            if not (np.isfinite(weight).all() and np.isfinite(bias).all()):
-                raise ExportError(f"{self.name}: layer {k}: weights contain NaN or infinite values")
-            checked.append((weight, bias))
-            width = weight.shape[0]
-        if width != 1:
-            raise ExportError(f"{self.name}: the last layer has {width} outputs, expected 1 action")
-        self.layers = checked
-        if (self.obs_mean is None) != (self.obs_var is None):
-            raise ExportError(f"{self.name}: give both obs_mean and obs_var, or neither")
-        if self.obs_mean is not None:
-            self.obs_mean = np.asarray(self.obs_mean, dtype=np.float64)
-            self.obs_var = np.asarray(self.obs_var, dtype=np.float64)
-            for label, arr in (("obs_mean", self.obs_mean), ("obs_var", self.obs_var)):
-                if arr.shape != (OBS_SIZE,):
-                    raise ExportError(f"{self.name}: {label} shape {arr.shape}, expected ({OBS_SIZE},)")
-                if not np.isfinite(arr).all():
-                    raise ExportError(f"{self.name}: {label} contains NaN or infinite values")
-            if np.any(self.obs_var < 0):
-                raise ExportError(f"{self.name}: obs_var has negative entries")
-        if not (np.isfinite(self.obs_clip) and self.obs_clip > 0):
-            raise ExportError(f"{self.name}: obs_clip must be > 0, got {self.obs_clip}")
-        if not (np.isfinite(self.obs_epsilon) and self.obs_epsilon >= 0):
-            raise ExportError(f"{self.name}: obs_epsilon must be >= 0, got {self.obs_epsilon}")
-
-    @property
-    def normalised(self) -> bool:
-        return self.obs_mean is not None
-
-    def normalisation(self) -> tuple[np.ndarray, np.ndarray, float]:
-        """(mean, 1 / std, clip); identity and the observation bound when not normalised."""
-        if not self.normalised:
-            return np.zeros(OBS_SIZE), np.ones(OBS_SIZE), OBS_HIGH
-        return self.obs_mean, 1.0 / np.sqrt(self.obs_var + self.obs_epsilon), float(self.obs_clip)
-
-    def forward(self, obs: np.ndarray) -> np.ndarray:
-        """Actions (...,) in [-1, 1] for observations (..., OBS_SIZE), in float64."""
-        mean, inv_std, clip = self.normalisation()
-        h = np.clip((np.asarray(obs, dtype=np.float64) - mean) * inv_std, -clip, clip)
-        for k, (weight, bias) in enumerate(self.layers):
-            h = h @ weight.T + bias
-            if k < len(self.layers) - 1:
-                h = np.tanh(h)
-        return np.clip(h[..., 0], -1.0, 1.0)
-
-    @classmethod
-    def random(cls, rng: np.random.Generator, hidden: tuple[int, ...] = (64, 64),
-               normalised: bool = True) -> MLPSpec:
-        """A randomly initialised network (tests and benchmarks)."""
-        widths = (OBS_SIZE, *hidden, 1)
-        layers = [
-            (rng.normal(0.0, 1.0 / np.sqrt(n_in), (n_out, n_in)), rng.normal(0.0, 0.1, n_out))
-            for n_in, n_out in zip(widths[:-1], widths[1:], strict=True)
-        ]
-        mean = rng.normal(0.0, 0.5, OBS_SIZE) if normalised else None
-        var = rng.uniform(0.2, 2.0, OBS_SIZE) if normalised else None
-        return cls(layers, mean, var, name="random-mlp")
-
-    def save(self, path: str | Path) -> None:
-        """An ``.npz`` of plain arrays (``layer_K_weight``, ``layer_K_bias``, ...)."""
-        arrays: dict[str, np.ndarray] = {}
-        for k, (weight, bias) in enumerate(self.layers):
-            arrays[f"layer_{k}_weight"] = weight
-            arrays[f"layer_{k}_bias"] = bias
-        if self.normalised:
-            arrays["obs_mean"], arrays["obs_var"] = self.obs_mean, self.obs_var
-        header = {"name": self.name, "radio": self.radio, "obs_clip": self.obs_clip,
-                  "obs_epsilon": self.obs_epsilon, "observation": layout_description(),
-                  "meta": self.meta}
-        arrays["header_json"] = np.array(json.dumps(header))
-        np.savez(path, **arrays)
-
-    @classmethod
-    def load(cls, path: str | Path) -> MLPSpec:
-        """Read :meth:`save`'s format; any problem is an ExportError naming the file."""
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {key: data[key] for key in data.files}
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-            raise ExportError(f"{path}: not a readable policy file ({exc})") from None
-        try:
-            header = json.loads(str(arrays.pop("header_json")))
-        except (KeyError, json.JSONDecodeError):
-            raise ExportError(f"{path}: no valid header_json in the policy file") from None
-        layout = header.get("observation", {})
-        if layout.get("version") != OBS_LAYOUT_VERSION or layout.get("size") != OBS_SIZE:
-            raise ExportError(
-                f"{path}: observation layout {layout.get('version')} (size {layout.get('size')}), "
-                f"this toolkit uses {OBS_LAYOUT_VERSION} (size {OBS_SIZE})"
-            )
-        n_layers = sum(1 for key in arrays if key.endswith("_weight"))
-        try:
-            layers = [(arrays[f"layer_{k}_weight"], arrays[f"layer_{k}_bias"]) for k in range(n_layers)]
-        except KeyError as exc:
-            raise ExportError(f"{path}: missing array {exc.args[0]}") from None
-        return cls(layers, arrays.get("obs_mean"), arrays.get("obs_var"),
-                   float(header.get("obs_clip", DEFAULT_OBS_CLIP)),
-                   float(header.get("obs_epsilon", DEFAULT_OBS_EPSILON)),
-                   name=str(header.get("name", Path(path).stem)), radio=header.get("radio"),
-                   meta=dict(header.get("meta", {})))
-
-
-class MLPPolicy(Policy):
-    """An :class:`MLPSpec` as a batched Policy (numpy, float64)."""
-
-    def __init__(self, spec: MLPSpec):
-        self.spec = spec
-        self.name = spec.name
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        return self.spec.forward(obs)
-
-    def describe(self) -> dict:
-        widths = [w.shape[0] for w, _ in self.spec.layers]
-        return {"name": self.name, "kind": "mlp", "widths": widths, "normalised": self.spec.normalised}
-
-
 # ----------------------------------------------------------------- resolution
-def resolve_policy(spec: str | Policy | MLPSpec) -> Policy:
-    """A policy name, a policy file path, a Policy or an MLPSpec -> a Policy to export."""
-    if isinstance(spec, MLPSpec):
-        return MLPPolicy(spec)
+def resolve_policy(spec: str | Policy) -> Policy:
+    """A policy name, a learned-policy path (``.json``, ``.npz`` or folder) or a Policy."""
     if isinstance(spec, Policy):
         return spec
-    path = Path(spec)
-    if path.suffix == ".npz":
-        if not path.exists():
-            raise ExportError(f"{spec}: no such policy file")
-        return MLPPolicy(MLPSpec.load(path))
     try:
         return make_policy(spec)
     except ValueError as exc:
         raise ExportError(str(exc)) from None
 
 
-def mlp_of(policy: Policy) -> MLPSpec | None:
-    """The network behind a learned policy (None for the analytic ones)."""
-    if isinstance(policy, MLPPolicy):
-        return policy.spec
-    return None
+def mlp_of(policy: Policy) -> MLPPolicy | None:
+    """The network of a learned policy (None for the analytic ones)."""
+    return policy if isinstance(policy, MLPPolicy) else None
+
+
+def normalisation_inv_std(mlp: MLPPolicy) -> np.ndarray:
+    """1 / sqrt(var + epsilon) in float32, the way :class:`MLPPolicy` evaluates it."""
+    return (1.0 / np.sqrt(mlp.obs_var + np.float32(mlp.obs_epsilon))).astype(np.float32)
+
+
+def random_mlp(rng: np.random.Generator, hidden: tuple[int, ...] = (64, 64),
+               name: str = "random-mlp") -> MLPPolicy:
+    """A randomly initialised learned policy (tanh hidden layers, linear output): tests, benchmarks."""
+    widths = (OBS_SIZE, *hidden, 1)
+    layers = [
+        (rng.normal(0.0, 1.0 / np.sqrt(n_in), (n_out, n_in)), rng.normal(0.0, 0.1, n_out),
+         "tanh" if k < len(hidden) else "linear")
+        for k, (n_in, n_out) in enumerate(zip(widths[:-1], widths[1:], strict=True))
+    ]
+    return MLPPolicy(layers, rng.normal(0.0, 0.5, OBS_SIZE), rng.uniform(0.2, 2.0, OBS_SIZE), name=name)
 
 
 def _check_exportable(policy: Policy) -> None:
@@ -281,7 +129,8 @@ def resolve_radio(spec: str | RadioParams | None, policy: Policy) -> RadioParams
         return spec
     if spec is None:
         mlp = mlp_of(policy)
-        spec = mlp.radio if mlp is not None and mlp.radio else DEFAULT_RADIO
+        trained_under = mlp.training.get("radio") if mlp is not None else None
+        spec = trained_under if isinstance(trained_under, str) else DEFAULT_RADIO
     if spec.endswith(".json"):
         try:
             spec = json.loads(Path(spec).read_text())
@@ -315,9 +164,9 @@ def _c_array(values: np.ndarray, per_line: int = 6) -> str:
 def _policy_defines(policy: Policy) -> str:
     mlp = mlp_of(policy)
     if mlp is not None:
-        widths = [w.shape[0] for w, _ in mlp.layers]
+        layers = [f"{w.shape[0]} {activation}" for w, _, activation in mlp.layers]
         return (f"#define UCHAIN_POLICY_MLP 1\n"
-                f"/* layer widths after the observation: {widths} */\n")
+                f"/* layers after the observation: {', '.join(layers)} */\n")
     if isinstance(policy, FirmwarePolicy):
         lines = {
             "UCHAIN_POLICY_SIGNAL_RAW": "0",
@@ -364,23 +213,22 @@ def _config_header(policy: Policy, params: RadioParams, runtime_thresholds: bool
     )
 
 
-def _mlp_source(policy: Policy, mlp: MLPSpec) -> str:
-    mean, inv_std, clip = mlp.normalisation()
+def _mlp_source(policy: Policy, mlp: MLPPolicy) -> str:
     arrays, calls = [], []
     buffers = ("a", "b")
-    for k, (weight, bias) in enumerate(mlp.layers):
+    for k, (weight, bias, activation) in enumerate(mlp.layers):
         n_out, n_in = weight.shape
         arrays.append(f"static const float layer_{k}_weight[{n_out * n_in}] = {{{_c_array(weight)}}};\n")
         arrays.append(f"static const float layer_{k}_bias[{n_out}] = {{{_c_array(bias)}}};\n")
-        last = k == len(mlp.layers) - 1
         src, dst = buffers[k % 2], buffers[(k + 1) % 2]
         calls.append(f"  dense(layer_{k}_weight, layer_{k}_bias, {n_out}, {n_in}, {src}, {dst}, "
-                     f"{0 if last else 1});")
-    calls.append(f"  action = {buffers[len(mlp.layers) % 2]}[0];")
-    widths = [OBS_SIZE] + [w.shape[0] for w, _ in mlp.layers]
+                     f"{int(activation == 'tanh')}); /* {activation} */")
+    calls.append(f"  mean = {buffers[len(mlp.layers) % 2]}[0];")
+    widths = [OBS_SIZE] + [w.shape[0] for w, _, _ in mlp.layers]
     return _template("c", "uchain_policy_mlp.c").substitute(
-        policy_name=policy.name, n_layers=len(mlp.layers), obs_clip=c_float(clip),
-        max_width=max(widths), obs_mean=_c_array(mean), obs_inv_std=_c_array(inv_std),
+        policy_name=policy.name, n_layers=len(mlp.layers), obs_clip=c_float(mlp.obs_clip),
+        max_width=max(widths), obs_mean=_c_array(mlp.obs_mean),
+        obs_inv_std=_c_array(normalisation_inv_std(mlp)),
         layer_arrays="".join(arrays), layer_calls="\n".join(calls),
     )
 
@@ -473,34 +321,47 @@ def _app_files(policy: Policy, params: RadioParams) -> dict[str, str]:
     return files
 
 
-def onnx_model(mlp: MLPSpec):
-    """The network as an ONNX ModelProto: obs (N, OBS_SIZE) float32 -> action (N, 1)."""
+def onnx_model(mlp: MLPPolicy):
+    """The network as an ONNX ModelProto: obs (N, OBS_SIZE) float32 -> action (N, 1).
+
+    The graph is :meth:`MLPPolicy.act`: normalisation, the layers, the clip to
+    [-1, 1], times the ``active`` field.
+    """
     from onnx import TensorProto, helper, numpy_helper
 
-    mean, inv_std, clip = mlp.normalisation()
-    inits = [
-        numpy_helper.from_array(mean.astype(np.float32), "obs_mean"),
-        numpy_helper.from_array(inv_std.astype(np.float32), "obs_inv_std"),
-        numpy_helper.from_array(np.array(-clip, np.float32), "obs_clip_low"),
-        numpy_helper.from_array(np.array(clip, np.float32), "obs_clip_high"),
-        numpy_helper.from_array(np.array(-1.0, np.float32), "action_low"),
-        numpy_helper.from_array(np.array(1.0, np.float32), "action_high"),
-    ]
+    def const(name: str, value) -> None:
+        inits.append(numpy_helper.from_array(np.asarray(value), name))
+
+    inits: list = []
+    const("obs_mean", mlp.obs_mean.astype(np.float32))
+    const("obs_inv_std", normalisation_inv_std(mlp))
+    const("obs_clip_low", np.float32(-mlp.obs_clip))
+    const("obs_clip_high", np.float32(mlp.obs_clip))
+    const("action_low", np.float32(-1.0))
+    const("action_high", np.float32(1.0))
+    const("active_index", np.array([OBS_INDEX["active"]], np.int64))
+    const("zero", np.float32(0.0))
     nodes = [
         helper.make_node("Sub", ["obs", "obs_mean"], ["centred"]),
         helper.make_node("Mul", ["centred", "obs_inv_std"], ["scaled"]),
-        helper.make_node("Clip", ["scaled", "obs_clip_low", "obs_clip_high"], ["h0"]),
+        helper.make_node("Clip", ["scaled", "obs_clip_low", "obs_clip_high"], ["x0"]),
     ]
-    h = "h0"
-    for k, (weight, bias) in enumerate(mlp.layers):
-        inits.append(numpy_helper.from_array(weight.T.astype(np.float32), f"layer_{k}_weight_t"))
-        inits.append(numpy_helper.from_array(bias.astype(np.float32), f"layer_{k}_bias"))
-        nodes.append(helper.make_node("Gemm", [h, f"layer_{k}_weight_t", f"layer_{k}_bias"], [f"z{k}"]))
-        if k < len(mlp.layers) - 1:
-            nodes.append(helper.make_node("Tanh", [f"z{k}"], [f"h{k + 1}"]))
-            h = f"h{k + 1}"
-    nodes.append(helper.make_node("Clip", [f"z{len(mlp.layers) - 1}", "action_low", "action_high"],
-                                  ["action"]))
+    x = "x0"
+    for k, (weight, bias, activation) in enumerate(mlp.layers):
+        const(f"layer_{k}_weight_t", weight.T.astype(np.float32))
+        const(f"layer_{k}_bias", bias.astype(np.float32))
+        nodes.append(helper.make_node("Gemm", [x, f"layer_{k}_weight_t", f"layer_{k}_bias"], [f"z{k}"]))
+        x = f"z{k}"
+        if activation == "tanh":
+            nodes.append(helper.make_node("Tanh", [x], [f"x{k + 1}"]))
+            x = f"x{k + 1}"
+    nodes += [
+        helper.make_node("Clip", [x, "action_low", "action_high"], ["clipped"]),
+        helper.make_node("Gather", ["obs", "active_index"], ["active"], axis=1),
+        helper.make_node("Greater", ["active", "zero"], ["is_active"]),
+        helper.make_node("Cast", ["is_active"], ["active_gate"], to=TensorProto.FLOAT),
+        helper.make_node("Mul", ["clipped", "active_gate"], ["action"]),
+    ]
     graph = helper.make_graph(
         nodes, "uchain_relay_policy",
         [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", OBS_SIZE])],
@@ -509,7 +370,8 @@ def onnx_model(mlp: MLPSpec):
     )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", ONNX_OPSET)],
                               producer_name="uchain-marl")
-    model.doc_string = f"{mlp.name}: relay observation (layout v{OBS_LAYOUT_VERSION}) -> action in [-1, 1]"
+    model.doc_string = (f"{mlp.name}: relay observation (layout v{OBS_LAYOUT_VERSION}) -> "
+                        "action in [-1, 1] (0 when not active)")
     return model
 
 
@@ -556,7 +418,7 @@ def _write_atomically(files: dict[str, str | bytes], out: Path, force: bool) -> 
             shutil.rmtree(staging, ignore_errors=True)
 
 
-def export_policy(policy: str | Policy | MLPSpec, fmt: str, out: str | Path,
+def export_policy(policy: str | Policy, fmt: str, out: str | Path,
                   radio: str | RadioParams | None = None, force: bool = False) -> Path:
     """Export ``policy`` in format ``fmt`` to the folder ``out``; returns the folder."""
     if fmt not in FORMATS:
