@@ -149,7 +149,7 @@ def _template(*parts: str) -> Template:
 
 def c_float(value: float) -> str:
     """A float32 C literal that reads back as the same float32."""
-    text = repr(float(np.float32(value)))
+    text = str(np.float32(value))  # numpy prints the shortest text that reads back the same
     if "e" not in text and "." not in text and "inf" not in text and "nan" not in text:
         text += ".0"
     return text + "f"
@@ -396,6 +396,13 @@ def _write_atomically(files: dict[str, str | bytes], out: Path, force: bool) -> 
         raise ExportError(f"{out}: exists and is not a folder")
     if out.exists() and any(out.iterdir()) and not force:
         raise ExportError(f"{out}: folder exists and is not empty (use --force to replace it)")
+    try:
+        _stage_and_rename(files, out)
+    except OSError as exc:
+        raise ExportError(f"{out}: cannot write the export ({exc})") from None
+
+
+def _stage_and_rename(files: dict[str, str | bytes], out: Path) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
@@ -407,10 +414,14 @@ def _write_atomically(files: dict[str, str | bytes], out: Path, force: bool) -> 
             else:
                 path.write_text(content)
         if out.exists():
-            retired = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
-            out.rename(retired / out.name)
-            staging.rename(out)
-            shutil.rmtree(retired, ignore_errors=True)
+            retired = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent)) / out.name
+            out.rename(retired)
+            try:
+                staging.rename(out)
+            except OSError:
+                retired.rename(out)  # put the old folder back: never half-replaced
+                raise
+            shutil.rmtree(retired.parent, ignore_errors=True)
         else:
             staging.rename(out)
     finally:
