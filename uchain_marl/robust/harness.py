@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import UChainError
 from ..policies.base import Policy
 from ..policies.registry import make_policy, policy_names
 from ..sim.core import FLYING, GONE, ChainSim
@@ -160,10 +161,25 @@ def fault_scenario_names() -> list[str]:
     return [f"faults-{kind}" for kind in FAULT_KINDS]
 
 
-def available_policies(wanted: Sequence[str] = ROBUST_POLICIES) -> tuple[list[str], list[str]]:
-    """(present, missing) among the wanted policy names."""
+def available_policies(wanted: Sequence[str] = ROBUST_POLICIES) -> tuple[list[str], dict[str, str]]:
+    """(present, missing -> why) among the wanted policy names.
+
+    A policy is present when it is listed and loads (a listed ``ppo`` whose
+    weights are not shipped yet is missing, with the loader's reason).
+    """
     names = policy_names()
-    return [p for p in wanted if p in names], [p for p in wanted if p not in names]
+    present, missing = [], {}
+    for name in wanted:
+        if name not in names:
+            missing[name] = "`uchain policies` does not list it"
+            continue
+        try:
+            make_policy(name)
+        except UChainError as exc:
+            missing[name] = f"listed but does not load ({exc})"
+            continue
+        present.append(name)
+    return present, missing
 
 
 def fault_table_rows(policies: Sequence[str], seeds: Sequence[int]) -> list[dict]:
@@ -195,7 +211,7 @@ def _fmt(value, spec: str) -> str:
     return "n/a" if value is None else format(value, spec)
 
 
-def fault_table_markdown(rows: list[dict], missing: Sequence[str]) -> str:
+def fault_table_markdown(rows: list[dict], missing: dict[str, str]) -> str:
     """The fault table as markdown (means over the runs of each row)."""
     lines = [
         "| fault | policy | runs | time to reconnect (s) | never reconnected | worst bottleneck (dB) "
@@ -209,9 +225,8 @@ def fault_table_markdown(rows: list[dict], missing: Sequence[str]) -> str:
             f"| {r['spares_launched']:.2f} | {r['connected_fraction']:.3f} "
             f"| {r['delivery_while_active']:.3f} |"
         )
-    for policy in missing:
-        lines.append(f"| (all) | {policy} | 0 | missing: `uchain policies` does not list it "
-                     f"| | | | | | |")
+    for policy, why in missing.items():
+        lines.append(f"| (all) | {policy} | 0 | missing: {why} | | | | | | |")
     return "\n".join(lines) + "\n"
 
 

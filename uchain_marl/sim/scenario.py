@@ -42,6 +42,9 @@ DYNAMICS_MODES = ("2d", "centerline")
 END_CLEARANCE_M = 0.5
 #: maximum relay pool size a scenario may ask for
 MAX_RELAYS = 32
+#: procedural recipes: [low, high] ranges, and the most segments a recipe may ask for
+PROCEDURAL_RANGES = ("segment_m", "width_m", "room_width_m")
+MAX_PROCEDURAL_SEGMENTS = 64
 
 
 class ScenarioError(UChainError):
@@ -108,7 +111,10 @@ class Scenario:
         recipe = dict(self.procedural or {})
         min_length = float(recipe.pop("min_length_m", self.head.reach_m + 2 * END_CLEARANCE_M))
         for _ in range(200):
-            tunnel = random_tunnel(rng, **{k: _tuple(v) for k, v in recipe.items()})
+            try:
+                tunnel = random_tunnel(rng, **{k: _tuple(v) for k, v in recipe.items()})
+            except TunnelError as exc:
+                raise ScenarioError(f"{self.source}: tunnel.procedural: {exc}") from None
             if tunnel.length_m >= max(min_length, self.head.reach_m + END_CLEARANCE_M):
                 return tunnel
         raise ScenarioError(
@@ -155,6 +161,41 @@ def _number(value: Any, field_name: str, source: str, minimum: float | None = No
     return float(value)
 
 
+def _range(value: Any, field_name: str, source: str, integer: bool = False) -> tuple[float, float]:
+    """A [low, high] pair with 0 < low <= high (integers >= 1 when ``integer``)."""
+    if not isinstance(value, list) or len(value) != 2:
+        raise ScenarioError(f"{source}: {field_name}: must be a [low, high] pair, got {value!r}")
+    if integer and not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+        raise ScenarioError(f"{source}: {field_name}: must be two integers, got {value!r}")
+    low, high = (_number(v, field_name, source, 0.0, strict=True) for v in value)
+    if low > high:
+        raise ScenarioError(f"{source}: {field_name}: low {low:g} is above high {high:g}")
+    return low, high
+
+
+def _check_procedural(recipe: dict, source: str) -> None:
+    """Validate a procedural recipe's values (they are only drawn when a tunnel is built)."""
+    where = "tunnel.procedural."
+    if "n_segments" in recipe:
+        _, most = _range(recipe["n_segments"], where + "n_segments", source, integer=True)
+        if most > MAX_PROCEDURAL_SEGMENTS:
+            raise ScenarioError(f"{source}: {where}n_segments: at most {MAX_PROCEDURAL_SEGMENTS}, "
+                                f"got {most:g}")
+    for key in PROCEDURAL_RANGES:
+        if key in recipe:
+            _range(recipe[key], where + key, source)
+    if "max_turn_deg" in recipe:
+        turn = _number(recipe["max_turn_deg"], where + "max_turn_deg", source, 0.0)
+        if turn > 180.0:
+            raise ScenarioError(f"{source}: {where}max_turn_deg: must be <= 180, got {turn:g}")
+    if "room_probability" in recipe:
+        chance = _number(recipe["room_probability"], where + "room_probability", source, 0.0)
+        if chance > 1.0:
+            raise ScenarioError(f"{source}: {where}room_probability: must be <= 1, got {chance:g}")
+    if "min_length_m" in recipe:
+        _number(recipe["min_length_m"], where + "min_length_m", source, 0.0, strict=True)
+
+
 def parse_scenario(data: Any, source: str = "<dict>") -> Scenario:
     """Validate a scenario dict (see module docstring)."""
     if not isinstance(data, dict):
@@ -178,6 +219,7 @@ def parse_scenario(data: Any, source: str = "<dict>") -> Scenario:
         if not isinstance(procedural, dict):
             raise ScenarioError(f"{source}: tunnel.procedural: must be an object")
         _unknown(set(procedural), PROCEDURAL_KEYS, "tunnel.procedural.", source)
+        _check_procedural(procedural, source)
     else:
         for key in ("centerline", "width_m"):
             if key not in tunnel_spec:
