@@ -443,14 +443,16 @@ class LogSetting:
 def decode_log_settings(body: bytes) -> list[LogSetting]:
     """Decode the settings after ``cmd, block_id`` of a create/append v2 command.
 
-    Raises :class:`CRTPError` unless ``body`` is a whole number of 3-byte settings.
+    A trailing partial setting is ignored, as the firmware does (it counts
+    ``(size - 2) / 3`` settings): cflib 0.1.34 splits a block of ten or more variables
+    into a create and an append and leaves the next variable's type byte at the end
+    of the full create packet, then sends that variable again in the append.
     """
     size = struct.calcsize(LOG_SETTING_FORMAT)
-    if len(body) % size:
-        raise CRTPError(f"log block settings of {len(body)} bytes: not a multiple of {size}")
+    whole = len(body) - len(body) % size
     return [
         LogSetting(type_byte & LOG_FETCH_TYPE_MASK, toc_id)
-        for type_byte, toc_id in struct.iter_unpack(LOG_SETTING_FORMAT, body)
+        for type_byte, toc_id in struct.iter_unpack(LOG_SETTING_FORMAT, body[:whole])
     ]
 
 
