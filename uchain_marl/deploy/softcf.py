@@ -718,6 +718,7 @@ class SoftCrazyflieServer:
         self._stopping = threading.Event()
         self._error: BaseException | None = None
         self._send_errors = 0
+        self._powered_off: set[int] = set()
 
     # --- Introspection ----------------------------------------------------------------------
 
@@ -751,6 +752,14 @@ class SoftCrazyflieServer:
     def time_s(self) -> float:
         """Server time: seconds since the server was created (monotonic)."""
         return time.monotonic() - self._epoch
+
+    def power_off(self, index: int) -> None:
+        """Drone ``index`` goes silent for good, as if its battery were pulled: its
+        datagrams are read and dropped, it sends nothing and its tick stops (no
+        watchdog, no backend steps). Callable from any thread."""
+        if not 0 <= index < len(self._drones):
+            raise ValueError(f"no drone {index}: the server has {len(self._drones)}")
+        self._powered_off.add(index)
 
     # --- Life cycle -------------------------------------------------------------------------
 
@@ -854,6 +863,8 @@ class SoftCrazyflieServer:
             except OSError as err:  # e.g. an ICMP error reported on some platforms
                 logger.debug("receive error on port %d: %s", self._ports[index], err)
                 return
+            if index in self._powered_off:
+                continue
             reply = drone.handle(datagram)
             if reply.accepted:
                 self._peers[index] = sender
@@ -864,6 +875,8 @@ class SoftCrazyflieServer:
         if self._tick_callback is not None:
             self._tick_callback(self.time_s())
         for index, drone in enumerate(self._drones):
+            if index in self._powered_off:
+                continue
             datagrams = drone.tick()
             peer = self._peers[index]
             if peer is None:
