@@ -126,3 +126,17 @@ def test_link_timeout_steps_follow_the_simulator_timer() -> None:
 def test_bad_input_shape_is_a_clear_error() -> None:
     with pytest.raises(ValueError, match="inputs: expected shape"):
         OnboardStep(RADIO_PRESETS["paper"], "uchain-k").step(np.zeros(3))
+
+
+def test_reference_step_reproduces_the_core_with_a_learned_policy() -> None:
+    from uchain_marl.deploy.export import random_mlp
+
+    mlp = random_mlp(np.random.default_rng(7), hidden=(16,))
+    scenario = _scenario("paper", *CASES["launching"])
+    episode = record_episode(ChainSim(scenario), mlp, seed=1, steps=STEPS)
+    obs, cmd = _replay(scenario.radio, mlp, episode.inputs)
+    np.testing.assert_allclose(obs, episode.observations, rtol=0, atol=1e-9)
+    # the network runs in float32 and BLAS sums a (1, 22) row in another order than the
+    # core's (1, R, 22) batch: the last float32 bits of an action may differ (~1e-7 m/s)
+    np.testing.assert_allclose(cmd, episode.commands_mps, rtol=0, atol=1e-6)
+    assert np.count_nonzero(cmd) > 0
