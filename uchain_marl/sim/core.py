@@ -313,13 +313,16 @@ class ChainSim:
         moving[:, -1] = False
         for sub in range(prm.physics_substeps):
             self._physics(cmd, moving, sub_dt, sub)
+        if self.dynamics == "centerline":
+            # positions on the centerline only matter once the sub-steps are done
+            self.xy, self.yaw = self.tunnels.point_at(self.s)
         self.t += self.dt
         self.step_count += 1
         self.since_launch += self.dt
         joined = self._takeoff()
         self._sense(None)
         self._radio(None)
-        true = self.link_true_db()
+        true = self._link_true  # the radio pass computed it for this very state
         bottleneck = np.nanmax(true, axis=1)
         connected = np.all(np.where(np.isnan(true), -np.inf, true) <= prm.rssi_lost_db, axis=1)
         return StepResult(true, bottleneck, connected, joined)
@@ -352,7 +355,6 @@ class ChainSim:
             self.v_along = v
             self.s = np.where(moving, self.s + v * dt, self.s)
             self.s = np.clip(self.s, 0.0, self.tunnels.length[:, None])
-            self.xy, self.yaw = self.tunnels.point_at(self.s)
             self.v_body[..., 0] = v
             return
         lateral, yaw_rate = self._centering()
@@ -483,6 +485,7 @@ class ChainSim:
         self.neigh_speed = np.where(changed, 0.0, self.neigh_speed)
         self.neighbours = neighbours
         true_link = self.link_true_db()  # by front-end slot 0..R
+        self._link_true = true_link
         true_side = np.empty((b, n, 2))
         true_side[:, :-1, BACK] = true_link
         true_side[:, -1, BACK] = np.nan

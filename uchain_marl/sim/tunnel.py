@@ -376,18 +376,33 @@ class TunnelBatch:
         the edge parameter counted a grazed corner once and read the rest of
         the segment as rock).
         """
-        e0 = self.edges[:, None, None, :, 0, :]
-        e1 = self.edges[:, None, None, :, 1, :]
-        ed = e1 - e0
-        o = p[:, :, None, None, :]
-        d = q[:, :, :, None, :] - o
-        diff = e0 - o
-        straddles = (_cross(d, diff) > 0) != (_cross(d, e1 - o) > 0)
+        # Computed edge-major, (E, N) over the N = B * K * R segments, with each
+        # coordinate a contiguous array: the same products as _cross on
+        # (..., 2) arrays, but numpy's inner loops run over N instead of the
+        # few edges (this is the step's hot spot).
+        b, k, r = q.shape[:3]
+        n = b * k * r
+        pq = np.empty((4, b, k, r))
+        pq[0] = p[:, :, None, 0]
+        pq[1] = p[:, :, None, 1]
+        pq[2] = q[..., 0]
+        pq[3] = q[..., 1]
+        ox, oy, qx, qy = pq.reshape(4, 1, n)
+        if self.edges.shape[0] == 1:
+            corners = self.edges[0].reshape(-1, 4).T[:, :, None]  # (4, E, 1)
+        else:
+            rows = np.repeat(np.arange(b), k * r)
+            corners = self.edges.reshape(self.edges.shape[0], -1, 4).transpose(2, 1, 0)[:, :, rows]
+        e0x, e0y, e1x, e1y = corners
+        edx, edy = e1x - e0x, e1y - e0y
+        dx, dy = qx - ox, qy - oy
+        diffx, diffy = e0x - ox, e0y - oy
+        straddles = (dx * diffy - dy * diffx > 0) != (dx * (e1y - oy) - dy * (e1x - ox) > 0)
         # straddling ends make the denominator non-zero
-        denom = np.where(straddles, _cross(d, ed), 1.0)
-        t = _cross(diff, ed) / denom
+        denom = np.where(straddles, dx * edy - dy * edx, 1.0)
+        t = (diffx * edy - diffy * edx) / denom
         hit = straddles & (t > 0) & (t < 1)
-        return np.where(hit, t, np.inf)
+        return np.where(hit, t, np.inf).T.reshape(b, k, r, -1)
 
     def obstruction(self, p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Walls crossed and length inside rock of the segments p -> q.
@@ -414,10 +429,10 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _gather(table: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """table (G, M, ...) indexed by idx (B, K) along axis 1, G broadcast to B."""
-    table_b = np.broadcast_to(table, (idx.shape[0],) + table.shape[1:])
-    if table_b.ndim == 2:
-        return np.take_along_axis(table_b, idx, axis=1)
-    return np.take_along_axis(table_b, idx[..., None], axis=1)
+    # plain fancy indexing picks the same elements as take_along_axis, faster
+    if table.shape[0] == 1:
+        return table[0][idx]
+    return table[np.arange(idx.shape[0])[:, None], idx]
 
 
 # ============================================================ procedural maps
