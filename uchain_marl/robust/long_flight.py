@@ -21,8 +21,9 @@ from ..sim.scenario import Scenario, parse_scenario
 #: the long-flight map: paper-explore's tunnel (45 degree bend after 8 m), longer
 LONG_FLIGHT_SCENARIO = {
     "name": "long-flight",
-    "description": "The head shuttles between 6 m and 18 m at 0.2 m/s (60 s legs) in a 1.5 m "
-                   "wide tunnel with a 45 degree bend at 8 m; 4 relays wait at the base.",
+    "description": "The head shuttles forward and back at 0.2 m/s in 60 s legs from 6 m (the "
+                   "head override may cut a forward leg short) in a 1.5 m wide tunnel with a 45 "
+                   "degree bend at 8 m; 4 relays wait at the base.",
     "tunnel": {"centerline": [[0, 0], [8, 0], [20, 12]], "width_m": 1.5},
     "head": {"mode": "back_and_forth", "speed_mps": 0.2, "travel_s": 60.0, "start_m": 6.0},
     "relays": 4,
