@@ -28,6 +28,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
@@ -86,6 +87,8 @@ STATE_BLOCK = (
     ("uchain.tick", "uint16_t"), ("uchain.role", "uint8_t"), ("uchain.bFilt", "float"),
     ("stateEstimate.x", "float"), ("stateEstimate.y", "float"),
 )
+#: what a drone must have reported before the trace starts
+FIRST_ROW_KEYS = ("uchain.state", "uchain.bFilt")
 TRUTH_VARIABLES = (("uchain.bTrue", "float"), ("uchain.pos", "float"))
 MISC_BLOCK = (
     ("stateEstimate.vx", "float"), ("radio.rssi", "uint8_t"), ("range.front", "uint16_t"),
@@ -116,6 +119,9 @@ class FlightConfig:
     """Flight length in control steps' time, s (default: the scenario's)."""
     seed: int | None = None
     """Seed the trace's metadata names (the tunnel of a procedural scenario)."""
+    oracle: bool = True
+    """Fill the oracle's metric keys (as ``uchain simulate`` does; its first call on
+    a map can take minutes)."""
     status: TextIO | None = field(default=None, repr=False)
     """Where the status lines go (default: stderr)."""
 
@@ -290,7 +296,8 @@ class _Bridge:
         tick = ref + (raw - ref + HALF_TICK) % TICK_MODULUS - HALF_TICK
         if drone.last_tick is None or tick > drone.last_tick:
             drone.last_tick = tick
-        if drone.first_tick is None:
+        # the trace starts once both blocks have come in (a row needs all the values)
+        if drone.first_tick is None and all(k in drone.latest for k in FIRST_ROW_KEYS):
             drone.first_tick = tick
         return tick
 
@@ -372,7 +379,7 @@ class _Bridge:
     # ------------------------------------------------------------------ trace
     def _record_rows(self) -> None:
         """Rows for every step each drone has reported (history pairs the blocks)."""
-        if any(d.last_tick is None for d in self.drones):
+        if any(d.first_tick is None for d in self.drones):
             return
         upto = min(d.last_tick for d in self.drones)
         # the trace starts at the first step every drone has reported
@@ -481,9 +488,12 @@ class _Bridge:
             drone.flying = False
 
     def close(self) -> None:
-        for drone in self.drones:
-            if drone.scf is not None:
-                _quietly(drone.scf.close_link)
+        """Close every link, all at once (cflib's close waits for its threads)."""
+        links = [d.scf for d in self.drones if d.scf is not None]
+        if links:
+            with ThreadPoolExecutor(len(links)) as pool:
+                for scf in links:
+                    pool.submit(_quietly, scf.close_link)
 
 
 def _quietly(fn: Callable, *args: object) -> None:
@@ -540,7 +550,7 @@ def fly(config: FlightConfig) -> FlightResult:
     finally:
         bridge.close()
     trace = bridge.trace()
-    metrics = _metrics(trace) if trace.n_steps > 1 else {}
+    metrics = _metrics(trace, config.oracle) if trace.n_steps > 1 else {}
     if config.out is not None and trace.n_steps > 1:
         out = Path(config.out)
         trace.save(out / "trace.npz")
@@ -555,13 +565,15 @@ def fly(config: FlightConfig) -> FlightResult:
     return FlightResult(trace, metrics)
 
 
-def _metrics(trace: Trace) -> dict:
-    """The harness's metrics, with the oracle's keys where the oracle is installed."""
+def _metrics(trace: Trace, with_oracle: bool) -> dict:
+    """The harness's metrics, with the oracle's keys where asked and installed."""
     from ..eval.metrics import compute_metrics
 
-    try:
-        from ..eval.oracle import trace_oracle_metrics
-
-        return compute_metrics(trace, oracle=trace_oracle_metrics)
-    except ImportError:  # no oracle (or a partial one): its keys stay null
-        return compute_metrics(trace)
+    if with_oracle:
+        try:
+            from ..eval.oracle import trace_oracle_metrics
+        except ImportError:  # no oracle installed: its keys stay null
+            pass
+        else:
+            return compute_metrics(trace, oracle=trace_oracle_metrics)
+    return compute_metrics(trace, oracle=None)

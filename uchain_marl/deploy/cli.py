@@ -90,6 +90,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="flight length, s of control time (default: the scenario's)")
     p.add_argument("--seed", type=_nonneg_int, default=None,
                    help="seed named in the trace (a procedural scenario's tunnel)")
+    p.add_argument("--no-oracle", dest="oracle", action="store_false",
+                   help="leave the oracle's metric keys null (the oracle can take minutes)")
     p.set_defaults(func=cmd_fly)
 
     try:
@@ -150,7 +152,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     config = FlightConfig(uris=args.uris, policy=args.policy, scenario=args.scenario,
                           head=args.head, out=out, connect_timeout_s=args.connect_timeout,
                           log_period_ms=args.log_period_ms, duration_s=args.duration,
-                          seed=args.seed)
+                          seed=args.seed, oracle=args.oracle)
     try:
         result = fly(config)
     except FlightAborted as exc:

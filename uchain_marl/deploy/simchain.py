@@ -94,6 +94,8 @@ NO_NEIGHBOUR_ID = 0xFF
 #: ``uchain.tick`` is the core's step count modulo 2**16 (a uint16 keeps blocks small)
 TICK_MODULUS = 1 << 16
 
+MAX_STEPS_PER_TICK = 2
+"""Core steps one server tick may run (see :meth:`SimChainWorld.advance`)."""
 HOVER_HEIGHT_M = 0.3
 """Flight height the bridge commands and a flying drone reports, m (the U-Chain
 firmware's; the core is 2-D, so the height is reported, not simulated)."""
@@ -206,14 +208,24 @@ class SimChainWorld:
         return float(self.sim.t[0])
 
     def advance(self, t_s: float) -> None:
-        """Step the core up to ``time_scale * t_s`` of simulated time (server tick)."""
+        """Step the core toward ``time_scale * t_s`` of simulated time (server tick).
+
+        At most :data:`MAX_STEPS_PER_TICK` steps per call: when the core cannot keep
+        up, simulated time runs slower than asked rather than starving the sockets
+        (the drones must keep answering), and the debt is dropped, not caught up.
+        """
         if self._real_start_s is None:
             self._real_start_s = t_s
         target_s = (t_s - self._real_start_s) * self.time_scale
         dt = self.sim.dt
         # the tolerance keeps float drift from skipping a step that is due
-        while self.sim_time_s + dt <= target_s + 1e-9:
+        for _ in range(MAX_STEPS_PER_TICK):
+            if self.sim_time_s + dt > target_s + 1e-9:
+                return
             self._step()
+        behind_s = target_s - self.sim_time_s
+        if behind_s > dt:
+            self._real_start_s += (behind_s - dt) / self.time_scale
 
     def _step(self) -> None:
         sim = self.sim
