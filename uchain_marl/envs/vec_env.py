@@ -260,3 +260,31 @@ class UChainVecEnv(VecEnv):
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         return [None for _ in range(self.num_envs)]
+
+
+def supersuit_vec_env(parallel_env: Any, n_copies: int = 1) -> VecEnv:
+    """The PettingZoo route into SB3: ``n_copies`` of ``parallel_env`` through SuperSuit.
+
+    ``pettingzoo_env_to_vec_env_v1`` + ``concat_vec_envs_v1(...,
+    base_class="stable_baselines3")``, with SuperSuit 3.11's broken ``seed``
+    fixed: its SB3 wrapper forwards ``seed`` to a ConcatVecEnv that has none,
+    so SB3's ``PPO(..., seed=s)`` raises AttributeError; here ``seed(s)``
+    resets copy ``c`` with seed ``s + c`` (ConcatVecEnv's own convention) and
+    the environments continue their seed sequence from there. No
+    ``black_death`` wrapper is needed (it miscounts joining agents in 3.11):
+    every relay is an agent for the whole episode, those on the ground read
+    ``active = 0``, so agents never join or leave mid-episode.
+    """
+    import supersuit as ss
+    from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
+
+    class SeedableSB3VecEnvWrapper(SB3VecEnvWrapper):
+        def seed(self, seed: int | None = None) -> list[int | None]:
+            if seed is None:
+                return [None] * self.num_envs
+            self.venv.reset(seed=int(seed))
+            return [int(seed) + k for k in range(self.num_envs)]
+
+    markov = ss.pettingzoo_env_to_vec_env_v1(parallel_env)
+    concat = ss.concat_vec_envs_v1(markov, n_copies, num_cpus=0, base_class="gymnasium")
+    return SeedableSB3VecEnvWrapper(concat)

@@ -58,6 +58,8 @@ class GroupConfig:
     n_envs: int = 64
     noise_var_db2: list[float] | None = field(default_factory=lambda: [1.0, 6.0])
     packet_loss: list[float] | None = field(default_factory=lambda: [0.05, 0.35])
+    #: scenario keys to override (e.g. ``{"relays": 6, "duration_s": 60}``)
+    overrides: dict = field(default_factory=dict)
 
 
 def _default_groups() -> list[GroupConfig]:

@@ -44,7 +44,8 @@ def make_vec_env(config: TrainConfig, seed: int | None = None) -> UChainVecEnv:
     """The training VecEnv of a config (no normalisation wrapper)."""
     groups = [ChainGroup(g.scenario, g.n_envs,
                          tuple(g.noise_var_db2) if g.noise_var_db2 is not None else None,
-                         tuple(g.packet_loss) if g.packet_loss is not None else None)
+                         tuple(g.packet_loss) if g.packet_loss is not None else None,
+                         dict(g.overrides))
               for g in config.groups]
     return UChainVecEnv(groups, dynamics=config.dynamics, reward=config.reward,
                         seed=config.seed if seed is None else seed)
