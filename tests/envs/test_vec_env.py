@@ -41,7 +41,8 @@ def test_vec_env_equals_the_pettingzoo_env_for_the_same_seed_and_actions(scenari
         for k, env in enumerate(envs):
             o, r, term, trunc, _ = env.step({f"relay_{i + 1}": action[k, i:i + 1] for i in range(relays)})
             sl = slice(k * relays, (k + 1) * relays)
-            np.testing.assert_array_equal(rewards[sl], np.float32([r[f"relay_{i + 1}"] for i in range(relays)]))
+            pz_rewards = np.float32([r[f"relay_{i + 1}"] for i in range(relays)])
+            np.testing.assert_array_equal(rewards[sl], pz_rewards)
             np.testing.assert_array_equal(dones[sl], [trunc[f"relay_{i + 1}"] for i in range(relays)])
             assert not any(term.values())
             if trunc["relay_1"]:
