@@ -1,0 +1,218 @@
+"""The host bridge end to end: software Crazyflies on the core, real cflib, loopback.
+
+Every chain binds random free ports of 127.0.0.1 and runs time-scaled (simulated time
+faster than real time; the core slows it down by itself on a loaded machine, and the
+bridge follows the drones' step counter, so nothing here depends on wall-clock
+speed). The scenario is paper-explore shortened so that one relay takes off and the
+chain settles within a minute of simulated time.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import random
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from importlib import resources
+from pathlib import Path
+
+import cflib.crtp
+import numpy as np
+import pytest
+
+from uchain_marl import cli
+from uchain_marl.deploy.bridge import FlightAborted, FlightConfig, fly
+from uchain_marl.deploy.cflink import connected
+from uchain_marl.deploy.simchain import SimChainServer
+from uchain_marl.eval.metrics import compute_metrics, link_spread_db
+from uchain_marl.policies.registry import PolicyError, make_policy, policy_names
+from uchain_marl.sim.core import FLYING, GONE
+from uchain_marl.sim.scenario import load_scenario
+from uchain_marl.trace import Trace
+
+PORT_RANGE = (20000, 60000)
+BIND_ATTEMPTS = 50
+TIME_SCALE = 10.0
+LOG_PERIOD_MS = 10
+"""Link blocks every server tick: every core step reaches the bridge."""
+CONNECT_TIMEOUT_S = 10.0
+WAIT_S = 60.0
+"""Upper bound on waiting for something the chain does (a take-off), real s."""
+POLL_S = 0.01
+SPREAD_TOLERANCE_DB = 3.0
+"""The harness's convergence tolerance: links within this of each other."""
+GARBAGE = [b"", b"\xff" * 64, b"\x5d", b"\x2d\x02", bytes(range(31)), b"\x7c\x0a\x01",
+           b"\x5c\x06\x01\x22", b"\x1d\x00\x00"]
+"""Empty, oversize, truncated and unknown-command datagrams."""
+
+
+def short_explore() -> dict:
+    """paper-explore, head at full speed for 30 s of a 60 s flight: one take-off."""
+    raw = json.loads((resources.files("uchain_marl") / "scenarios" / "paper-explore.json")
+                     .read_text())
+    raw.update(duration_s=60.0, head={"mode": "explore", "speed_mps": 0.3, "travel_s": 30.0})
+    return raw
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _cflib_drivers() -> None:
+    cflib.crtp.init_drivers()
+
+
+@contextmanager
+def chain(scenario: dict, time_scale: float = TIME_SCALE) -> Iterator[SimChainServer]:
+    rng = random.Random()
+    for _ in range(BIND_ATTEMPTS):
+        server = SimChainServer(scenario, time_scale=time_scale,
+                                base_port=rng.randrange(*PORT_RANGE))
+        try:
+            server.start()
+        except OSError:
+            continue
+        try:
+            yield server
+        finally:
+            server.stop()
+        return
+    pytest.fail("no free consecutive UDP ports found")
+
+
+def flight(server: SimChainServer, scenario: dict, policy: str, out: Path) -> FlightConfig:
+    return FlightConfig(uris=list(server.uris), policy=policy, scenario=scenario, out=out,
+                        connect_timeout_s=CONNECT_TIMEOUT_S, log_period_ms=LOG_PERIOD_MS,
+                        oracle=False, status=io.StringIO())
+
+
+def assert_equalised(trace: Trace) -> None:
+    metrics = compute_metrics(trace, oracle=None)
+    final = trace["link_true_db"][-1]
+    assert metrics["relays_launched"] >= 1, "no relay took off: nothing to equalise"
+    assert np.sum(~np.isnan(final)) >= 2
+    assert metrics["converged"], metrics
+    assert link_spread_db(trace["link_true_db"])[-1] < SPREAD_TOLERANCE_DB
+
+
+def test_uchain_k_flight_through_cflib_equalises_the_links(tmp_path: Path) -> None:
+    scenario = short_explore()
+    with chain(scenario) as server:
+        result = fly(flight(server, scenario, "uchain-k", tmp_path / "k"))
+    assert_equalised(result.trace)
+    assert "truth" in result.trace.meta["link_true_source"]
+    saved = Trace.load(tmp_path / "k" / "trace.npz")
+    assert json.loads((tmp_path / "k" / "metrics.json").read_text())["converged"]
+    assert compute_metrics(saved, oracle=None) == compute_metrics(result.trace, oracle=None)
+    # the bridge's time axis is the control period's, from 0 to the scenario's end
+    dt = load_scenario(scenario).radio.control_dt_s
+    assert np.allclose(np.diff(saved["time_s"]), dt)
+    assert saved["time_s"][-1] == pytest.approx(scenario["duration_s"])
+
+
+def test_ppo_flies_when_shipped_and_is_refused_cleanly_when_not(tmp_path: Path, capsys) -> None:
+    scenario = short_explore()
+    assert "ppo" in policy_names()
+    try:
+        make_policy("ppo")
+    except PolicyError as exc:  # weights not shipped: the bridge must refuse before flying
+        uris = ",".join(f"udp://127.0.0.1:{port}" for port in range(1, 6))
+        code = cli.main(["fly", "--uris", uris, "--policy", "ppo", "--out", str(tmp_path)])
+        assert code == 2
+        assert str(exc).split(":")[0] in capsys.readouterr().err
+        return
+    with chain(scenario) as server:
+        result = fly(flight(server, scenario, "ppo", tmp_path / "ppo"))
+    assert result.trace.meta["policy"] == "ppo"
+    assert result.trace["time_s"][-1] == pytest.approx(scenario["duration_s"])
+
+
+def test_killed_endpoint_lands_the_others_and_fails(tmp_path: Path, capsys) -> None:
+    scenario = short_explore()
+    path = tmp_path / "short.json"
+    path.write_text(json.dumps(scenario))
+    with chain(scenario) as server:
+        world = server.world
+        killed: dict[str, object] = {}
+
+        def kill_first_relay_once_flying() -> None:
+            deadline = time.monotonic() + WAIT_S
+            while time.monotonic() < deadline:
+                snap = world.snapshot()
+                if snap["status"][0] == FLYING:
+                    killed["flying_before"] = snap["status"] == FLYING
+                    server.kill(1)
+                    return
+                time.sleep(POLL_S)
+
+        killer = threading.Thread(target=kill_first_relay_once_flying, daemon=True)
+        killer.start()
+        code = cli.main(["fly", "--uris", ",".join(server.uris), "--policy", "uchain-k",
+                         "--scenario", str(path), "--log-period-ms", str(LOG_PERIOD_MS),
+                         "--no-oracle", "--out", str(tmp_path / "out")])
+        killer.join()
+        snap = world.snapshot()
+    assert "flying_before" in killed, "the relay never took off"
+    assert code == 1
+    err = capsys.readouterr().err
+    assert f"lost {server.uris[1]}" in err and "no log data" in err
+    assert bool(snap["head_landed"])
+    # every relay that flew is down (the killed one, and any the bridge sent down)
+    assert np.all(snap["status"][killed["flying_before"]] == GONE)
+
+
+def test_uchain_params_round_trip_through_cflib() -> None:
+    with chain(short_explore()) as server, \
+            connected(server.uris[2], CONNECT_TIMEOUT_S) as scf:
+        cf = scf.cf
+        params = server.world.sim.params
+        assert float(cf.param.get_value("uchain.rssiTakeoff")) == params.rssi_takeoff_db
+        assert int(cf.param.get_value("uchain.slot")) == 2
+        updated = threading.Event()
+        cf.param.add_update_callback(group="uchain", name="rssiTakeoff",
+                                     cb=lambda name, value: updated.set())
+        cf.param.set_value("uchain.rssiTakeoff", 58.5)
+        assert updated.wait(CONNECT_TIMEOUT_S)
+        assert float(cf.param.get_value("uchain.rssiTakeoff")) == 58.5
+        assert server.world.sim.params.rssi_takeoff_db == 58.5
+        # a threshold the preset rejects (take-off past lost) is refused: the old one stays
+        cf.param.set_value("uchain.rssiTakeoff", params.rssi_lost_db + 1.0)
+        assert float(cf.param.get_value("uchain.rssiTakeoff")) == 58.5
+
+
+def test_garbage_datagrams_do_not_disturb_a_flight(tmp_path: Path) -> None:
+    scenario = short_explore()
+    with chain(scenario) as server:
+        stop = threading.Event()
+
+        def spray() -> None:
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                while not stop.is_set():
+                    for port in server.server.ports:
+                        for datagram in GARBAGE:
+                            sock.sendto(datagram, ("127.0.0.1", port))
+                    time.sleep(POLL_S)
+            finally:
+                sock.close()
+
+        sprayer = threading.Thread(target=spray, daemon=True)
+        sprayer.start()
+        try:
+            result = fly(flight(server, scenario, "uchain-k", tmp_path / "g"))
+        finally:
+            stop.set()
+            sprayer.join()
+        ignored = [d.counters.ignored for d in server.server.drones]
+    assert min(ignored) > 0
+    assert_equalised(result.trace)
+
+
+def test_flight_aborts_cleanly_when_no_drone_answers(tmp_path: Path) -> None:
+    scenario = short_explore()
+    port = random.randrange(*PORT_RANGE)
+    uris = [f"udp://127.0.0.1:{port + k}" for k in range(load_scenario(scenario).relays + 2)]
+    with pytest.raises(FlightAborted, match="cannot connect"):
+        fly(FlightConfig(uris=uris, policy="uchain-k", scenario=scenario,
+                         connect_timeout_s=0.5, oracle=False))
