@@ -550,7 +550,14 @@ def fly(config: FlightConfig) -> FlightResult:
     finally:
         bridge.close()
     trace = bridge.trace()
-    metrics = _metrics(trace, config.oracle) if trace.n_steps > 1 else {}
+    metrics: dict = {}
+    if trace.n_steps > 1:
+        try:
+            metrics = _metrics(trace, config.oracle)
+        except Exception as err:  # an aborted flight's partial trace still gets saved
+            if failure is None:
+                raise
+            logger.warning("no metrics for the aborted flight's partial trace: %r", err)
     if config.out is not None and trace.n_steps > 1:
         out = Path(config.out)
         trace.save(out / "trace.npz")
