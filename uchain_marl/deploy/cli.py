@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import ipaddress
+import logging
 import signal
 import sys
 import threading
@@ -147,6 +148,8 @@ def cmd_sim_crazyflie(args: argparse.Namespace) -> int:
 def cmd_fly(args: argparse.Namespace) -> int:
     from .bridge import FlightAborted, FlightConfig, fly
 
+    # without a cache folder cflib warns once per TOC that it cannot save one
+    logging.getLogger("cflib.crazyflie.toccache").setLevel(logging.ERROR)
     default_out = Path("out") / f"fly-{Path(str(args.scenario)).stem}-{Path(args.policy).stem}"
     out = Path(args.out) if args.out else default_out
     config = FlightConfig(uris=args.uris, policy=args.policy, scenario=args.scenario,
