@@ -27,7 +27,7 @@ import pytest
 from uchain_marl import cli
 from uchain_marl.deploy.bridge import FlightAborted, FlightConfig, fly
 from uchain_marl.deploy.cflink import connected
-from uchain_marl.deploy.simchain import SimChainServer
+from uchain_marl.deploy.simchain import HOVER_HEIGHT_M, STATE_LANDED, SimChainServer
 from uchain_marl.eval.metrics import compute_metrics, link_spread_db
 from uchain_marl.policies.registry import PolicyError, make_policy, policy_names
 from uchain_marl.sim.core import FLYING, GONE
@@ -45,6 +45,7 @@ WAIT_S = 60.0
 POLL_S = 0.01
 SPREAD_TOLERANCE_DB = 3.0
 """The harness's convergence tolerance: links within this of each other."""
+LANDED_STEPS = 10
 GARBAGE = [b"", b"\xff" * 64, b"\x5d", b"\x2d\x02", bytes(range(31)), b"\x7c\x0a\x01",
            b"\x5c\x06\x01\x22", b"\x1d\x00\x00"]
 """Empty, oversize, truncated and unknown-command datagrams."""
@@ -216,3 +217,35 @@ def test_flight_aborts_cleanly_when_no_drone_answers(tmp_path: Path) -> None:
     with pytest.raises(FlightAborted, match="cannot connect"):
         fly(FlightConfig(uris=uris, policy="uchain-k", scenario=scenario,
                          connect_timeout_s=0.5, oracle=False))
+
+
+def test_sim_world_watchdog_and_stop_land_a_relay_and_the_chain_relinks() -> None:
+    world = SimChainServer(short_explore()).world
+    head, relay = 0, 1
+    for _ in range(round(WAIT_S / world.sim.dt)):
+        world.command(head, world.sim.params.max_speed_mps, HOVER_HEIGHT_M)
+        world.step_once()
+        if world.sim.status[0, relay - 1] == FLYING:
+            break
+    assert world.sim.status[0, relay - 1] == FLYING
+    assert world.read(head, "uchain", "bId") == relay
+    assert world.read(relay, "stateEstimate", "z") == 0.0  # no setpoint of its own yet
+    world.drones[relay].on_setpoint(world.sim.params.max_speed_mps, 0.0, 0.0, HOVER_HEIGHT_M, 0.0)
+    assert world.commanded_speed_mps(relay) == world.sim.params.max_speed_mps
+    world.step_once()
+    assert world.read(relay, "stateEstimate", "z") == HOVER_HEIGHT_M
+    world.drones[relay].on_watchdog("hover", 0.0)  # 500 ms without a setpoint
+    assert world.commanded_speed_mps(relay) == 0.0
+    world.drones[relay].on_watchdog("motors_off", 0.0)
+    world.step_once()
+    assert world.sim.status[0, relay - 1] == GONE
+    assert world.read(relay, "uchain", "state") == STATE_LANDED
+    assert world.read(head, "uchain", "bId") == world.n_slots - 1  # head links to the base
+    x_landed = world.read(head, "uchain", "pos")
+    world.drones[head].on_stop(0.0)
+    world.command(head, world.sim.params.max_speed_mps, HOVER_HEIGHT_M)  # landed: ignored
+    for _ in range(LANDED_STEPS):
+        world.step_once()
+    assert world.read(head, "uchain", "state") == STATE_LANDED
+    assert world.read(head, "stateEstimate", "z") == 0.0
+    assert world.read(head, "uchain", "pos") == x_landed

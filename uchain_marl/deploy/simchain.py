@@ -189,6 +189,8 @@ class SimChainWorld:
         self._commands = [_Command() for _ in range(self.n_slots)]
         self._landed = np.zeros(self.n_slots, dtype=bool)
         self._powered_off: set[int] = set()
+        #: where a landed head came down: abscissa m, xy m, yaw rad (None: flying)
+        self._head_pose: tuple[float, np.ndarray, float] | None = None
         self._flying_s = np.zeros(self.n_slots)
         self._real_start_s: float | None = None
         self.drones = [SimDrone(self, slot) for slot in range(self.n_slots)]
@@ -222,12 +224,13 @@ class SimChainWorld:
         for _ in range(MAX_STEPS_PER_TICK):
             if self.sim_time_s + dt > target_s + 1e-9:
                 return
-            self._step()
+            self.step_once()
         behind_s = target_s - self.sim_time_s
         if behind_s > dt:
             self._real_start_s += (behind_s - dt) / self.time_scale
 
-    def _step(self) -> None:
+    def step_once(self) -> None:
+        """One core step now, with the drones' last commands (``advance`` calls it)."""
         sim = self.sim
         with self.lock:
             for slot in self._powered_off:
@@ -239,8 +242,18 @@ class SimChainWorld:
             head = self._commands[0]
             sim.external_head_speed_mps[0] = head.vx_mps if not self._landed[0] else 0.0
             sim.step(actions)
+            if self._head_pose is not None:
+                self._pin_head()
             self._flying_s += np.where(self._airborne(), sim.dt, 0.0)
             self._refresh()
+
+    def _pin_head(self) -> None:
+        """Hold a landed head where it came down: the core keeps the head in the
+        chain and would go on centering it (its radio still links from the floor)."""
+        sim = self.sim
+        sim.s[0, 0], sim.xy[0, 0], sim.yaw[0, 0] = self._head_pose
+        sim.v_body[0, 0] = 0.0
+        sim.v_along[0, 0] = 0.0
 
     def _airborne(self) -> np.ndarray:
         flying = np.zeros(self.n_slots, dtype=bool)
@@ -254,6 +267,11 @@ class SimChainWorld:
         if slot == self.n_slots - 1 or self._landed[slot]:
             return  # the base stays on the ground; a landed drone stays landed
         self._commands[slot] = _Command(float(vx_mps), float(z_m), True)
+
+    def commanded_speed_mps(self, slot: int) -> float:
+        """The forward speed in force from the drone's setpoints (before the core's
+        onboard rules), m/s."""
+        return self._commands[slot].vx_mps
 
     def hover(self, slot: int) -> None:
         cmd = self._commands[slot]
@@ -275,6 +293,8 @@ class SimChainWorld:
         if slot == 0:
             self._landed[0] = True
             self.sim.external_head_speed_mps[0] = 0.0
+            sim = self.sim
+            self._head_pose = (sim.s[0, 0], sim.xy[0, 0].copy(), sim.yaw[0, 0])
         else:  # a relay still on the ground is struck from the pool as well
             self.sim.status[0, slot - 1] = GONE
         self._landed[slot] = True
