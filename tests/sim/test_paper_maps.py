@@ -99,3 +99,26 @@ def test_uchain_k_in_2d_spread_stays_under_3_db_through_the_last_20_s(flights):
     name, _, noisy = flights
     worst = _spread(noisy).max(axis=0)
     assert np.all(worst < SPREAD_TOLERANCE_DB), f"{name}: max spread {np.round(worst, 2)}"
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "known core bug: a relay started at a corner facing the outer wall flies into it and stays "
+    "there (both front ToF ~0: no wall side valid, the left/right pushes cancel, the open-side "
+    "yaw rule sees no difference, and a blocked move cancels the whole velocity)"))
+@pytest.mark.parametrize(("name", "seed"), [("paper-a", 14), ("paper-b", 9)])
+def test_no_relay_stays_pinned_while_commanded_to_move(name, seed):
+    scenario = load_scenario(name)
+    policy = make_policy("uchain-k").bind(scenario.radio)
+    sim = ChainSim(scenario, 1)
+    sim.reset(seed)
+    window = int(round(60.0 / scenario.radio.control_dt_s))
+    positions, commands = [], []
+    for step in range(scenario.n_steps):
+        sim.step(policy.act(sim.observations()))
+        if step >= scenario.n_steps - window:
+            positions.append(sim.xy[0, 1:-1].copy())
+            commands.append(np.abs(sim.relay_cmd[0]))
+    moved_m = np.ptp(np.array(positions), axis=0).max(axis=-1)
+    # a relay that did not move 1 cm in 60 s although commanded (on average) to fly
+    pinned = (moved_m < 0.01) & (np.mean(commands, axis=0) > 0.05)
+    assert not pinned.any(), f"{name} seed {seed}: relays {np.flatnonzero(pinned) + 1} pinned"
