@@ -11,8 +11,12 @@ from __future__ import annotations
 
 import io
 import json
+import os
+import pty
 import random
 import socket
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -46,6 +50,10 @@ POLL_S = 0.01
 SPREAD_TOLERANCE_DB = 3.0
 """The harness's convergence tolerance: links within this of each other."""
 LANDED_STEPS = 10
+KEY_PERIOD_S = 0.2
+"""Between two key presses, real s."""
+KEYBOARD_TRAVEL_M = 0.3
+"""How far the keyboard must move a static head, m."""
 GARBAGE = [b"", b"\xff" * 64, b"\x5d", b"\x2d\x02", bytes(range(31)), b"\x7c\x0a\x01",
            b"\x5c\x06\x01\x22", b"\x1d\x00\x00"]
 """Empty, oversize, truncated and unknown-command datagrams."""
@@ -249,3 +257,41 @@ def test_sim_world_watchdog_and_stop_land_a_relay_and_the_chain_relinks() -> Non
     assert world.read(head, "uchain", "state") == STATE_LANDED
     assert world.read(head, "stateEstimate", "z") == 0.0
     assert world.read(head, "uchain", "pos") == x_landed
+
+
+def test_keyboard_drives_the_head_and_q_lands_the_chain(tmp_path: Path) -> None:
+    """``uchain fly --head keyboard`` in a child process whose stdin is a terminal."""
+    scenario = short_explore()
+    scenario["head"] = {"mode": "static", "position_m": 0.5}
+    path = tmp_path / "static.json"
+    path.write_text(json.dumps(scenario))
+    with chain(scenario) as server:
+        world = server.world
+        controller, terminal = pty.openpty()
+        child = subprocess.Popen(
+            [sys.executable, "-m", "uchain_marl.cli", "fly", "--uris", ",".join(server.uris),
+             "--policy", "uchain-k", "--scenario", str(path), "--head", "keyboard",
+             "--log-period-ms", str(LOG_PERIOD_MS), "--no-oracle", "--out", str(tmp_path / "kb")],
+            stdin=terminal, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        os.close(terminal)
+        try:
+            deadline = time.monotonic() + WAIT_S
+            while world.commanded_speed_mps(0) <= 0 and time.monotonic() < deadline:
+                os.write(controller, b"w")  # faster, until the head's setpoints say so
+                time.sleep(KEY_PERIOD_S)
+            assert world.commanded_speed_mps(0) > 0, "the head never got a forward setpoint"
+            start_m = world.read(0, "uchain", "pos")
+            while world.read(0, "uchain", "pos") < start_m + KEYBOARD_TRAVEL_M:
+                assert time.monotonic() < deadline, "the head did not move"
+                time.sleep(POLL_S)
+            os.write(controller, b"q")
+            output, _ = child.communicate(timeout=WAIT_S)
+        finally:
+            if child.poll() is None:
+                child.kill()
+                child.wait()
+            os.close(controller)
+        snap = world.snapshot()
+    assert child.returncode == 0, output
+    assert "uchain fly:" in output
+    assert bool(snap["head_landed"])

@@ -36,7 +36,7 @@ from typing import TextIO
 import numpy as np
 
 from ..policies.registry import make_policy
-from ..sim.core import GONE, ChainSim
+from ..sim.core import ARMING, FLYING, GONE, GROUND, ChainSim
 from ..sim.scenario import Scenario, load_scenario
 from ..trace import TRACE_ARRAYS, Trace
 from .cflink import DEFAULT_CONNECT_TIMEOUT_S, connect_with_timeout
@@ -46,7 +46,10 @@ from .simchain import (
     FLAG_FRONT_RECEIVED,
     HOVER_HEIGHT_M,
     NO_NEIGHBOUR_ID,
+    STATE_ARMED,
     STATE_FLYING,
+    STATE_IDLE,
+    STATE_LANDED,
     TICK_MODULUS,
 )
 
@@ -95,6 +98,8 @@ MISC_BLOCK = (
     ("range.back", "uint16_t"), ("range.left", "uint16_t"), ("range.right", "uint16_t"),
     ("pm.vbat", "float"),
 )
+# the trace stores the drones' states as they are: the app's codes are the core's
+assert (STATE_IDLE, STATE_ARMED, STATE_FLYING, STATE_LANDED) == (GROUND, ARMING, FLYING, GONE)
 ROLE_NAMES = ("head", "relay", "base")
 STATE_NAMES = ("idle", "armed", "flying", "landed")
 
@@ -194,6 +199,8 @@ class _Bridge:
             raise ValueError("--uris: need at least a head and a base")
         if config.head not in ("script", "keyboard"):
             raise ValueError(f"--head: 'script' or 'keyboard', got {config.head!r}")
+        if config.head == "keyboard" and not sys.stdin.isatty():
+            raise ValueError("--head keyboard: stdin is not a terminal")
         self.config = config
         self.scenario = load_scenario(config.scenario)
         self.params = self.scenario.radio
@@ -418,8 +425,8 @@ class _Bridge:
         rows["position_m"].append(np.array([v.get(pos_key, np.nan) for v in values], dtype=float))
         rows["xy_m"].append(np.array([[v.get("stateEstimate.x", np.nan),
                                        v.get("stateEstimate.y", np.nan)] for v in values]))
-        # the trace's status codes are the core's: ground, arming, flying, gone
-        rows["status"].append(np.where(state[1:-1] == 3, GONE, state[1:-1]).astype(np.int8))
+        # the app's states idle/armed/flying/landed are the core's status codes
+        rows["status"].append(state[1:-1].astype(np.int8))
         rows["link_true_db"].append(true)
         rows["link_raw_db"].append(raw)
         rows["link_filtered_db"].append(np.where(member[:-1], filt, np.nan))
