@@ -537,8 +537,9 @@ def fly(config: FlightConfig) -> FlightResult:
 
     Raises :class:`FlightAborted` (after sending every flying drone down) when a
     drone is lost, the loop fails or on Ctrl-C (chained to the KeyboardInterrupt), and
-    ValueError for a bad configuration. Writes ``trace.npz`` and ``metrics.json`` to
-    ``config.out`` when given, also for an aborted flight.
+    ValueError for a bad configuration. Writes ``trace.npz`` to ``config.out`` when
+    given, also for an aborted flight, and ``metrics.json`` when the harness can compute
+    them on the trace (``FlightResult.metrics`` is empty otherwise).
     """
     import cflib.crtp
 
@@ -559,16 +560,14 @@ def fly(config: FlightConfig) -> FlightResult:
     trace = bridge.trace()
     metrics: dict = {}
     if trace.n_steps > 1:
+        if config.out is not None:
+            trace.save(Path(config.out) / "trace.npz")
         try:
             metrics = _metrics(trace, config.oracle)
-        except Exception as err:  # an aborted flight's partial trace still gets saved
-            if failure is None:
-                raise
-            logger.warning("no metrics for the aborted flight's partial trace: %r", err)
-    if config.out is not None and trace.n_steps > 1:
-        out = Path(config.out)
-        trace.save(out / "trace.npz")
-        write_json_atomic(out / "metrics.json", metrics)
+        except Exception as err:  # the trace is saved: the harness can be rerun on it
+            logger.warning("no metrics for this flight's trace: %r", err)
+        if config.out is not None and metrics:
+            write_json_atomic(Path(config.out) / "metrics.json", metrics)
     if isinstance(failure, FlightAborted):
         raise failure
     if isinstance(failure, KeyboardInterrupt):

@@ -162,6 +162,10 @@ def cmd_fly(args: argparse.Namespace) -> int:
         print(f"uchain fly: flight aborted: {exc}", file=sys.stderr)
         return 1
     m = result.metrics
+    if not m:
+        print(f"uchain fly: flew {result.trace['time_s'][-1]:.0f} s, but the harness could not "
+              f"compute metrics on the trace (see the warning above); wrote {out}/trace.npz")
+        return 0
     print(f"uchain fly: {m['scenario']} / {m['policy']}: {m['duration_s']:.0f} s, "
           f"{m['relays_launched']} relays launched; converged: "
           f"{'yes' if m['converged'] else 'no'}"
