@@ -5,4 +5,5 @@
 #define STUB_COMMANDER_H
 #include "stabilizer_types.h"
 void commanderSetSetpoint(setpoint_t *setpoint, int priority);
+void commanderRelaxPriority(void);
 #endif

@@ -3,18 +3,21 @@
  * control periods. Not the firmware: it implements the stub declarations of
  * this folder just enough for that test.
  *
- * The app runs as relay id 1 of a chain of 4 (head 0, relays 1 and 2, base 3).
- * Standard input has one line per control period:
- *   fly own_speed front_sent front_rssi front_speed back_sent back_rssi back_speed
- * Before each period the fake sets the parameter uchain.fly, queues the head's
- * and the base's status packets (when sent) through the app's P2P callback,
- * plus a status from relay 2 on the ground and a foreign packet. After each
- * period it prints one line of key=value pairs: the app's log group, the last
- * setpoint and the last broadcast.
+ * Usage: fake_app [MY_ID]. The app runs as drone MY_ID (default 1, a relay) of a
+ * chain of 4: head 0, relays 1 and 2, base 3. Standard input has one line per
+ * control period:
+ *   fly host_ctl own_speed front_sent front_rssi front_speed back_sent back_rssi back_speed
+ * Before each period the fake sets the parameters uchain.fly and uchain.hostCtl,
+ * queues status packets through the app's P2P callback from the head (the
+ * "front" columns) and the base (the "back" columns) when sent, plus one from
+ * relay 2 on the ground and a foreign packet. After each period it prints one
+ * line of key=value pairs: the app's log group, the last setpoint, the commander
+ * priority relaxations and the last broadcast.
  */
 #include <setjmp.h>
 #include <stdarg.h>
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
 
 #include "FreeRTOS.h"
@@ -32,7 +35,7 @@ extern const struct stub_log_entry stub_log_uchain[];
 extern const struct stub_param_entry stub_param_uchain[];
 
 #define FAKE_QUEUE_BYTES 4096
-#define FAKE_MY_ADDRESS 0xE7E7E7E701ULL
+#define FAKE_ADDRESS_PREFIX 0xE7E7E7E700ULL
 #define FAKE_HEAD_ID 0
 #define FAKE_IDLE_RELAY_ID 2
 #define FAKE_BASE_ID 3
@@ -52,6 +55,8 @@ static setpoint_t last_setpoint;
 static int setpoints_this_period;
 static P2PPacket last_broadcast;
 static int broadcasts_this_period;
+static int relaxations;
+static uint64_t my_address = FAKE_ADDRESS_PREFIX | 1u;
 
 QueueHandle_t xQueueCreate(UBaseType_t uxQueueLength, UBaseType_t uxItemSize)
 {
@@ -102,7 +107,9 @@ void commanderSetSetpoint(setpoint_t *setpoint, int priority)
   setpoints_this_period++;
 }
 
-uint64_t configblockGetRadioAddress(void) { return FAKE_MY_ADDRESS; }
+void commanderRelaxPriority(void) { relaxations++; }
+
+uint64_t configblockGetRadioAddress(void) { return my_address; }
 logVarId_t logGetVarId(const char *group, const char *name)
 {
   (void)group;
@@ -164,13 +171,15 @@ static void report(void)
     const struct stub_log_entry *e = &stub_log_uchain[i];
     if (e->type == LOG_FLOAT) {
       printf(" %s=%.9g", e->name, (double)*(const float *)e->address);
+    } else if (e->type == LOG_UINT16) {
+      printf(" %s=%u", e->name, (unsigned)*(const uint16_t *)e->address);
     } else {
       printf(" %s=%u", e->name, (unsigned)*(const uint8_t *)e->address);
     }
   }
   memcpy(&speed, &last_broadcast.data[5], sizeof speed);
-  printf(" setpoints=%d vx=%.9g z=%.9g zmode=%d body=%d", setpoints_this_period, (double)vx, (double)z,
-         (int)last_setpoint.mode.z, (int)last_setpoint.velocity_body);
+  printf(" setpoints=%d vx=%.9g z=%.9g zmode=%d body=%d relaxations=%d", setpoints_this_period,
+         (double)vx, (double)z, (int)last_setpoint.mode.z, (int)last_setpoint.velocity_body, relaxations);
   printf(" broadcasts=%d size=%u magic=%u sender=%u sent_state=%u sent_speed=%.9g\n",
          broadcasts_this_period, (unsigned)last_broadcast.size, (unsigned)last_broadcast.data[0],
          (unsigned)last_broadcast.data[2], (unsigned)last_broadcast.data[3], (double)speed);
@@ -180,7 +189,7 @@ static void report(void)
 
 void vTaskDelayUntil(TickType_t *const previous, const TickType_t increment)
 {
-  int fly, front_sent, back_sent;
+  int fly, host_control, front_sent, back_sent;
   unsigned front_rssi, back_rssi;
   float front_speed, back_speed;
   if (period >= 0) {
@@ -189,11 +198,12 @@ void vTaskDelayUntil(TickType_t *const previous, const TickType_t increment)
   period++;
   *previous += increment;
   now = *previous;
-  if (scanf("%d %f %d %u %f %d %u %f", &fly, &own_speed_mps, &front_sent, &front_rssi, &front_speed,
-            &back_sent, &back_rssi, &back_speed) != 8) {
+  if (scanf("%d %d %f %d %u %f %d %u %f", &fly, &host_control, &own_speed_mps, &front_sent, &front_rssi,
+            &front_speed, &back_sent, &back_rssi, &back_speed) != 9) {
     longjmp(finished, 1);
   }
   *(uint8_t *)param_address("fly") = (uint8_t)fly;
+  *(uint8_t *)param_address("hostCtl") = (uint8_t)host_control;
   if (front_sent) {
     send_status(FAKE_HEAD_ID, 2, (uint8_t)front_rssi, front_speed, 0x55);
   }
@@ -205,9 +215,13 @@ void vTaskDelayUntil(TickType_t *const previous, const TickType_t increment)
   send_status(FAKE_HEAD_ID, 2, 1, 9.0f, 0x42);
 }
 
-int main(void)
+int main(int argc, char **argv)
 {
-  int why = setjmp(finished);
+  int why;
+  if (argc > 1) {
+    my_address = FAKE_ADDRESS_PREFIX | (uint64_t)(atoi(argv[1]) & 0x0F);
+  }
+  why = setjmp(finished);
   if (why == 0) {
     appMain();
   }

@@ -8,6 +8,7 @@ typedef uint16_t logVarId_t;
 logVarId_t logGetVarId(const char *group, const char *name);
 float logGetFloat(logVarId_t varid);
 #define LOG_UINT8 1
+#define LOG_UINT16 2
 #define LOG_FLOAT 7
 /* the firmware's macros build a table in a linker section; this one keeps the
    names and addresses in a plain global table (stub_log_GROUP) that the fake

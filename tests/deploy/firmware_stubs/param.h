@@ -5,6 +5,7 @@
 #define STUB_PARAM_H
 #define PARAM_UINT8 0x08
 #define PARAM_FLOAT 0x06
+#define PARAM_RONLY 0x40
 /* as in log.h: a plain global table (stub_param_GROUP) instead of the firmware's
    linker section, so that the fake firmware of the tests can set parameters */
 struct stub_param_entry { int type; const char *name; void *address; };
