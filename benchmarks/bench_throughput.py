@@ -1,0 +1,167 @@
+"""Agent-steps per second: the batched core and the PettingZoo environment,
+side by side with VMAS's and MPE2's simple_spread when they are installed
+(``pip install -e '.[bench]'``).
+
+One agent-step is one relay (or one simple_spread agent) advancing one control
+step, observations included. Actions are drawn before the timed loop, the same
+way for every simulator. Run::
+
+    .venv/bin/python benchmarks/bench_throughput.py [--seconds 3] [--scenario paper-explore]
+
+Figures depend on the machine and its load: compare the ratios, printed from
+runs made in the same process one after the other.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+#: batch sizes of the batched-core comparison (the issue's 1, 64, 1,024, 4,096)
+BATCH_SIZES = (1, 64, 1024, 4096)
+#: simple_spread's default agent count
+SPREAD_AGENTS = 3
+#: pre-drawn action sets cycled through in the timed loops
+ACTION_SETS = 16
+
+
+def _timed(step, seconds: float, agents_per_call: int, min_calls: int = 3) -> float:
+    """Agent-steps per second of repeated step() calls for about ``seconds``."""
+    step()  # warm-up (allocations, caches)
+    calls = 0
+    start = time.perf_counter()
+    while True:
+        step()
+        calls += 1
+        elapsed = time.perf_counter() - start
+        if elapsed >= seconds and calls >= min_calls:
+            return calls * agents_per_call / elapsed
+
+
+def bench_core(scenario: str, batch: int, seconds: float, dynamics: str) -> float:
+    from uchain_marl.sim.core import ChainSim
+    from uchain_marl.sim.scenario import load_scenario
+
+    scn = load_scenario(scenario)
+    sim = ChainSim(scn, batch, dynamics=dynamics)
+    sim.reset(0)
+    actions = np.random.default_rng(0).uniform(-1, 1, (ACTION_SETS, batch, scn.relays))
+    k = [0]
+
+    def step():
+        sim.step(actions[k[0] % ACTION_SETS])
+        sim.observations()
+        k[0] += 1
+
+    return _timed(step, seconds, batch * scn.relays)
+
+
+def bench_vmas(batch: int, seconds: float) -> float | None:
+    try:
+        import torch
+        import vmas
+    except ImportError:
+        return None
+    env = vmas.make_env("simple_spread", num_envs=batch, device="cpu", continuous_actions=True,
+                        n_agents=SPREAD_AGENTS, seed=0)
+    env.reset()
+    g = torch.Generator().manual_seed(0)
+    actions = [[torch.rand(batch, 2, generator=g) * 2 - 1 for _ in range(SPREAD_AGENTS)]
+               for _ in range(ACTION_SETS)]
+    k = [0]
+
+    def step():
+        env.step(actions[k[0] % ACTION_SETS])
+        k[0] += 1
+
+    return _timed(step, seconds, batch * SPREAD_AGENTS)
+
+
+def bench_pettingzoo(scenario: str, seconds: float, dynamics: str) -> float:
+    from uchain_marl.envs import uchain_v0
+
+    env = uchain_v0.parallel_env(scenario=scenario, dynamics=dynamics, record_trace=False)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    actions = [{a: rng.uniform(-1, 1, 1).astype(np.float32) for a in env.possible_agents}
+               for _ in range(ACTION_SETS)]
+    k = [0]
+
+    def step():
+        if not env.agents:
+            env.reset()
+        env.step(actions[k[0] % ACTION_SETS])
+        k[0] += 1
+
+    return _timed(step, seconds, len(env.possible_agents), min_calls=50)
+
+
+def bench_mpe2(seconds: float) -> float | None:
+    try:
+        from mpe2 import simple_spread_v3
+    except ImportError:
+        return None
+    env = simple_spread_v3.parallel_env(N=SPREAD_AGENTS, continuous_actions=True)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    actions = [{a: rng.uniform(0, 1, env.action_space(a).shape).astype(np.float32)
+                for a in env.possible_agents} for _ in range(ACTION_SETS)]
+    k = [0]
+
+    def step():
+        if not env.agents:
+            env.reset()
+        env.step(actions[k[0] % ACTION_SETS])
+        k[0] += 1
+
+    return _timed(step, seconds, SPREAD_AGENTS, min_calls=50)
+
+
+def _fmt(x: float | None) -> str:
+    return "n/a" if x is None else f"{x:,.0f}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seconds", type=float, default=3.0, help="timed seconds per figure")
+    parser.add_argument("--scenario", default="paper-explore", help="uchain scenario (default paper-explore)")
+    parser.add_argument("--batches", default=",".join(map(str, BATCH_SIZES)),
+                        help="comma-separated batch sizes")
+    args = parser.parse_args()
+    batches = [int(b) for b in args.batches.split(",")]
+    try:
+        import torch
+
+        torch.set_num_threads(1)  # both sides single-threaded: numpy here, torch there
+        threads = "torch threads 1"
+    except ImportError:
+        threads = "no torch"
+    print(f"# agent-steps per second, CPU ({os.cpu_count()} cores, {threads}); "
+          f"uchain scenario {args.scenario}; VMAS/MPE2 simple_spread with {SPREAD_AGENTS} agents")
+    vmas_missing = mpe_missing = False
+    print(f"{'batched core':24s} {'envs':>6s} {'uchain':>12s} {'VMAS':>12s} {'ratio':>7s}")
+    for dynamics in ("centerline", "2d"):
+        for batch in batches:
+            ours = bench_core(args.scenario, batch, args.seconds, dynamics)
+            theirs = bench_vmas(batch, args.seconds) if dynamics == "centerline" else None
+            vmas_missing |= theirs is None and dynamics == "centerline"
+            ratio = f"{ours / theirs:6.1f}x" if theirs else "    -"
+            print(f"{'core ' + dynamics:24s} {batch:6d} {_fmt(ours):>12s} {_fmt(theirs):>12s} {ratio:>7s}")
+    print(f"{'PettingZoo env':24s} {'':6s} {'uchain_v0':>12s} {'MPE2':>12s} {'ratio':>7s}")
+    mpe = bench_mpe2(args.seconds)
+    mpe_missing = mpe is None
+    for dynamics in ("centerline", "2d"):
+        ours = bench_pettingzoo(args.scenario, args.seconds, dynamics)
+        ratio = f"{ours / mpe:6.1f}x" if mpe else "    -"
+        print(f"{'uchain_v0 ' + dynamics:24s} {1:6d} {_fmt(ours):>12s} {_fmt(mpe):>12s} {ratio:>7s}")
+    if vmas_missing:
+        print("VMAS is not installed (pip install -e '.[bench]'): uchain figures only")
+    if mpe_missing:
+        print("MPE2 is not installed (pip install -e '.[bench]'): uchain figures only")
+
+
+if __name__ == "__main__":
+    main()

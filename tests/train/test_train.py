@@ -1,0 +1,155 @@
+"""uchain train: a tiny PPO run, policy files (save, load, act), resume, bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uchain_marl.cli import main
+from uchain_marl.envs.vec_env import ChainGroup, UChainVecEnv
+from uchain_marl.policies.learned import load_policy, shipped_policy_path
+from uchain_marl.policies.registry import PolicyError, make_policy
+from uchain_marl.sim.observation import OBS_SIZE
+from uchain_marl.train.config import ConfigError, config_from_dict
+from uchain_marl.train.ppo import train
+
+#: a static chain (paper-b map, random starts) with short episodes
+TINY_SCENARIO = "paper-b"
+TINY_DURATION_S = 20.0
+TINY = {
+    "total_timesteps": 24_000,
+    "seed": 3,
+    "groups": [{"scenario": TINY_SCENARIO, "n_envs": 16, "overrides": {"duration_s": TINY_DURATION_S}}],
+    "ppo": {"n_steps": 64, "batch_size": 1024, "n_epochs": 4, "learning_rate": 3e-4},
+    "eval": {"episodes": 0},
+    "checkpoint_every": 8_000,
+}
+#: held-out seed of the comparison
+EVAL_SEED = 123_456
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("tiny")
+    train(config_from_dict(TINY), out, progress=False, verbose=False)
+    return out
+
+
+def _team_return(act, seed: int) -> float:
+    """Mean team return of one episode per chain, actions from act(obs)."""
+    vec = UChainVecEnv([ChainGroup(TINY_SCENARIO, 4, overrides={"duration_s": TINY_DURATION_S})],
+                       seed=seed)
+    obs = vec.reset()
+    total = np.zeros(vec.num_envs)
+    for _ in range(vec.groups[0].max_cycles):
+        obs, rewards, dones, _ = vec.step(np.asarray(act(obs), dtype=np.float32).reshape(-1, 1))
+        total += rewards
+    return float(total.mean())
+
+
+def test_tiny_ppo_run_beats_a_random_policy(trained):
+    policy = make_policy(str(trained / "final" / "policy.json"))
+    rng = np.random.default_rng(0)
+    learned = _team_return(policy.act, EVAL_SEED)
+    random = _team_return(lambda obs: rng.uniform(-1, 1, len(obs)), EVAL_SEED)
+    assert learned > random
+
+
+def test_training_writes_policies_checkpoints_tensorboard_and_a_summary(trained):
+    summary = json.loads((trained / "summary.json").read_text())
+    assert summary["timesteps"] >= TINY["total_timesteps"]
+    assert summary["wall_time_s"] > 0
+    assert sorted(trained.glob("checkpoints/model_*.zip"))
+    assert list((trained / "tb").rglob("events.out.tfevents.*"))
+    description = json.loads((trained / "final" / "policy.json").read_text())
+    assert description["observation_layout"]["size"] == OBS_SIZE
+
+
+def test_saved_policy_acts_like_the_sb3_model(trained):
+    from stable_baselines3 import PPO
+
+    policy = load_policy(trained / "final" / "policy.json")
+    model = PPO.load(trained / "final" / "sb3_model.zip", device="cpu")
+    vec = UChainVecEnv([ChainGroup(TINY_SCENARIO, 4)], seed=9)
+    obs = vec.reset()
+    for _ in range(20):
+        obs, *_ = vec.step(np.asarray(policy.act(obs), np.float32).reshape(-1, 1))
+    normalised = np.clip((obs - policy.obs_mean) / np.sqrt(policy.obs_var + policy.obs_epsilon),
+                         -policy.obs_clip, policy.obs_clip)
+    sb3_action, _ = model.predict(normalised.astype(np.float32), deterministic=True)
+    active = obs[:, 0] > 0
+    np.testing.assert_allclose(policy.act(obs)[active], np.clip(sb3_action[active, 0], -1, 1), atol=1e-5)
+    # a reloaded file acts the same
+    policy.save(trained / "copy" / "again")
+    again = load_policy(trained / "copy" / "again.npz")
+    np.testing.assert_array_equal(again.act(obs), policy.act(obs))
+
+
+def test_resume_continues_from_the_latest_checkpoint(trained, tmp_path):
+    import shutil
+
+    out = tmp_path / "resumed"
+    shutil.copytree(trained, out)
+    more = dict(TINY, total_timesteps=TINY["total_timesteps"] + 4_000)
+    summary = train(config_from_dict(more), out, resume=True, progress=False, verbose=False)
+    assert summary["resumed_from"] is not None
+    assert summary["timesteps"] >= more["total_timesteps"]
+    assert 0 < summary["timesteps_this_run"] <= 8_192
+
+
+def test_unknown_config_key_names_the_closest_valid_key():
+    with pytest.raises(ConfigError, match="total_timestep.*did you mean 'total_timesteps'"):
+        config_from_dict({"total_timestep": 10})
+    with pytest.raises(ConfigError, match=r"ppo\.lerning_rate"):
+        config_from_dict({"ppo": {"lerning_rate": 1e-3}})
+
+
+def test_cli_exits_2_on_a_config_with_unknown_keys(tmp_path, capsys):
+    config = tmp_path / "bad.json"
+    config.write_text(json.dumps({"groups": [{"scenario": "random", "n_env": 4}]}))
+    assert main(["train", "--config", str(config), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "groups[0].n_env" in err and "n_envs" in err
+
+
+def test_corrupt_and_mismatched_policy_files_raise_policy_error_naming_the_problem(trained, tmp_path):
+    description = json.loads((trained / "final" / "policy.json").read_text())
+    weights = trained / "final" / "policy.npz"
+    mismatched = tmp_path / "mismatched.json"
+    layout = dict(description["observation_layout"], fields=description["observation_layout"]["fields"][:-1])
+    mismatched.write_text(json.dumps(dict(description, observation_layout=layout,
+                                          weights=str(weights))))
+    with pytest.raises(PolicyError, match="observation layout does not match.*back_lost"):
+        load_policy(mismatched)
+    corrupt = tmp_path / "corrupt.json"
+    corrupt.write_text('{"format": "uchain-mlp", ')
+    with pytest.raises(PolicyError, match="corrupt policy description"):
+        load_policy(corrupt)
+    bad_weights = tmp_path / "bad_weights.json"
+    (tmp_path / "garbage.npz").write_bytes(b"not a zip file")
+    bad_weights.write_text(json.dumps(dict(description, weights="garbage.npz")))
+    with pytest.raises(PolicyError, match="corrupt weights file"):
+        load_policy(bad_weights)
+
+
+def test_cli_exits_2_on_a_corrupt_policy_file(tmp_path, capsys):
+    corrupt = tmp_path / "policy.json"
+    corrupt.write_text("{ not json")
+    assert main(["simulate", "--scenario", "paper-a", "--policy", str(corrupt),
+                 "--out", str(tmp_path / "sim")]) == 2
+    assert "corrupt policy description" in capsys.readouterr().err
+
+
+def test_shipped_policy_loads_acts_and_is_small():
+    path = shipped_policy_path()
+    size = path.stat().st_size + path.with_suffix(".npz").stat().st_size
+    assert size <= 1_000_000
+    policy = make_policy("ppo")
+    obs = np.zeros((5, OBS_SIZE), np.float32)
+    obs[:3, 0] = 1.0  # three active relays, two on the ground
+    action = policy.act(obs)
+    assert action.shape == (5,)
+    assert np.all(np.abs(action) <= 1.0) and np.all(action[3:] == 0.0)
