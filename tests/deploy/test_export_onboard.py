@@ -118,9 +118,9 @@ def test_neighbour_change_restarts_that_side() -> None:
 
 
 def test_link_timeout_steps_follow_the_simulator_timer() -> None:
-    """1 s at 5 Hz is 5 periods; at 10 Hz the float64 sum of ten 0.1 s is just under 1 s: 11."""
+    """1 s is 5 periods at 5 Hz and 10 at 10 Hz, although ten 0.1 s sum to just under 1 s."""
     assert link_timeout_steps(RADIO_PRESETS["paper"]) == 5
-    assert link_timeout_steps(RADIO_PRESETS["firmware"]) == 11
+    assert link_timeout_steps(RADIO_PRESETS["firmware"]) == 10
 
 
 def test_bad_input_shape_is_a_clear_error() -> None:

@@ -24,13 +24,17 @@ import numpy as np
 from .radio import RadioParams
 
 FRONT, BACK = 0, 1
+#: slack on the silence timer: it sums control periods in floating point, and ten
+#: periods of 0.1 s add up to just under 1.0 s
+TIMER_SLACK_S = 1e-9
 
 
 def lost_flags(
     params: RadioParams, est_db: np.ndarray, init: np.ndarray, unheard_s: np.ndarray
 ) -> np.ndarray:
     """(..., 2) bool: the side counts as lost."""
-    return (unheard_s >= params.link_timeout_s) | (init & (est_db > params.rssi_lost_db))
+    timed_out = unheard_s >= params.link_timeout_s - TIMER_SLACK_S
+    return timed_out | (init & (est_db > params.rssi_lost_db))
 
 
 def onboard_rules(
