@@ -7,6 +7,7 @@ rewards through either path. Each step::
     quality * clip((s_min - bottleneck_db) / RSSI_SCALE_DB, -quality_clip, quality_clip)
     - relay_cost * airborne_relays
     - oscillation * mean |a_t - a_(t-1)| over flying relays
+    - motion * mean |a_t| over flying relays
     - disconnection * [some link is past the lost threshold]
 
 with ``bottleneck_db`` the worst true link after the step and actions clipped
@@ -37,6 +38,9 @@ class RewardWeights:
     oscillation: float = 0.2
     #: cost per step with a link past the lost threshold
     disconnection: float = 1.0
+    #: cost per unit of mean |action| over flying relays (0: off; training uses it
+    #: to make relays hold still once the links are equal)
+    motion: float = 0.0
 
 
 def team_reward(
@@ -65,4 +69,7 @@ def team_reward(
     change = np.where(n_flying > 0, change_sum / np.maximum(n_flying, 1), 0.0)
     reward = (w.quality * quality - w.relay_cost * n_flying - w.oscillation * change
               - w.disconnection * ~np.asarray(connected, dtype=bool))
+    if w.motion > 0:
+        speed_sum = np.where(flying, np.abs(clipped), 0.0).sum(axis=1)
+        reward = reward - w.motion * np.where(n_flying > 0, speed_sum / np.maximum(n_flying, 1), 0.0)
     return reward, np.where(flying, clipped, 0.0)

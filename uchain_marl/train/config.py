@@ -103,11 +103,14 @@ class EvalConfig:
     #: episodes per scenario
     episodes: int = 2
     #: evaluate every this many timesteps (relay steps); 0 = only at the end
-    every_timesteps: int = 2_000_000
+    every_timesteps: int = 3_000_000
     #: held-out seeds start here
     seed_offset: int = 1_000_000_000
     #: dynamics of the evaluation episodes
     dynamics: str = "centerline"
+    #: fill the oracle keys (bottleneck gap, excess relays): exact but slow on
+    #: exploring heads, so off for the periodic evaluation by default
+    oracle: bool = False
 
 
 @dataclass
@@ -118,7 +121,9 @@ class TrainConfig:
     seed: int = 0
     groups: list[GroupConfig] = field(default_factory=_default_groups)
     ppo: PPOConfig = field(default_factory=PPOConfig)
-    reward: RewardWeights = field(default_factory=RewardWeights)
+    #: the environment's team reward, with a stronger oscillation cost and a motion
+    #: cost so that relays hold still once their links are equal
+    reward: RewardWeights = field(default_factory=lambda: RewardWeights(oscillation=0.5, motion=0.15))
     eval: EvalConfig = field(default_factory=EvalConfig)
     #: save a checkpoint every this many timesteps
     checkpoint_every: int = 5_000_000

@@ -143,7 +143,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
     (out / "config.json").write_text(json.dumps(config.to_json(), indent=1) + "\n")
     if config.torch_threads > 0:
         torch.set_num_threads(config.torch_threads)
-    oracle = _oracle_or_none()
+    oracle = _oracle_or_none() if config.eval.oracle else None
     ppo = config.ppo
 
     base_env = make_vec_env(config)
