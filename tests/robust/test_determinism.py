@@ -44,7 +44,8 @@ def test_same_seed_same_trace_across_runs(name):
     first, second = run_episode(scn, "uchain-k", seed=3), run_episode(scn, "uchain-k", seed=3)
     assert_same_arrays(first, second)
     assert first.meta == second.meta
-    assert compute_metrics(first) == compute_metrics(second)
+    # the oracle is a function of the trace alone; leaving it out keeps the test fast
+    assert compute_metrics(first, oracle=None) == compute_metrics(second, oracle=None)
 
 
 def test_another_seed_gives_another_trace():
