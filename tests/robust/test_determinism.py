@@ -1,6 +1,8 @@
 """Same seed, same numbers: bit-identical traces across runs and across every path
 that flies an episode (run_episode, `uchain simulate`, the PettingZoo env, a batch)."""
 
+import csv
+import io
 import json
 
 import numpy as np
@@ -90,3 +92,23 @@ def test_a_batch_gives_each_seed_its_run_episode_trace(name):
         reference = run_episode(scn, "uchain-t0", seed=seed)
         assert_same_arrays(trace, reference)
         assert trace.meta == reference.meta
+
+
+def test_uchain_eval_same_numbers_for_any_worker_count_and_as_run_episode(tmp_path, capsys):
+    scenario_file = tmp_path / "short.json"
+    scenario_file.write_text(json.dumps(short("paper-a").raw | {"name": "short"}))
+    outputs = {}
+    for workers in (1, 2):
+        out = tmp_path / f"eval-{workers}"
+        assert main(["eval", "--scenarios", str(scenario_file), "--policies", "uchain-k,uchain-t0",
+                     "--replicates", "2", "--workers", str(workers), "--out", str(out),
+                     "--no-figures", "--no-progress"]) == 0
+        outputs[workers] = (out / "runs.csv").read_text()
+    capsys.readouterr()
+    assert outputs[1] == outputs[2]
+    rows = list(csv.DictReader(io.StringIO(outputs[1])))
+    assert len(rows) == 4
+    row = next(r for r in rows if r["policy"] == "uchain-t0" and r["seed"] == "1")
+    reference = compute_metrics(run_episode(load_scenario(scenario_file), "uchain-t0", seed=1))
+    for key in ("bottleneck_rssi_mean", "connected_fraction", "delivery_ratio", "relays_launched"):
+        assert float(row[key]) == pytest.approx(reference[key], rel=1e-9, abs=1e-12), key
