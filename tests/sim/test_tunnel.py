@@ -181,7 +181,7 @@ def test_random_tunnel_is_seeded():
     assert not (a.points_m.shape == c.points_m.shape and np.array_equal(a.points_m, c.points_m))
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=40, deadline=None, derandomize=True)
 @given(seed=st.integers(min_value=0, max_value=2**32 - 1))
 def test_random_tunnels_are_always_valid(seed):
     tunnel = random_tunnel(np.random.default_rng(seed))
