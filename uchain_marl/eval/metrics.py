@@ -2,8 +2,25 @@
 implementation used by ``uchain simulate``, ``uchain eval`` and the
 environment, so the same seed gives the same numbers through every path.
 
-All signal measures use the true, noiseless link RSSI. Keys that need the
-oracle are filled by :func:`compute_metrics` when an oracle is given, else null.
+All signal measures use the true, noiseless link RSSI. The oracle keys come
+from :mod:`uchain_marl.eval.oracle` (computed from the map and radio stored in
+the trace's metadata); pass ``oracle=None`` to skip them (they are then null).
+
+Definitions (beyond SPEC section 4, where it leaves a choice):
+
+- ``unneeded_takeoffs``: take-off decisions taken while the true RSSI of the
+  link the base reads was at or under s_min (the base acted on noise or on a
+  lagging estimate, not on the signal). ``excess_relays`` is the other view:
+  relays launched beyond the oracle's count for the final head position.
+- convergence: the link spread (max - min over the chain's links) judged on
+  its moving average over ``CONVERGENCE_WINDOW_S`` (see the constant for why),
+  must stay under the tolerance until the end of the episode.
+- ``position_std_m``: per relay flying at the end, the standard deviation of
+  its abscissa after convergence, averaged over relays.
+- ``settled_bottleneck_gap_db`` (extension): the gap averaged over the last
+  ``SETTLED_WINDOW_S`` of the episode, where a chain that converged sits.
+- ``direction_reversals_per_min`` (extension): sign changes of the relays'
+  commanded speed after convergence, per relay and minute.
 """
 
 from __future__ import annotations
@@ -13,6 +30,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ..sim.core import ARMING, FLYING
 from ..trace import Trace
 
 METRIC_KEYS = (
@@ -21,14 +39,38 @@ METRIC_KEYS = (
     "bottleneck_gap_db", "converged", "convergence_time_s", "position_std_m",
     "mean_speed_mps", "connected_fraction", "delivery_ratio",
 )
-#: spread of the links under which the chain counts as converged, dB
+#: keys beyond DESIGN.md section 4 (appended, so the contract's columns keep their order)
+EXTRA_METRIC_KEYS = ("settled_bottleneck_gap_db", "direction_reversals_per_min")
+ALL_METRIC_KEYS = METRIC_KEYS + EXTRA_METRIC_KEYS
+#: spread of the links under which the chain counts as converged, dB (SPEC section 4)
 CONVERGENCE_TOLERANCE_DB = 3.0
-FLYING = 2
+#: the spread is judged on its moving average over this window, seconds. A
+#: relay at equilibrium near a corner keeps moving by a few centimetres under
+#: filtered noise, and past a corner RSSI changes by up to ~20 dB/m, so the
+#: instantaneous spread of the true links flickers over 3 dB while the chain
+#: is settled; 2 s (10 control steps) averages that flicker out while still
+#: resolving the paper's convergence times (tens of seconds).
+CONVERGENCE_WINDOW_S = 2.0
+#: the window at the end of an episode over which the settled gap is averaged, seconds
+SETTLED_WINDOW_S = 25.0
+#: a commanded speed under this counts as hovering for direction reversals, m/s
+REVERSAL_DEAD_BAND_MPS = 1e-3
+SECONDS_PER_MINUTE = 60.0
 
 
 def link_spread_db(link_true_db: np.ndarray) -> np.ndarray:
     """max - min of the chain's links at each step (T,)."""
     return np.nanmax(link_true_db, axis=1) - np.nanmin(link_true_db, axis=1)
+
+
+def moving_average(values: np.ndarray, window: int) -> np.ndarray:
+    """Trailing moving average over ``window`` samples (shorter at the start)."""
+    if window <= 1:
+        return np.asarray(values, dtype=float)
+    csum = np.concatenate([[0.0], np.cumsum(values, dtype=float)])
+    idx = np.arange(1, len(values) + 1)
+    lo = np.maximum(idx - window, 0)
+    return (csum[idx] - csum[lo]) / (idx - lo)
 
 
 def convergence_index(spread_db: np.ndarray, start: int, tolerance_db: float) -> int | None:
@@ -49,59 +91,136 @@ def evaluation_start_index(trace: Trace) -> int:
     return 0
 
 
+def judged_spread_db(trace: Trace, window_s: float = CONVERGENCE_WINDOW_S) -> np.ndarray:
+    """The link spread convergence is judged on: its moving average (T,).
+
+    The average restarts when the chain's membership changes (a relay joins),
+    so a new link's transient is never hidden by the settled links before it.
+    """
+    t = trace["time_s"]
+    spread = link_spread_db(trace["link_true_db"])
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    window = max(int(round(window_s / dt)), 1)
+    members = ~np.isnan(trace["link_true_db"])
+    change = np.concatenate([[0], np.flatnonzero(np.any(members[1:] != members[:-1], axis=1)) + 1,
+                             [len(t)]])
+    out = np.empty(len(t))
+    for lo, hi in zip(change[:-1], change[1:], strict=True):
+        out[lo:hi] = moving_average(spread[lo:hi], window)
+    return out
+
+
+def takeoff_decision_rows(status: np.ndarray) -> np.ndarray:
+    """Step indices at which the base decided a take-off (a relay left the ground)."""
+    rows = []
+    for r in range(status.shape[1]):
+        left = np.flatnonzero(status[:, r] >= ARMING)
+        if len(left) and left[0] > 0:  # relays flying from t = 0 (random starts) never took off
+            rows.append(int(left[0]))
+    return np.asarray(sorted(rows), dtype=np.int64)
+
+
+def base_link_true_db(link_true_db: np.ndarray) -> np.ndarray:
+    """True RSSI of the link the base reads (its airborne neighbour's back link), (T,)."""
+    members = ~np.isnan(link_true_db)
+    last = link_true_db.shape[1] - 1 - np.argmax(members[:, ::-1], axis=1)
+    return link_true_db[np.arange(len(link_true_db)), last]
+
+
 def compute_metrics(
     trace: Trace,
-    oracle: Callable[[Trace], dict] | None = None,
+    oracle: Callable[[Trace], dict] | None | str = "default",
     tolerance_db: float = CONVERGENCE_TOLERANCE_DB,
+    window_s: float = CONVERGENCE_WINDOW_S,
 ) -> dict:
-    """The DESIGN.md section 4 keys for one episode (null where undefined)."""
+    """The DESIGN.md section 4 keys (then EXTRA_METRIC_KEYS) for one episode.
+
+    ``oracle``: "default" (the harness's oracle), a callable returning the
+    oracle keys, or None (oracle keys null).
+    """
     t = trace["time_s"]
     links = trace["link_true_db"]
     status = trace["status"]
     pos = trace["position_m"]
+    radio = trace.meta.get("radio", {})
     bottleneck = np.nanmax(links, axis=1)
-    spread = link_spread_db(links)
     start = evaluation_start_index(trace)
-    # convergence is judged with the chain's final membership
-    final_members = ~np.isnan(links[-1])
-    conv = convergence_index(spread, start, tolerance_db)
+    conv = convergence_index(judged_spread_db(trace, window_s), start, tolerance_db)
     converged = conv is not None
     flying_final = status[-1] == FLYING
-    position_std = None
-    mean_speed = None
+    position_std = mean_speed = reversals = None
     if converged and flying_final.any():
         window = pos[conv:, 1:-1][:, flying_final]
         if len(window) > 1:
             position_std = float(np.mean(np.std(window, axis=0)))
             speeds = np.abs(np.diff(window, axis=0)) / np.diff(t[conv:])[:, None]
             mean_speed = float(np.mean(speeds))
+            cmd = trace["relay_command_mps"][conv:][:, flying_final]
+            sign = np.sign(np.where(np.abs(cmd) > REVERSAL_DEAD_BAND_MPS, cmd, 0.0))
+            flips = _sign_flips(sign)
+            minutes = (t[-1] - t[conv]) / SECONDS_PER_MINUTE
+            reversals = float(np.mean(flips) / minutes) if minutes > 0 else None
+    decisions = takeoff_decision_rows(status)
+    base_true = base_link_true_db(links)
+    s_min = radio.get("rssi_takeoff_db")
+    unneeded = None
+    if s_min is not None:
+        # the base decided on the estimate it had after the previous step
+        unneeded = int(np.sum(base_true[decisions - 1] <= s_min))
     out = {
         "scenario": trace.meta.get("scenario"),
         "policy": trace.meta.get("policy"),
         "seed": trace.meta.get("seed"),
         "duration_s": float(t[-1] - t[0]),
         "relays_launched": int(np.sum(np.any(status >= FLYING, axis=0))),
-        "oracle_relays": None,
-        "excess_relays": None,
-        "unneeded_takeoffs": None,
+        "unneeded_takeoffs": unneeded,
         "bottleneck_rssi_mean": float(np.mean(bottleneck)),
-        "oracle_bottleneck_rssi_mean": None,
-        "bottleneck_gap_db": None,
-        "converged": bool(converged and final_members.sum() >= 1),
+        "converged": bool(converged),
         "convergence_time_s": float(t[conv] - t[start]) if converged else None,
         "position_std_m": position_std,
         "mean_speed_mps": mean_speed,
         "connected_fraction": float(np.mean(trace["connected"])),
         "delivery_ratio": float(np.mean(trace["delivered"])),
+        "direction_reversals_per_min": reversals,
     }
+    if oracle == "default":
+        from .oracle import trace_oracle_metrics
+
+        oracle = trace_oracle_metrics
     if oracle is not None:
         out.update(oracle(trace))
-    return {k: _clean(out.get(k)) for k in METRIC_KEYS}
+    return {k: _clean(out.get(k)) for k in ALL_METRIC_KEYS}
+
+
+def oracle_metrics(trace: Trace, map_oracle, oracle_series_db: np.ndarray) -> dict:
+    """Oracle keys from the per-step oracle bottleneck (T,) and the map's oracle."""
+    t = trace["time_s"]
+    links = trace["link_true_db"]
+    gap = np.nanmax(links, axis=1) - oracle_series_db
+    settled = t >= t[-1] - SETTLED_WINDOW_S
+    oracle_relays = map_oracle.min_relays(float(trace["position_m"][-1, 0]))
+    launched = int(np.sum(np.any(trace["status"] >= FLYING, axis=0)))
+    return {
+        "oracle_relays": oracle_relays,
+        "excess_relays": None if oracle_relays is None else launched - oracle_relays,
+        "oracle_bottleneck_rssi_mean": float(np.mean(oracle_series_db)),
+        "bottleneck_gap_db": float(np.mean(gap)),
+        "settled_bottleneck_gap_db": float(np.mean(gap[settled])),
+    }
+
+
+def _sign_flips(sign: np.ndarray) -> np.ndarray:
+    """Per column, how often a non-zero sign differs from the previous non-zero sign."""
+    flips = np.zeros(sign.shape[1])
+    for c in range(sign.shape[1]):
+        nonzero = sign[:, c][sign[:, c] != 0]
+        flips[c] = np.sum(nonzero[1:] != nonzero[:-1])
+    return flips
 
 
 def _clean(value):
+    if isinstance(value, np.generic):
+        value = value.item()
     if isinstance(value, float) and not math.isfinite(value):
         return None
-    if isinstance(value, np.generic):
-        return value.item()
     return value

@@ -1,0 +1,381 @@
+"""The oracle: the best any chain could do on a map (SPEC section 4).
+
+For a head abscissa ``h``, a relay count ``n`` and a map, the oracle bottleneck
+is the smallest possible worst link ``min over x_1..x_n of max_i RSSI_i`` over
+relay positions on the centerline (drones sit on the centerline, as a perfectly
+centred chain would; the base is at abscissa 0). Method: bisection on the
+level ``L``; for one level, place each relay greedily from the base at the
+farthest abscissa whose link to the previous drone is at or under ``L``
+(bisection on the abscissa); the level is feasible when the last relay's link
+to the head is at or under ``L``.
+
+Exactness. The greedy placement is optimal, and the bisections find it, when
+the link RSSI ``RSSI(p(a), p(b))`` of two centerline points is non-decreasing
+in ``b`` for ``b >= a`` (and, by symmetry, non-increasing in ``a``): moving a
+drone forward then never hurts the links ahead of it. In line of sight this
+holds (RSSI grows with distance). Around a corner the distance may shrink
+while the other end moves on (a U-turn), but the rock crossed grows; whether
+RSSI stays monotone is a property of the map and radio, measured by
+:func:`exact_below_db` (the reproduction report prints it for
+each map). Where it is not monotone the oracle is a feasible configuration
+(an upper bound on the true optimum), not necessarily the optimum. The oracle
+ignores the too-close rule (RSSI under 40 pushes drones apart): the optimum
+of the paper's maps never asks for links that short.
+
+Cost. Every (head, count) problem is solved in one vectorised batch. Along an
+episode the head takes many nearby positions, so :class:`MapOracle` caches the
+bottleneck on a lazy grid of head abscissae (``HEAD_GRID_M``) per relay count
+and interpolates linearly; the level is smooth in ``h``, so the interpolation
+error is far below the bisection tolerance on the paper's maps (tested).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from functools import lru_cache
+
+import numpy as np
+
+from ..sim.core import FLYING
+from ..sim.radio import RadioModel, RadioParams
+from ..sim.scenario import MAX_RELAYS
+from ..sim.tunnel import Tunnel, TunnelBatch
+from ..trace import Trace
+
+#: bisection tolerance on the level, dB
+LEVEL_TOL_DB = 1e-4
+#: bisection tolerance on a relay's abscissa, metres
+POSITION_TOL_M = 1e-5
+#: spacing of the cached head-abscissa grid, metres
+HEAD_GRID_M = 0.05
+#: spacing of the per-map RSSI table, metres, and the levels tried at once per search round
+TABLE_GRID_M = 0.05
+TABLE_LEVELS = 16
+#: grid spacing of the monotonicity check, metres, and the drop it ignores, dB
+MONOTONE_GRID_M = 0.05
+MONOTONE_TOL_DB = 1e-6
+#: largest batch of link evaluations at once (bounds the memory of ray crossings)
+CHUNK_LINKS = 20000
+
+
+class MapOracle:
+    """Oracle bottleneck and relay count on one map under one radio preset."""
+
+    def __init__(self, tunnel: Tunnel, params: RadioParams):
+        self.tunnel = tunnel
+        self.params = params
+        self.batch = TunnelBatch([tunnel])
+        self.radio = RadioModel(params, self.batch)
+        self.length_m = tunnel.length_m
+        #: relay count -> {head grid index: level dB}
+        self._grid: dict[int, dict[int, float]] = {}
+        self._rssi_table: tuple[np.ndarray, np.ndarray, float] | None = None
+
+    # ------------------------------------------------------------ primitives
+    def link_db(self, a_m: np.ndarray, b_m: np.ndarray) -> np.ndarray:
+        """True noiseless RSSI between centerline abscissae a and b (same shape)."""
+        a = np.asarray(a_m, dtype=float)
+        b = np.asarray(b_m, dtype=float)
+        shape = np.broadcast_shapes(a.shape, b.shape)
+        a = np.broadcast_to(a, shape).reshape(-1)
+        b = np.broadcast_to(b, shape).reshape(-1)
+        out = np.empty(a.shape)
+        for lo in range(0, len(a), CHUNK_LINKS):
+            sl = slice(lo, lo + CHUNK_LINKS)
+            pa, _ = self.batch.point_at(a[sl][None])
+            pb, _ = self.batch.point_at(b[sl][None])
+            out[sl] = self.radio.true_rssi(pa, pb)[0]
+        return out.reshape(shape)
+
+    def _reach(self, start_m: np.ndarray, head_m: np.ndarray, level_db: np.ndarray) -> np.ndarray:
+        """Farthest abscissa in [start, head] whose link to ``start`` is <= level."""
+        whole = self.link_db(start_m, head_m) <= level_db
+        lo = start_m.copy()
+        hi = head_m.copy()
+        iterations = int(np.ceil(np.log2(max(self.length_m, POSITION_TOL_M) / POSITION_TOL_M)))
+        for _ in range(iterations):
+            mid = 0.5 * (lo + hi)
+            ok = self.link_db(start_m, mid) <= level_db
+            lo = np.where(ok, mid, lo)
+            hi = np.where(ok, hi, mid)
+        return np.where(whole, head_m, lo)
+
+    def _greedy(self, head_m: np.ndarray, n_relays: np.ndarray, level_db: np.ndarray):
+        """Greedy placement at a level: (feasible (K,), positions (K, max n) NaN-padded)."""
+        n_max = int(n_relays.max(initial=0))
+        positions = np.full((len(head_m), n_max), np.nan)
+        last = np.zeros(len(head_m))
+        for j in range(n_max):
+            active = j < n_relays
+            nxt = self._reach(last, head_m, level_db)
+            last = np.where(active, nxt, last)
+            positions[:, j] = np.where(active, last, np.nan)
+        feasible = self.link_db(last, head_m) <= level_db
+        return feasible, positions
+
+    # --------------------------------------------------------------- exact
+    def solve_exact(self, head_m, n_relays) -> tuple[np.ndarray, np.ndarray]:
+        """Oracle bottleneck (K,) in dB and relay positions (K, max n), by bisection
+        on the exact radio model (slow: for validating :meth:`solve`).
+
+        ``head_m`` and ``n_relays`` broadcast to (K,); positions are abscissae
+        ordered from the base, NaN past each problem's count.
+        """
+        head, count = self._problems(head_m, n_relays)
+        hi = self.link_db(np.zeros_like(head), head)  # no relay: the base-head link
+        lo = np.zeros_like(head)
+        # a chain that cannot beat the direct link (non-monotone maps) keeps it
+        feasible_hi, _ = self._greedy(head, count, hi)
+        hi = np.where(feasible_hi, hi, hi + 1.0)
+        iterations = int(np.ceil(np.log2(max(float(hi.max(initial=1.0)), 1.0) / LEVEL_TOL_DB)))
+        for _ in range(iterations):
+            mid = 0.5 * (lo + hi)
+            ok, _ = self._greedy(head, count, mid)
+            hi = np.where(ok, mid, hi)
+            lo = np.where(ok, lo, mid)
+        _, positions = self._greedy(head, count, hi)
+        return hi, positions
+
+    def _problems(self, head_m, n_relays) -> tuple[np.ndarray, np.ndarray]:
+        head = np.atleast_1d(np.asarray(head_m, dtype=float))
+        count = np.atleast_1d(np.asarray(n_relays))
+        head, count = np.broadcast_arrays(head, count)
+        if np.any(count < 0):
+            raise ValueError("n_relays: must be >= 0")
+        return np.clip(head.astype(float), 0.0, self.length_m), count.astype(np.int64)
+
+    # --------------------------------------------------------------- table
+    def _table(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """Grid abscissae (N+1,), RSSI between every pair (N+1, N+1), spacing."""
+        if self._rssi_table is None:
+            n = max(int(np.ceil(self.length_m / TABLE_GRID_M)), 1)
+            s = np.linspace(0.0, self.length_m, n + 1)
+            i, j = np.triu_indices(n + 1, k=1)
+            table = np.zeros((n + 1, n + 1))
+            table[i, j] = self.link_db(s[i], s[j])
+            table[j, i] = table[i, j]
+            self._rssi_table = (s, table, self.length_m / n)
+        return self._rssi_table
+
+    def _rows(self, a_m: np.ndarray) -> np.ndarray:
+        """Table RSSI from abscissae a (K,) to every grid point (K, N+1), linear in a."""
+        s, table, step = self._table()
+        i = np.clip(np.floor(a_m / step).astype(np.int64), 0, len(s) - 2)
+        w = (a_m - s[i]) / step
+        return (1.0 - w)[:, None] * table[i] + w[:, None] * table[i + 1]
+
+    def _approx_link(self, a_m: np.ndarray, b_m: np.ndarray) -> np.ndarray:
+        """Bilinear table RSSI between a and b (K,)."""
+        s, _, step = self._table()
+        rows = self._rows(a_m)
+        j = np.clip(np.floor(b_m / step).astype(np.int64), 0, len(s) - 2)
+        w = (b_m - s[j]) / step
+        k = np.arange(len(a_m))
+        return (1.0 - w) * rows[k, j] + w * rows[k, j + 1]
+
+    def _reach_table(self, a_m: np.ndarray, head_m: np.ndarray, level_db: np.ndarray) -> np.ndarray:
+        """Farthest abscissa in [a, head] whose table link to a stays <= level (K,)."""
+        s, _, _ = self._table()
+        rows = self._rows(a_m)
+        ahead = (s[None, :] > a_m[:, None]) & (s[None, :] < head_m[:, None])
+        bad = ahead & (rows > level_db[:, None])
+        has_bad = bad.any(axis=1)
+        j = np.argmax(bad, axis=1)
+        k = np.arange(len(a_m))
+        prev_on_grid = (j > 0) & (s[np.maximum(j - 1, 0)] > a_m)
+        prev_s = np.where(prev_on_grid, s[np.maximum(j - 1, 0)], a_m)
+        prev_v = np.where(prev_on_grid, rows[k, np.maximum(j - 1, 0)], 0.0)
+        span = rows[k, j] - prev_v
+        frac = np.clip((level_db - prev_v) / np.where(span > 0, span, 1.0), 0.0, 1.0)
+        crossing = prev_s + frac * (s[j] - prev_s)
+        # no grid point ahead breaks the level: the head decides (reach it or stop short)
+        to_head = self._approx_link(a_m, head_m) <= level_db
+        last_s = np.where(ahead.any(axis=1), np.max(np.where(ahead, s[None, :], -np.inf), axis=1), a_m)
+        last_v = np.where(ahead.any(axis=1),
+                          rows[k, np.argmax(np.where(ahead, s[None, :], -np.inf), axis=1)], 0.0)
+        head_v = self._approx_link(a_m, head_m)
+        span_h = head_v - last_v
+        frac_h = np.clip((level_db - last_v) / np.where(span_h > 0, span_h, 1.0), 0.0, 1.0)
+        before_head = last_s + frac_h * (head_m - last_s)
+        return np.where(has_bad, crossing, np.where(to_head, head_m, before_head))
+
+    def _greedy_table(self, head_m: np.ndarray, n_relays: np.ndarray, level_db: np.ndarray):
+        n_max = int(n_relays.max(initial=0))
+        positions = np.full((len(head_m), n_max), np.nan)
+        last = np.zeros(len(head_m))
+        for j in range(n_max):
+            active = j < n_relays
+            last = np.where(active, self._reach_table(last, head_m, level_db), last)
+            positions[:, j] = np.where(active, last, np.nan)
+        feasible = self._approx_link(last, head_m) <= level_db
+        return feasible, positions
+
+    def solve(self, head_m, n_relays) -> tuple[np.ndarray, np.ndarray]:
+        """Oracle bottleneck (K,) in dB and relay positions (K, max n), base first.
+
+        The level search runs on the map's RSSI table (grid TABLE_GRID_M,
+        bilinear between grid points), TABLE_LEVELS levels at a time; the
+        bottleneck returned is the exact radio model's worst link of the
+        configuration found, so it is always achievable. Its excess over the
+        exact optimum is the table's interpolation error (bounded in the tests
+        against :meth:`solve_exact`).
+        """
+        head, count = self._problems(head_m, n_relays)
+        # any chain's longest link spans at least 1/(n+1) of the base-head distance, in
+        # line of sight at best: a lower bound; the direct link is an upper bound
+        base_xy, _ = self.batch.point_at(np.zeros((1, len(head))))
+        head_xy, _ = self.batch.point_at(head[None])
+        dist = np.linalg.norm(head_xy[0] - base_xy[0], axis=-1) / (count + 1)
+        lo = 10 * self.params.alpha_los * np.log10(np.maximum(dist, self.params.d0_m) / self.params.d0_m)
+        lo = np.maximum(lo - LEVEL_TOL_DB, 0.0)
+        hi = np.maximum(self._approx_link(np.zeros_like(head), head), lo) + LEVEL_TOL_DB
+        frac = np.arange(1, TABLE_LEVELS + 1) / (TABLE_LEVELS + 1)
+        while np.any(hi - lo > LEVEL_TOL_DB):
+            levels = lo[:, None] + (hi - lo)[:, None] * frac[None, :]
+            k = len(head)
+            ok, _ = self._greedy_table(np.repeat(head, TABLE_LEVELS), np.repeat(count, TABLE_LEVELS),
+                                       levels.reshape(-1))
+            ok = ok.reshape(k, TABLE_LEVELS)
+            ok = np.cumprod(ok[:, ::-1], axis=1)[:, ::-1].astype(bool)  # feasible above the first ok
+            first_ok = np.where(ok.any(axis=1), np.argmax(ok, axis=1), TABLE_LEVELS)
+            rows = np.arange(k)
+            best = levels[rows, np.minimum(first_ok, TABLE_LEVELS - 1)]
+            new_hi = np.where(first_ok < TABLE_LEVELS, best, hi)
+            new_lo = np.where(first_ok > 0, levels[rows, np.maximum(first_ok - 1, 0)], lo)
+            lo, hi = new_lo, new_hi
+        _, positions = self._greedy_table(head, count, hi)
+        return self.chain_bottleneck_db(head, positions), positions
+
+    def chain_bottleneck_db(self, head_m: np.ndarray, positions_m: np.ndarray) -> np.ndarray:
+        """Exact worst link (K,) of chains base -> positions (K, n, NaN-padded) -> head."""
+        k = len(head_m)
+        chain = np.concatenate([np.zeros((k, 1)), positions_m, head_m[:, None]], axis=1)
+        # NaN padding repeats the previous drone: a zero-length link reads 0 dB
+        chain = np.fmax.accumulate(np.where(np.isnan(chain), -np.inf, chain), axis=1)
+        links = self.link_db(chain[:, :-1], chain[:, 1:])
+        return links.max(axis=1)
+
+    # -------------------------------------------------------------- cached
+    def bottleneck_db(self, head_m, n_relays) -> np.ndarray:
+        """Oracle bottleneck at head abscissae and relay counts (broadcast), cached.
+
+        Linear interpolation on the lazy head grid of spacing HEAD_GRID_M.
+        """
+        head, count = np.broadcast_arrays(np.asarray(head_m, dtype=float), np.asarray(n_relays))
+        head = np.clip(head, 0.0, self.length_m)
+        out = np.empty(head.shape)
+        pos = head / HEAD_GRID_M
+        lo_idx = np.floor(pos).astype(np.int64)
+        frac = pos - lo_idx
+        missing_heads, missing_counts = [], []
+        for n in np.unique(count):
+            sel = count == n
+            table = self._grid.setdefault(int(n), {})
+            needed = np.unique(np.concatenate([lo_idx[sel], lo_idx[sel] + 1]))
+            for i in needed.tolist():
+                if i not in table:
+                    missing_heads.append(i)
+                    missing_counts.append(int(n))
+        if missing_heads:
+            idx = np.asarray(missing_heads)
+            levels, _ = self.solve(np.minimum(idx * HEAD_GRID_M, self.length_m), np.asarray(missing_counts))
+            for i, n, level in zip(missing_heads, missing_counts, levels.tolist(), strict=True):
+                self._grid[n][i] = level
+        for n in np.unique(count):
+            sel = count == n
+            table = self._grid[int(n)]
+            lo_val = np.array([table[i] for i in lo_idx[sel]])
+            hi_val = np.array([table[i + 1] for i in lo_idx[sel]])
+            out[sel] = lo_val + frac[sel] * (hi_val - lo_val)
+        return out
+
+    def min_relays(self, head_m: float, s_min_db: float | None = None,
+                   max_relays: int = MAX_RELAYS) -> int | None:
+        """Fewest relays keeping the oracle bottleneck at or under s_min (None: more than max).
+
+        Greedy placement at the level s_min itself: relays are added from the
+        base until the last one reaches the head at that level.
+        """
+        s_min = self.params.rssi_takeoff_db if s_min_db is None else s_min_db
+        head = np.array([min(max(float(head_m), 0.0), self.length_m)])
+        level = np.array([s_min])
+        last = np.zeros(1)
+        for n in range(max_relays + 1):
+            if self._approx_link(last, head)[0] <= s_min:
+                return n
+            last = self._reach_table(last, head, level)
+        return None
+
+
+def exact_below_db(tunnel: Tunnel, params: RadioParams, grid_m: float = MONOTONE_GRID_M,
+                   tol_db: float = MONOTONE_TOL_DB) -> tuple[float, float, float]:
+    """The level under which the oracle is exact on a map, from a grid check.
+
+    Greedy placement at level ``L`` is optimal when, for every drone at ``a``,
+    the abscissae it can link to at ``L`` form one interval around it: RSSI
+    never comes back under ``L`` once it has exceeded it, moving the other end
+    away (forward from ``a`` or backward from it). A drop of RSSI from a
+    running maximum ``m`` down to ``r`` breaks that for levels in ``[r, m)``.
+    Returns ``(level dB, a, b)``: the lowest such ``r`` and the link where it
+    occurs, or ``(inf, nan, nan)`` when RSSI is monotone along the centerline.
+    """
+    oracle = oracle_for(tunnel, params)
+    s = np.arange(0.0, tunnel.length_m + 1e-9, grid_m)
+    i, j = np.triu_indices(len(s), k=1)
+    rssi = np.full((len(s), len(s)), np.nan)
+    rssi[i, j] = oracle.link_db(s[i], s[j])
+    rssi[j, i] = rssi[i, j]
+    worst = (math.inf, math.nan, math.nan)
+    for row in range(len(s)):
+        for ahead, others in ((rssi[row, row + 1:], s[row + 1:]),
+                              (rssi[row, :row][::-1], s[:row][::-1])):
+            if len(ahead) == 0:
+                continue
+            drop = np.maximum.accumulate(ahead) - ahead
+            bad = np.flatnonzero(drop > tol_db)
+            if len(bad):
+                k = bad[int(np.argmin(ahead[bad]))]
+                if ahead[k] < worst[0]:
+                    worst = (float(ahead[k]), float(s[row]), float(others[k]))
+    return worst
+
+
+# ------------------------------------------------------------------ per map
+def _map_key(tunnel_json: dict, radio_json: dict) -> str:
+    return json.dumps([tunnel_json, radio_json], sort_keys=True)
+
+
+@lru_cache(maxsize=32)
+def _oracle_from_key(key: str) -> MapOracle:
+    tunnel_json, radio_json = json.loads(key)
+    tunnel = Tunnel.from_centerline(tunnel_json["centerline"], tunnel_json["width_m"])
+    radio = RadioParams(**radio_json)
+    return MapOracle(tunnel, radio)
+
+
+def oracle_for(tunnel: Tunnel, params: RadioParams) -> MapOracle:
+    """The (process-wide cached) oracle of a map and radio preset."""
+    return _oracle_from_key(_map_key(tunnel.to_json(), params.to_json()))
+
+
+def trace_oracle(trace: Trace) -> MapOracle:
+    """The oracle of the map and radio a trace was flown with (from its metadata)."""
+    try:
+        return _oracle_from_key(_map_key(trace.meta["tunnel"], trace.meta["radio"]))
+    except KeyError as exc:
+        raise ValueError(f"trace: metadata lacks {exc} (needed by the oracle)") from None
+
+
+def oracle_bottleneck_series_db(trace: Trace) -> np.ndarray:
+    """Oracle bottleneck at every step (T,): the head's abscissa, the relays in flight."""
+    oracle = trace_oracle(trace)
+    flying = np.sum(trace["status"] == FLYING, axis=1)
+    return oracle.bottleneck_db(trace["position_m"][:, 0], flying)
+
+
+def trace_oracle_metrics(trace: Trace) -> dict:
+    """The oracle keys of DESIGN.md section 4 for one trace (see metrics.py)."""
+    from .metrics import oracle_metrics
+
+    return oracle_metrics(trace, trace_oracle(trace), oracle_bottleneck_series_db(trace))
