@@ -13,7 +13,9 @@ import pytest
 from uchain_marl.cli import main
 from uchain_marl.envs import uchain_v0
 from uchain_marl.errors import UChainError
+from uchain_marl.policies.learned import shipped_policy_path
 from uchain_marl.policies.registry import make_policy
+from uchain_marl.robust.harness import run_batch, sweep_rows
 from uchain_marl.sim.core import ChainSim
 from uchain_marl.sim.radio import radio_preset
 from uchain_marl.sim.scenario import ScenarioError, load_scenario, parse_scenario
@@ -284,6 +286,35 @@ def test_corrupt_or_wrong_layout_policy_file(tmp_path, content):
         make_policy(str(path))
 
 
+def test_policy_file_with_another_observation_layout(tmp_path):
+    description = json.loads(shipped_policy_path().read_text())
+    description["observation_layout"]["fields"] = description["observation_layout"]["fields"][::-1]
+    description["weights"] = str(shipped_policy_path().with_suffix(".npz"))
+    path = tmp_path / "reordered.json"
+    path.write_text(json.dumps(description))
+    with pytest.raises(UChainError, match="observation layout does not match: observation_layout.fields"):
+        make_policy(str(path))
+
+
+# ------------------------------------------------------- robustness harness API
+@pytest.mark.parametrize("kwargs, field", [
+    ({"seeds": []}, "seeds"),
+    ({"seeds": [0, 1], "packet_loss": [0.1]}, "packet_loss"),
+    ({"seeds": [0], "packet_loss": [1.5]}, "packet_loss"),
+    ({"seeds": [0], "noise_var_db2": [-1.0]}, "noise_var_db2"),
+    ({"seeds": [0], "noise_var_db2": [math.nan]}, "noise_var_db2"),
+    ({"seeds": [-1]}, "seed"),
+])
+def test_run_batch_arguments(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        run_batch("paper-a", "uchain-k", **kwargs)
+
+
+def test_sweep_parameter_name():
+    with pytest.raises(ValueError, match="parameter: must be 'packet_loss' or 'noise_var_db2'"):
+        sweep_rows("paper-a", ["uchain-k"], [0], "packet_los", [0.1])
+
+
 # ----------------------------------------------------------------------- CLI
 def cli_error(capsys, argv):
     """Run the CLI in-process; return (exit code, stderr lines)."""
@@ -303,6 +334,8 @@ def cli_error(capsys, argv):
     (["simulate", "--tunnel", "{tmp}/typo.json", "--out", "{tmp}"], "did you mean 'relays'"),
     (["simulate", "--tunnel", "{tmp}/fault.json", "--out", "{tmp}"], "did you mean 'relay_loss'"),
     (["faults", "--out", "{tmp}", "--policies", "nothing-here"], "none of nothing-here is available"),
+    (["faults", "--out", "{tmp}/broken.json", "--policies", "uchain-k"], "is not a folder"),
+    (["faults", "--out", "{tmp}", "--policies", ","], "at least one policy"),
 ])
 def test_cli_bad_values_exit_2_with_one_line(capsys, tmp_path, argv, needle):
     (tmp_path / "broken.json").write_text("{ nope")
