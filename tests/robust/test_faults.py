@@ -35,6 +35,7 @@ def test_relay_loss_neighbours_reequalise_and_a_spare_takes_off():
     before, after = t < loss_s - 1e-9, t >= loss_s + 1.0
     assert status[before][-1, 0] == FLYING and np.all(status[after, 0] == GONE)
     assert np.all(np.isnan(links[after, 1]))  # the lost relay is no chain member
+    assert np.all(np.isnan(trace["link_filtered_db"][after, 1]))  # nor estimates a link
     # the head's back neighbour was relay 1, then the next relay in flight
     head_back = np.asarray(head_back)
     assert head_back[int(loss_s / 0.2) - 2] == 1 and head_back[-1] == 2

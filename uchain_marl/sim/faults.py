@@ -190,6 +190,8 @@ class FaultInjector:
             if fault.kind == "relay_loss":
                 column = fault.relay - 1
                 sim.status[:, column] = np.where(active, self.gone, sim.status[:, column])
+                # a landed drone's filters are not estimates of any link any more
+                sim.init[:, fault.relay] &= ~active[:, None]
             elif fault.kind == "pool_exhausted":
                 waiting = active[:, None] & (sim.status == self.ground)
                 sim.status[:] = np.where(waiting, self.gone, sim.status)
