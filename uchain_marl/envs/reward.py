@@ -12,6 +12,12 @@ rewards through either path. Each step::
 
 with ``bottleneck_db`` the worst true link after the step and actions clipped
 to [-1, 1]. A relay that is not flying has a previous action of 0.
+
+Optional local term (``balance``, 0 by default: the reward is then the team
+reward for every relay): each flying relay also pays
+``balance * |front link - back link| / RSSI_SCALE_DB`` on its own true links,
+a per-relay signal of the equal-links optimum that eases credit assignment
+under parameter sharing (:func:`relay_rewards`).
 """
 
 from __future__ import annotations
@@ -41,6 +47,8 @@ class RewardWeights:
     #: cost per unit of mean |action| over flying relays (0: off; training uses it
     #: to make relays hold still once the links are equal)
     motion: float = 0.0
+    #: per-relay cost of its own link imbalance |front - back| / RSSI_SCALE_DB (0: off)
+    balance: float = 0.0
 
 
 def team_reward(
@@ -73,3 +81,25 @@ def team_reward(
         speed_sum = np.where(flying, np.abs(clipped), 0.0).sum(axis=1)
         reward = reward - w.motion * np.where(n_flying > 0, speed_sum / np.maximum(n_flying, 1), 0.0)
     return reward, np.where(flying, clipped, 0.0)
+
+
+def link_imbalance_db(link_true_db: np.ndarray, neighbours: np.ndarray, flying: np.ndarray) -> np.ndarray:
+    """|front link - back link| true RSSI of every relay (B, R), 0 where not flying.
+
+    ``link_true_db`` (B, R + 1) holds each member's back link by slot (the
+    core's StepResult), ``neighbours`` (B, R + 2, 2) the chain's front/back
+    slots: relay ``i``'s front link is its front neighbour's back link.
+    """
+    n_relays = flying.shape[1]
+    back = link_true_db[:, 1:n_relays + 1]
+    front = np.take_along_axis(link_true_db, neighbours[:, 1:n_relays + 1, 0], axis=1)
+    return np.where(flying, np.abs(np.nan_to_num(front - back)), 0.0)
+
+
+def relay_rewards(weights: RewardWeights, team: np.ndarray, imbalance_db: np.ndarray | None) -> np.ndarray:
+    """Per-relay rewards (B, R): the team reward, less the optional balance term."""
+    shape = (len(team), imbalance_db.shape[1]) if imbalance_db is not None else (len(team), 1)
+    out = np.broadcast_to(team[:, None], shape)
+    if weights.balance > 0 and imbalance_db is not None:
+        out = out - weights.balance * imbalance_db / RSSI_SCALE_DB
+    return np.array(out)

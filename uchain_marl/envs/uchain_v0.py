@@ -23,7 +23,7 @@ from ..sim.core import FLYING, ChainSim
 from ..sim.observation import OBS_HIGH, OBS_LOW, OBS_SIZE
 from ..sim.scenario import SCENARIO_KEYS, Scenario, load_scenario
 from ..trace import Trace, TraceRecorder
-from .reward import RewardWeights, team_reward
+from .reward import RewardWeights, link_imbalance_db, relay_rewards, team_reward
 
 
 class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
@@ -197,7 +197,13 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
         reward = self._team_reward(action, result.bottleneck_db[0], bool(result.connected[0]))
         obs = self._obs_dict(self.sim.observations()[0])
         truncated = self.steps >= self.max_cycles
-        rewards = {a: reward for a in self.agents}
+        imbalance = None
+        if self.reward_weights.balance > 0:  # optional per-relay term (reward.py)
+            imbalance = link_imbalance_db(result.link_true_db, self.sim.neighbours,
+                                          self.sim.status == FLYING)
+        per_relay = relay_rewards(self.reward_weights, np.array([reward]), imbalance)[0]
+        rewards = {a: float(per_relay[min(i, len(per_relay) - 1)])
+                   for i, a in enumerate(self.possible_agents) if a in self.agents}
         terminations = {a: False for a in self.agents}
         truncations = {a: truncated for a in self.agents}
         infos = self._infos(result.link_true_db[0])

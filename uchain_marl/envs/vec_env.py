@@ -46,7 +46,7 @@ from ..errors import UChainError
 from ..sim.core import FLYING, ChainSim
 from ..sim.observation import OBS_HIGH, OBS_LOW, OBS_SIZE
 from ..sim.scenario import Scenario, load_scenario
-from .reward import RewardWeights, team_reward
+from .reward import RewardWeights, link_imbalance_db, relay_rewards, team_reward
 
 #: random stream (with the episode seed) of the domain randomisation draws
 _DOMAIN_STREAM = 13
@@ -209,11 +209,15 @@ class UChainVecEnv(VecEnv):
         action = flat_action.reshape(b, r)
         result = sim.step(action)
         group.steps += 1
+        flying = sim.status == FLYING
         reward, group.prev_action = team_reward(
-            self.reward_weights, sim.params, sim.status == FLYING, action, group.prev_action,
+            self.reward_weights, sim.params, flying, action, group.prev_action,
             result.bottleneck_db, result.connected,
         )
         group.ret += reward
+        imbalance = (link_imbalance_db(result.link_true_db, sim.neighbours, flying)
+                     if self.reward_weights.balance > 0 else None)
+        per_relay = relay_rewards(self.reward_weights, reward, imbalance)
         group.bottleneck_sum += result.bottleneck_db
         group.connected_sum += result.connected
         obs = sim.observations().reshape(b * r, OBS_SIZE)
@@ -238,7 +242,7 @@ class UChainVecEnv(VecEnv):
             group.episode += done_env
             group.reset(self._episode_seeds(group), done_env)
             obs = sim.observations().reshape(b * r, OBS_SIZE)
-        return obs, np.repeat(reward, r), np.repeat(done_env, r)
+        return obs, np.broadcast_to(per_relay, (b, r)).reshape(-1), np.repeat(done_env, r)
 
     # ------------------------------------------------------- SB3 plumbing
     def close(self) -> None:

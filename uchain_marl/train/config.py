@@ -121,9 +121,11 @@ class TrainConfig:
     seed: int = 0
     groups: list[GroupConfig] = field(default_factory=_default_groups)
     ppo: PPOConfig = field(default_factory=PPOConfig)
-    #: the environment's team reward, with a stronger oscillation cost and a motion
-    #: cost so that relays hold still once their links are equal
-    reward: RewardWeights = field(default_factory=lambda: RewardWeights(oscillation=0.5, motion=0.15))
+    #: the environment's team reward, with a small motion cost (relays hold still
+    #: once equalised) and the per-relay balance term (each relay feels its own
+    #: link imbalance: precise equalisation under parameter sharing)
+    reward: RewardWeights = field(
+        default_factory=lambda: RewardWeights(oscillation=0.3, motion=0.05, balance=1.0))
     eval: EvalConfig = field(default_factory=EvalConfig)
     #: save a checkpoint every this many timesteps
     checkpoint_every: int = 5_000_000
