@@ -112,3 +112,21 @@ def test_vec_normalize_wraps_and_steps():
 def test_bad_arguments_raise_a_clear_error(bad):
     with pytest.raises(UChainError):
         UChainVecEnv(**bad)
+
+
+def test_per_relay_balance_and_motion_terms_match_the_pettingzoo_env():
+    weights = {"balance": 1.0, "motion": 0.05}
+    vec = UChainVecEnv([ChainGroup("paper-b", 1)], reward=weights, seed=3)
+    vec.reset()
+    env = uchain_v0.parallel_env(scenario="paper-b", dynamics="centerline", record_trace=False,
+                                 reward=weights)
+    env.reset(seed=3)
+    rng = np.random.default_rng(1)
+    differ = False
+    for _ in range(30):
+        action = rng.uniform(-1, 1, 4).astype(np.float32)
+        _, rewards, _, _ = vec.step(action.reshape(-1, 1))
+        _, pz_rewards, *_ = env.step({f"relay_{i + 1}": action[i:i + 1] for i in range(4)})
+        np.testing.assert_array_equal(rewards, np.float32([pz_rewards[f"relay_{i + 1}"] for i in range(4)]))
+        differ |= len(set(rewards.tolist())) > 1
+    assert differ  # the balance term makes the relays' rewards their own
