@@ -146,6 +146,7 @@ def _safe_label(text: str) -> str:
 def run_one(task: dict) -> dict:
     """Fly one run and write its record atomically (top level: spawn-safe)."""
     from ..runner import run_episode
+    from ..sim.core import FLYING
     from ..sim.scenario import parse_scenario
     from .metrics import compute_metrics
     from .oracle import oracle_bottleneck_series_db
@@ -161,13 +162,18 @@ def run_one(task: dict) -> dict:
         "time_s": t[::step],
         "bottleneck_db": np.nanmax(links, axis=1)[::step],
         "oracle_db": oracle_bottleneck_series_db(trace)[::step],
-        "relays_flying": np.sum(trace["status"] == 2, axis=1)[::step],
+        "relays_flying": np.sum(trace["status"] == FLYING, axis=1)[::step],
     }
+    flying_final = trace["status"][-1] == FLYING
+    instant = compute_metrics(trace, oracle=None, window_s=0.0)
     record = {
         "run_id": task["run_id"],
         "config_hash": task["config_hash"],
         "metrics": metrics,
         "launch_times_s": trace.launch_times_s(),
+        "final_relay_positions_m": trace["position_m"][-1, 1:-1][flying_final].tolist(),
+        # the convergence rule without the moving average, for comparison (reproduction report)
+        "convergence_time_instant_s": instant["convergence_time_s"],
         "series": {k: [round(float(v), 4) for v in arr] for k, arr in series.items()},
     }
     write_json_atomic(Path(task["path"]), record)

@@ -12,9 +12,11 @@ Definitions (beyond SPEC section 4, where it leaves a choice):
   link the base reads was at or under s_min (the base acted on noise or on a
   lagging estimate, not on the signal). ``excess_relays`` is the other view:
   relays launched beyond the oracle's count for the final head position.
-- convergence: the link spread (max - min over the chain's links) judged on
-  its moving average over ``CONVERGENCE_WINDOW_S`` (see the constant for why),
-  must stay under the tolerance until the end of the episode.
+- convergence: the link spread (max - min over the chain's links), judged on
+  its centred moving average over ``CONVERGENCE_WINDOW_S`` (see the constant
+  for why; 0 judges every step), must stay under the tolerance until the end
+  of the episode; the convergence time is the start of the settled stretch
+  (see :func:`convergence_index`).
 - ``position_std_m``: per relay flying at the end, the standard deviation of
   its abscissa after convergence, averaged over relays.
 - ``settled_bottleneck_gap_db`` (extension): the gap averaged over the last
@@ -63,23 +65,33 @@ def link_spread_db(link_true_db: np.ndarray) -> np.ndarray:
     return np.nanmax(link_true_db, axis=1) - np.nanmin(link_true_db, axis=1)
 
 
-def moving_average(values: np.ndarray, window: int) -> np.ndarray:
-    """Trailing moving average over ``window`` samples (shorter at the start)."""
+def centred_average(values: np.ndarray, window: int) -> np.ndarray:
+    """Moving average over ``window`` samples centred on each one (shorter at the ends)."""
+    values = np.asarray(values, dtype=float)
     if window <= 1:
-        return np.asarray(values, dtype=float)
-    csum = np.concatenate([[0.0], np.cumsum(values, dtype=float)])
-    idx = np.arange(1, len(values) + 1)
-    lo = np.maximum(idx - window, 0)
-    return (csum[idx] - csum[lo]) / (idx - lo)
+        return values
+    csum = np.concatenate([[0.0], np.cumsum(values)])
+    idx = np.arange(len(values))
+    lo = np.maximum(idx - window // 2, 0)
+    hi = np.minimum(idx + (window - window // 2), len(values))
+    return (csum[hi] - csum[lo]) / (hi - lo)
 
 
-def convergence_index(spread_db: np.ndarray, start: int, tolerance_db: float) -> int | None:
-    """First step index >= start after which the spread stays under tolerance."""
-    above = np.flatnonzero(spread_db[start:] >= tolerance_db)
-    if len(above) == 0:
-        return start
-    last_bad = start + int(above[-1])
-    return last_bad + 1 if last_bad + 1 < len(spread_db) else None
+def convergence_index(spread_db: np.ndarray, start: int, tolerance_db: float,
+                      judged_db: np.ndarray | None = None) -> int | None:
+    """First step index >= start from which the chain stays converged (None: never).
+
+    ``judged_db`` (default: the spread itself) must stay under the tolerance
+    until the end; the index is then moved back to the start of the run of
+    steps whose instantaneous spread is already under it, so that a chain that
+    settles cleanly at step k converges at k whatever the averaging.
+    """
+    judged = spread_db if judged_db is None else judged_db
+    above = np.flatnonzero(judged[start:] >= tolerance_db)
+    index = start if len(above) == 0 else start + int(above[-1]) + 1
+    while index > start and spread_db[index - 1] < tolerance_db:
+        index -= 1
+    return index if index < len(spread_db) else None
 
 
 def evaluation_start_index(trace: Trace) -> int:
@@ -92,10 +104,10 @@ def evaluation_start_index(trace: Trace) -> int:
 
 
 def judged_spread_db(trace: Trace, window_s: float = CONVERGENCE_WINDOW_S) -> np.ndarray:
-    """The link spread convergence is judged on: its moving average (T,).
+    """The link spread convergence is judged on: its centred moving average (T,).
 
     The average restarts when the chain's membership changes (a relay joins),
-    so a new link's transient is never hidden by the settled links before it.
+    so a new link's transient is never averaged with the chain before it.
     """
     t = trace["time_s"]
     spread = link_spread_db(trace["link_true_db"])
@@ -106,7 +118,7 @@ def judged_spread_db(trace: Trace, window_s: float = CONVERGENCE_WINDOW_S) -> np
                              [len(t)]])
     out = np.empty(len(t))
     for lo, hi in zip(change[:-1], change[1:], strict=True):
-        out[lo:hi] = moving_average(spread[lo:hi], window)
+        out[lo:hi] = centred_average(spread[lo:hi], window)
     return out
 
 
@@ -145,7 +157,8 @@ def compute_metrics(
     radio = trace.meta.get("radio", {})
     bottleneck = np.nanmax(links, axis=1)
     start = evaluation_start_index(trace)
-    conv = convergence_index(judged_spread_db(trace, window_s), start, tolerance_db)
+    conv = convergence_index(link_spread_db(links), start, tolerance_db,
+                             judged_spread_db(trace, window_s))
     converged = conv is not None
     flying_final = status[-1] == FLYING
     position_std = mean_speed = reversals = None

@@ -1,0 +1,156 @@
+"""Each metric on synthetic traces whose answer is known."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from uchain_marl.eval.metrics import (
+    ALL_METRIC_KEYS,
+    METRIC_KEYS,
+    compute_metrics,
+)
+from uchain_marl.sim.core import ARMING, FLYING, GROUND
+from uchain_marl.sim.radio import RADIO_PRESETS
+from uchain_marl.trace import Trace
+
+DT_S = 0.2
+STRAIGHT = {"centerline": [[0.0, 0.0], [30.0, 0.0]], "width_m": 1.5}
+
+
+def make_trace(links_db, positions_m=None, status=None, head_mode="static", travel_s=0.0,
+               connected=None, delivered=None, commands=None) -> Trace:
+    """A trace with one relay slot per link minus one (head, relays, base)."""
+    links = np.asarray(links_db, dtype=float)
+    steps, n_links = links.shape
+    n_relays = n_links - 1
+    if positions_m is None:
+        positions_m = np.tile(np.linspace(20.0, 0.0, n_links + 1), (steps, 1))
+    if status is None:
+        status = np.full((steps, n_relays), FLYING)
+    arrays = {
+        "time_s": np.arange(steps) * DT_S,
+        "position_m": np.asarray(positions_m, dtype=float),
+        "xy_m": np.zeros((steps, n_links + 1, 2)),
+        "status": np.asarray(status, dtype=np.int8),
+        "link_true_db": links,
+        "link_raw_db": links.copy(),
+        "link_filtered_db": links.copy(),
+        "head_command_mps": np.zeros(steps),
+        "relay_command_mps": np.zeros((steps, n_relays)) if commands is None else np.asarray(commands),
+        "connected": np.ones(steps, bool) if connected is None else np.asarray(connected),
+        "delivered": np.ones(steps, bool) if delivered is None else np.asarray(delivered),
+    }
+    meta = {"scenario": "synthetic", "policy": "none", "seed": 7, "tunnel": STRAIGHT,
+            "radio": RADIO_PRESETS["paper"].to_json(), "head": {"mode": head_mode, "travel_s": travel_s}}
+    return Trace(arrays, meta)
+
+
+def settling_links(steps: int, settle_step: int, spread_db: float = 8.0) -> np.ndarray:
+    links = np.full((steps, 2), 55.0)
+    links[:settle_step, 0] += spread_db
+    return links
+
+
+def test_keys_are_the_design_contract_then_the_extensions():
+    m = compute_metrics(make_trace(settling_links(100, 10)), oracle=None)
+    assert tuple(m) == ALL_METRIC_KEYS
+    assert ALL_METRIC_KEYS[: len(METRIC_KEYS)] == METRIC_KEYS
+    assert m["oracle_relays"] is None and m["bottleneck_gap_db"] is None
+
+
+def test_a_trace_that_settles_at_12_s_converges_at_12_s():
+    m = compute_metrics(make_trace(settling_links(600, 60)), oracle=None)
+    assert m["converged"] is True
+    assert m["convergence_time_s"] == pytest.approx(12.0)
+    assert compute_metrics(make_trace(settling_links(600, 60)), oracle=None,
+                           window_s=0.0)["convergence_time_s"] == pytest.approx(12.0)
+
+
+def test_isolated_flicker_after_settling_is_averaged_out_but_not_a_sustained_excursion():
+    links = settling_links(600, 60)
+    links[300, 0] += 6.0  # one step over the tolerance at t = 60 s
+    averaged = compute_metrics(make_trace(links), oracle=None)
+    instant = compute_metrics(make_trace(links), oracle=None, window_s=0.0)
+    assert averaged["convergence_time_s"] == pytest.approx(12.0)
+    assert instant["convergence_time_s"] == pytest.approx(60.2)
+    links[300:330, 0] += 6.0  # six seconds over: no averaging hides that
+    assert compute_metrics(make_trace(links), oracle=None)["convergence_time_s"] == pytest.approx(66.0)
+
+
+def test_never_settling_is_not_converged():
+    links = settling_links(200, 200)
+    m = compute_metrics(make_trace(links), oracle=None)
+    assert m["converged"] is False
+    assert m["convergence_time_s"] is None and m["position_std_m"] is None
+
+
+def test_exploration_counts_from_the_heads_stop():
+    m = compute_metrics(make_trace(settling_links(600, 300), head_mode="explore", travel_s=50.0),
+                        oracle=None)
+    assert m["convergence_time_s"] == pytest.approx(10.0)
+
+
+def test_position_std_mean_speed_and_reversals_after_convergence():
+    steps = 600
+    t = np.arange(steps) * DT_S
+    pos = np.tile([20.0, 10.0, 0.0], (steps, 1))
+    amplitude_m, period_s = 0.1, 4.0
+    pos[:, 1] += amplitude_m * np.sin(2 * np.pi * t / period_s)
+    commands = np.cos(2 * np.pi * t / period_s)[:, None]
+    m = compute_metrics(make_trace(np.full((steps, 2), 55.0), positions_m=pos, commands=commands),
+                        oracle=None)
+    assert m["convergence_time_s"] == 0.0
+    assert m["position_std_m"] == pytest.approx(amplitude_m / math.sqrt(2), rel=0.02)
+    mean_speed = amplitude_m * 2 * np.pi / period_s * 2 / np.pi  # mean |cos| = 2 / pi
+    assert m["mean_speed_mps"] == pytest.approx(mean_speed, rel=0.02)
+    # the command changes sign twice per period: 30 per minute
+    assert m["direction_reversals_per_min"] == pytest.approx(30.0, rel=0.05)
+
+
+def test_bottleneck_connectivity_delivery_and_relays_launched():
+    steps = 100
+    links = np.tile([50.0, 58.0], (steps, 1))
+    connected = np.arange(steps) % 4 != 0
+    delivered = np.arange(steps) % 2 == 0
+    m = compute_metrics(make_trace(links, connected=connected, delivered=delivered), oracle=None)
+    assert m["bottleneck_rssi_mean"] == pytest.approx(58.0)
+    assert m["connected_fraction"] == pytest.approx(0.75)
+    assert m["delivery_ratio"] == pytest.approx(0.5)
+    assert m["relays_launched"] == 1
+
+
+def _launch_trace(base_link_db: float) -> Trace:
+    """One relay on the ground, launched at step 50 while the base link read base_link_db."""
+    steps = 100
+    status = np.full((steps, 2), GROUND)
+    status[:, 0] = FLYING
+    status[50:55, 1] = ARMING
+    status[55:, 1] = FLYING
+    links = np.full((steps, 3), np.nan)
+    links[:, 0] = 55.0
+    links[:55, 1] = base_link_db
+    links[55:, 1:] = 52.0
+    return make_trace(links, status=status)
+
+
+@pytest.mark.parametrize(("base_link_db", "unneeded"), [(58.0, 1), (63.0, 0)])
+def test_a_takeoff_is_unneeded_when_the_true_base_link_was_under_s_min(base_link_db, unneeded):
+    m = compute_metrics(_launch_trace(base_link_db), oracle=None)
+    assert m["relays_launched"] == 2
+    assert m["unneeded_takeoffs"] == unneeded
+
+
+def test_oracle_keys_on_a_straight_tunnel():
+    # head at 20 m, one relay: the oracle puts it at 10 m, both links 20 log10(10 / 0.01) = 60 dB
+    steps = 200
+    pos = np.tile([20.0, 10.0, 0.0], (steps, 1))
+    links = np.full((steps, 2), 62.0)
+    m = compute_metrics(make_trace(links, positions_m=pos))
+    assert m["oracle_bottleneck_rssi_mean"] == pytest.approx(60.0, abs=0.02)
+    assert m["bottleneck_gap_db"] == pytest.approx(2.0, abs=0.02)
+    assert m["settled_bottleneck_gap_db"] == pytest.approx(2.0, abs=0.02)
+    assert m["oracle_relays"] == 1  # 60 dB is at s_min: one relay is enough
+    assert m["excess_relays"] == 0

@@ -1,0 +1,199 @@
+"""``uchain reproduce``: the paper's Fig. 4 experiment and a report on its claims.
+
+Two evaluations (each resumable in its own folder):
+
+- ``OUT/static``: uchain-k, ``replicates`` random starts on each of paper-a, -b, -c
+  (paper Fig. 4A-C: 100 % converge to equal links; relays settle at the turns);
+- ``OUT/explore``: uchain-t0, -t5 and -k, ``replicates`` seeds of paper-explore
+  (Fig. 4D-F: T0 launches an unneeded relay on a noise spike; K converges faster
+  than T5 and oscillates less than T0).
+
+The report (``OUT/reproduction.md``) sets each claim of SPEC section 5 beside
+the measured figure and says whether it holds.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .harness import EvalConfig, run_evaluation, write_text_atomic
+
+STATIC_SCENARIOS = ("paper-a", "paper-b", "paper-c")
+EXPLORE_SCENARIO = "paper-explore"
+EXPLORE_POLICIES = ("uchain-t0", "uchain-t5", "uchain-k")
+#: a relay "settles at a turn" when its final abscissa is within this of the turn's vertex, metres
+TURN_RADIUS_M = 1.5
+#: the oracle gap goal on the static maps, dB (issue 3)
+GAP_GOAL_DB = 0.5
+
+
+def reproduce(out: Path, replicates: int = 30, workers: int | None = None, progress: bool = True,
+              report_path: Path | None = None) -> Path:
+    """Run both evaluations and write the report; returns the report's path."""
+    out = Path(out)
+    static = run_evaluation(EvalConfig(STATIC_SCENARIOS, ("uchain-k",), replicates), out / "static",
+                            workers=workers, progress=progress)
+    explore = run_evaluation(EvalConfig((EXPLORE_SCENARIO,), EXPLORE_POLICIES, replicates),
+                             out / "explore", workers=workers, reference="uchain-k",
+                             progress=progress)
+    from .harness import load_finished
+
+    static_records = _records(out / "static", EvalConfig(STATIC_SCENARIOS, ("uchain-k",), replicates),
+                              load_finished)
+    explore_records = _records(out / "explore",
+                               EvalConfig((EXPLORE_SCENARIO,), EXPLORE_POLICIES, replicates),
+                               load_finished)
+    text = report_markdown(static, explore, static_records, explore_records, replicates)
+    path = Path(report_path) if report_path else out / "reproduction.md"
+    write_text_atomic(path, text)
+    return path
+
+
+def _records(folder: Path, config: EvalConfig, load_finished) -> list[dict]:
+    fingerprint = config.fingerprint()
+    plan = config.plan()
+    done = load_finished(folder, plan, fingerprint["hash"])
+    return [done[s.run_id] for s in plan]
+
+
+def _stat(summary: dict, scenario: str, policy: str, key: str) -> dict:
+    return summary["scenarios"][scenario]["policies"][policy]["metrics"][key]
+
+
+def _paired(summary: dict, scenario: str, policy: str, key: str) -> dict:
+    return summary["scenarios"][scenario][f"paired_vs_{summary['reference']}"][policy][key]
+
+
+def _ci(stat: dict, digits: int = 2, unit: str = "") -> str:
+    if stat.get("mean") is None:
+        return "undefined"
+    ci = stat.get("ci95")
+    return f"{stat['mean']:.{digits}f}{unit}" + (f" ± {ci:.{digits}f}" if ci is not None else "")
+
+
+def _holds(ok: bool | None) -> str:
+    return {True: "**holds**", False: "**does not hold**", None: "**not measurable**"}[ok]
+
+
+def _turns(records: list[dict], scenario: str) -> tuple[list[float], float]:
+    """Turn abscissae of a map and the fraction of (run, turn) with a relay near the turn."""
+    from ..sim.scenario import load_scenario
+
+    tunnel = load_scenario(scenario).tunnel
+    cum = tunnel.cum_s_m[1:-1]
+    seg = np.diff(tunnel.points_m, axis=0)
+    heading = np.arctan2(seg[:, 1], seg[:, 0])
+    turn = np.abs(np.angle(np.exp(1j * np.diff(heading)))) > np.deg2rad(1.0)
+    turns = [float(c) for c, t in zip(cum, turn, strict=True) if t]
+    hits = []
+    for r in records:
+        if r["metrics"]["scenario"] != scenario:
+            continue
+        final = np.asarray(r.get("final_relay_positions_m", []), dtype=float)
+        for c in turns:
+            hits.append(bool(len(final) and np.min(np.abs(final - c)) <= TURN_RADIUS_M))
+    return turns, (float(np.mean(hits)) if hits else math.nan)
+
+
+def report_markdown(static: dict, explore: dict, static_records: list[dict],
+                    explore_records: list[dict], replicates: int) -> str:
+    from ..sim.scenario import load_scenario
+    from .oracle import exact_below_db
+
+    lines = ["# Reproduction of the paper's simulation results (Fig. 4)", "",
+             "Produced by `uchain reproduce` (uchain_marl/eval/reproduce.py); every figure below "
+             f"is measured over {replicates} seeded runs per map and policy (seeds 0.."
+             f"{replicates - 1}, the same for every policy), 2-D dynamics with ToF centering, "
+             "the `paper` radio preset. Detailed tables: `static/summary.md`, "
+             "`explore/summary.md`; figures next to them. Intervals are 95 % (Student t for "
+             "means, Wilson for percentages).", ""]
+    # ---------------------------------------------------------------- Fig 4A-C
+    lines += ["## Fig. 4A-C: static head, relays from random starts", ""]
+    lines += ["| map | converged % | convergence time median [min, max] s | "
+              "settled gap to oracle dB | whole-episode gap dB | relays near each turn | "
+              "oracle exact below |", "|---|---|---|---|---|---|---|"]
+    all_converged = True
+    gaps_ok = True
+    turn_fracs = []
+    for scenario in STATIC_SCENARIOS:
+        conv = _stat(static, scenario, "uchain-k", "converged")
+        ct = _stat(static, scenario, "uchain-k", "convergence_time_s")
+        settled = _stat(static, scenario, "uchain-k", "settled_bottleneck_gap_db")
+        gap = _stat(static, scenario, "uchain-k", "bottleneck_gap_db")
+        scn = load_scenario(scenario)
+        exact, _, _ = exact_below_db(scn.tunnel, scn.radio)
+        turns, frac = _turns(static_records, scenario)
+        turn_fracs.append(frac)
+        all_converged &= conv["mean"] == 1.0
+        gaps_ok &= settled["mean"] is not None and settled["mean"] <= GAP_GOAL_DB
+        ct_text = (f"{ct['median']:.1f} [{ct['min']:.1f}, {ct['max']:.1f}]" if ct["n"] else "-")
+        lines.append(
+            f"| {scenario} | {100 * conv['mean']:.0f} [{100 * conv['low']:.0f}, "
+            f"{100 * conv['high']:.0f}] | {ct_text} | {_ci(settled)} | {_ci(gap)} | "
+            f"{100 * frac:.0f} % of (run, turn) for turns at "
+            f"{', '.join(f'{c:.1f}' for c in turns)} m | "
+            + ("all levels" if math.isinf(exact) else f"{exact:.1f} dB") + " |")
+    lines += ["",
+              f"- Claim: 100 % of the runs converge to equal links. Measured with the "
+              f"convergence rule of `uchain_marl/eval/metrics.py` (spread of the true links, "
+              f"moving average over its window, under 3 dB until the end): "
+              f"{_holds(all_converged)}.",
+              "- Claim: the relays settle at the turns (\"strategic\" positions). Measured: "
+              f"a relay within {TURN_RADIUS_M} m of the turn's vertex at the end in "
+              + ", ".join(f"{100 * f:.0f} %" for f in turn_fracs)
+              + " of (run, turn) pairs on paper-a, -b, -c "
+              + _holds(bool(np.all(np.asarray(turn_fracs) >= 0.9))) + " (90 % taken as 'settle at').",
+              f"- Goal (issue 3): uchain-k's settled bottleneck gap to the oracle at most "
+              f"{GAP_GOAL_DB} dB on the static maps: {_holds(gaps_ok)}.", ""]
+    # ------------------------------------------------------------- Fig 4D-F
+    sc = EXPLORE_SCENARIO
+    lines += ["## Fig. 4D-F: exploration (head at 0.2 m/s for 50 s, then still)", "",
+              "| policy | converged % | convergence time median (mean ± CI) s | position std m | "
+              "reversals /min | relays launched | unneeded take-offs (runs with any) | "
+              "excess relays over oracle | settled gap dB |", "|---|---|---|---|---|---|---|---|---|"]
+    for policy in EXPLORE_POLICIES:
+        conv = _stat(explore, sc, policy, "converged")
+        ct = _stat(explore, sc, policy, "convergence_time_s")
+        runs = [r["metrics"] for r in explore_records if r["metrics"]["policy"] == policy]
+        with_unneeded = sum(1 for m in runs if (m["unneeded_takeoffs"] or 0) > 0)
+        lines.append(
+            f"| {policy} | {100 * conv['mean']:.0f} | "
+            + (f"{ct['median']:.1f} ({_ci(ct, 1)})" if ct["n"] else "-") + " | "
+            f"{_ci(_stat(explore, sc, policy, 'position_std_m'), 3)} | "
+            f"{_ci(_stat(explore, sc, policy, 'direction_reversals_per_min'), 1)} | "
+            f"{_ci(_stat(explore, sc, policy, 'relays_launched'))} | "
+            f"{_ci(_stat(explore, sc, policy, 'unneeded_takeoffs'))} ({with_unneeded}/{len(runs)}) | "
+            f"{_ci(_stat(explore, sc, policy, 'excess_relays'))} | "
+            f"{_ci(_stat(explore, sc, policy, 'settled_bottleneck_gap_db'))} |")
+    t5_ct = _paired(explore, sc, "uchain-t5", "convergence_time_s")
+    t0_std = _paired(explore, sc, "uchain-t0", "position_std_m")
+    t0_unneeded = _stat(explore, sc, "uchain-t0", "unneeded_takeoffs")
+    k_unneeded = _stat(explore, sc, "uchain-k", "unneeded_takeoffs")
+    late = []
+    for r in explore_records:
+        if r["metrics"]["policy"] == "uchain-t0" and (r["metrics"]["unneeded_takeoffs"] or 0) > 0:
+            late += [t for t in r.get("launch_times_s", [])]
+    faster = _significant_positive(t5_ct)
+    calmer = _significant_positive(t0_std)
+    lines += ["",
+              f"- Claim: K converges faster than T5. Paired difference T5 - K of the convergence "
+              f"time: {_ci(t5_ct, 1, ' s')} over {t5_ct['n']} seeds where both converged: "
+              f"{_holds(faster)}.",
+              f"- Claim: K oscillates less than T0. Paired difference T0 - K of the position std "
+              f"after convergence: {_ci(t0_std, 3, ' m')} over {t0_std['n']} seeds: {_holds(calmer)}.",
+              f"- Claim: T0 launches an extra relay on a noise spike that the true signal did not "
+              f"need (near t = 80 s in the paper). Measured: unneeded take-offs per run T0 "
+              f"{_ci(t0_unneeded)}, K {_ci(k_unneeded)}; launch times of T0 runs with one: "
+              + (", ".join(f"{t:.0f}" for t in sorted(late)[:40]) or "none") + " s: "
+              + _holds(bool(t0_unneeded["mean"] and t0_unneeded["mean"] > (k_unneeded["mean"] or 0)))
+              + ".", ""]
+    return "\n".join(lines) + "\n"
+
+
+def _significant_positive(diff: dict) -> bool | None:
+    if diff.get("mean") is None or diff.get("ci95") is None:
+        return None
+    return diff["mean"] - diff["ci95"] > 0
