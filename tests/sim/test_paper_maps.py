@@ -101,11 +101,14 @@ def test_uchain_k_in_2d_spread_stays_under_3_db_through_the_last_20_s(flights):
     assert np.all(worst < SPREAD_TOLERANCE_DB), f"{name}: max spread {np.round(worst, 2)}"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known core bug: a relay started at a corner facing the outer wall flies into it and stays "
-    "there (both front ToF ~0: no wall side valid, the left/right pushes cancel, the open-side "
-    "yaw rule sees no difference, and a blocked move cancels the whole velocity)"))
-@pytest.mark.parametrize(("name", "seed"), [("paper-a", 14), ("paper-b", 9)])
+@pytest.mark.parametrize(("name", "seed"), [
+    ("paper-a", 14),
+    pytest.param("paper-b", 9, marks=pytest.mark.xfail(strict=True, reason=(
+        "known limit of the ToF centering: a relay backing around the U's second corner ends "
+        "yawed 45 degrees into the corner with symmetric readings and pushes against it; "
+        "paper-a seed 14 (nose-first into the outer wall) was fixed by the wall slide and the "
+        "front push"))),
+])
 def test_no_relay_stays_pinned_while_commanded_to_move(name, seed):
     scenario = load_scenario(name)
     policy = make_policy("uchain-k").bind(scenario.radio)

@@ -357,8 +357,8 @@ class ChainSim:
             self.s = np.clip(self.s, 0.0, self.tunnels.length[:, None])
             self.v_body[..., 0] = v
             return
-        lateral, yaw_rate = self._centering()
-        target = np.stack([cmd, lateral], axis=-1)
+        push_x, lateral, yaw_rate = self._centering()
+        target = np.stack([cmd + push_x, lateral], axis=-1)
         v = self.v_body + np.clip(target - self.v_body, -max_dv, max_dv)
         v[..., 0] = np.clip(v[..., 0], -self.speed_limit_mps, self.speed_limit_mps)
         v[..., 1] = np.clip(v[..., 1], -prm.max_lateral_mps, prm.max_lateral_mps)
@@ -366,21 +366,42 @@ class ChainSim:
         yaw = self.yaw + np.where(moving, yaw_rate, 0.0) * dt
         c, s_ = np.cos(yaw), np.sin(yaw)
         world_v = np.stack([c * v[..., 0] - s_ * v[..., 1], s_ * v[..., 0] + c * v[..., 1]], -1)
-        new_xy = self.xy + world_v * dt
-        inside = self.tunnels.inside(new_xy)
-        blocked = moving & ~inside
-        self.xy = np.where(blocked[..., None], self.xy, new_xy)
-        v = np.where(blocked[..., None], 0.0, v)
+        new_xy = self._slide_along_walls(self.xy, self.xy + world_v * dt, moving)
+        moved = (new_xy - self.xy) / dt
+        # the drone's real ground velocity (what the optic flow sees) in the body frame
+        v = np.stack([c * moved[..., 0] + s_ * moved[..., 1], -s_ * moved[..., 0] + c * moved[..., 1]], -1)
+        self.xy = new_xy
         self.v_body = v
         self.yaw = yaw
         s_new, _, seg = self.tunnels.project(self.xy)
         tangent_heading = self.tunnels.segment_heading(seg)
-        self.v_along = np.where(
-            blocked, 0.0, v[..., 0] * np.cos(yaw - tangent_heading)
-            - v[..., 1] * np.sin(yaw - tangent_heading),
-        )
+        self.v_along = moved[..., 0] * np.cos(tangent_heading) + moved[..., 1] * np.sin(tangent_heading)
         self.s = s_new
         self._read_tof(self.step_count * _MAX_SUBSTEPS + sub + 1)
+
+    def _slide_along_walls(self, xy: np.ndarray, target: np.ndarray, moving: np.ndarray) -> np.ndarray:
+        """Collision response: a move that would leave the free space slides along the
+        nearest wall (its component along that wall), or stops if that fails too."""
+        blocked = moving & ~self.tunnels.inside(target)
+        if not blocked.any():
+            return target
+        env, slot = np.nonzero(blocked)
+        start = xy[env, slot]
+        step = target[env, slot] - start
+        edges = self.tunnels.edges[env if self.tunnels.size > 1 else np.zeros_like(env)]
+        a, b = edges[:, :, 0], edges[:, :, 1]
+        ab = b - a
+        length2 = np.maximum(np.einsum("kei,kei->ke", ab, ab), 1e-12)
+        along = np.clip(np.einsum("kei,kei->ke", start[:, None] - a, ab) / length2, 0.0, 1.0)
+        foot = a + along[..., None] * ab
+        nearest = np.argmin(np.einsum("kei,kei->ke", start[:, None] - foot, start[:, None] - foot), 1)
+        tangent = ab[np.arange(len(env)), nearest] / np.sqrt(length2[np.arange(len(env)), nearest])[:, None]
+        slid = start + np.einsum("ki,ki->k", step, tangent)[:, None] * tangent
+        ok = self.tunnels.rows(env).inside(slid[:, None])[:, 0] if self.tunnels.size > 1 else \
+            self.tunnels.inside(slid[None])[0]
+        out = target.copy()
+        out[env, slot] = np.where(ok[:, None], slid, start)
+        return out
 
     def _read_tof(self, counter: np.ndarray) -> None:
         prm = self.params
@@ -392,8 +413,8 @@ class ChainSim:
         # a failed sensor deck reads its maximum range on every ray
         self.tof = np.where(self.tof_ok[..., None], dist, prm.tof_range_m)
 
-    def _centering(self) -> tuple[np.ndarray, np.ndarray]:
-        """Paper Eq. 20-21: lateral speed and yaw rate from the four diagonal ToF."""
+    def _centering(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Paper Eq. 20-21 from the four diagonal ToF: forward push, lateral speed, yaw rate."""
         prm = self.params
         d = self.tof
         ct, cr = prm.centering_ct_mps_per_m, prm.centering_cr_radps_per_m
@@ -412,13 +433,17 @@ class ChainSim:
                            np.where(left_ok, left_lat, np.where(right_ok, right_lat, 0.0)))
         yaw = np.where(left_ok & right_ok, both_yaw,
                        np.where(left_ok, left_yaw, np.where(right_ok, right_yaw, open_yaw)))
-        too_close_left = np.minimum(d[..., NW], d[..., SW]) < prm.wall_push_m
-        too_close_right = np.minimum(d[..., NE], d[..., SE]) < prm.wall_push_m
-        lateral = lateral - np.where(too_close_left, prm.wall_push_speed_mps, 0.0)
-        lateral = lateral + np.where(too_close_right, prm.wall_push_speed_mps, 0.0)
-        lateral = np.where(self.tof_ok, lateral, 0.0)
+        # any sensor under wall_push_m pushes the drone away from what it sees, along
+        # and across the body axis: facing a wall, the two front pushes add up to a
+        # push back instead of cancelling sideways
+        near = d < prm.wall_push_m
+        push_x = -(near * np.cos(TOF_ANGLES_RAD)).sum(-1) * prm.wall_push_speed_mps
+        push_y = -(near * np.sin(TOF_ANGLES_RAD)).sum(-1) * prm.wall_push_speed_mps
+        lateral = np.where(self.tof_ok, lateral + push_y, 0.0)
+        push_x = np.where(self.tof_ok, push_x, 0.0)
         yaw = np.where(self.tof_ok, yaw, 0.0)
         return (
+            push_x,
             np.clip(lateral, -prm.max_lateral_mps, prm.max_lateral_mps),
             np.clip(yaw, -prm.max_yaw_rate_radps, prm.max_yaw_rate_radps),
         )
