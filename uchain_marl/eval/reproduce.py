@@ -112,9 +112,9 @@ def report_markdown(static: dict, explore: dict, static_records: list[dict],
              "means, Wilson for percentages).", ""]
     # ---------------------------------------------------------------- Fig 4A-C
     lines += ["## Fig. 4A-C: static head, relays from random starts", ""]
-    lines += ["| map | converged % | convergence time median [min, max] s | "
-              "settled gap to oracle dB | whole-episode gap dB | relays near each turn | "
-              "oracle exact below |", "|---|---|---|---|---|---|---|"]
+    lines += ["| map | converged % | same, instantaneous spread | convergence time median "
+              "[min, max] s | settled gap to oracle dB | whole-episode gap dB | relays near each "
+              "turn | oracle exact below |", "|---|---|---|---|---|---|---|---|"]
     all_converged = True
     gaps_ok = True
     turn_fracs = []
@@ -129,10 +129,12 @@ def report_markdown(static: dict, explore: dict, static_records: list[dict],
         turn_fracs.append(frac)
         all_converged &= conv["mean"] == 1.0
         gaps_ok &= settled["mean"] is not None and settled["mean"] <= GAP_GOAL_DB
+        instant = _instant_fraction(static_records, scenario, "uchain-k")
         ct_text = (f"{ct['median']:.1f} [{ct['min']:.1f}, {ct['max']:.1f}]" if ct["n"] else "-")
         lines.append(
             f"| {scenario} | {100 * conv['mean']:.0f} [{100 * conv['low']:.0f}, "
-            f"{100 * conv['high']:.0f}] | {ct_text} | {_ci(settled)} | {_ci(gap)} | "
+            f"{100 * conv['high']:.0f}] | {100 * instant:.0f} | "
+            f"{ct_text} | {_ci(settled)} | {_ci(gap)} | "
             f"{100 * frac:.0f} % of (run, turn) for turns at "
             f"{', '.join(f'{c:.1f}' for c in turns)} m | "
             + ("all levels" if math.isinf(exact) else f"{exact:.1f} dB") + " |")
@@ -151,7 +153,8 @@ def report_markdown(static: dict, explore: dict, static_records: list[dict],
     # ------------------------------------------------------------- Fig 4D-F
     sc = EXPLORE_SCENARIO
     lines += ["## Fig. 4D-F: exploration (head at 0.2 m/s for 50 s, then still)", "",
-              "| policy | converged % | convergence time median (mean ± CI) s | position std m | "
+              "| policy | converged % (instantaneous) | convergence time median (mean ± CI) s | "
+              "position std m | "
               "reversals /min | relays launched | unneeded take-offs (runs with any) | "
               "excess relays over oracle | settled gap dB |", "|---|---|---|---|---|---|---|---|---|"]
     for policy in EXPLORE_POLICIES:
@@ -160,7 +163,8 @@ def report_markdown(static: dict, explore: dict, static_records: list[dict],
         runs = [r["metrics"] for r in explore_records if r["metrics"]["policy"] == policy]
         with_unneeded = sum(1 for m in runs if (m["unneeded_takeoffs"] or 0) > 0)
         lines.append(
-            f"| {policy} | {100 * conv['mean']:.0f} | "
+            f"| {policy} | {100 * conv['mean']:.0f} "
+            f"({100 * _instant_fraction(explore_records, sc, policy):.0f}) | "
             + (f"{ct['median']:.1f} ({_ci(ct, 1)})" if ct["n"] else "-") + " | "
             f"{_ci(_stat(explore, sc, policy, 'position_std_m'), 3)} | "
             f"{_ci(_stat(explore, sc, policy, 'direction_reversals_per_min'), 1)} | "
@@ -191,6 +195,12 @@ def report_markdown(static: dict, explore: dict, static_records: list[dict],
               + _holds(bool(t0_unneeded["mean"] and t0_unneeded["mean"] > (k_unneeded["mean"] or 0)))
               + ".", ""]
     return "\n".join(lines) + "\n"
+
+
+def _instant_fraction(records: list[dict], scenario: str, policy: str) -> float:
+    """Fraction of runs converged under the rule without the moving average."""
+    sel = [r for r in records if r["metrics"]["scenario"] == scenario and r["metrics"]["policy"] == policy]
+    return float(np.mean([r.get("convergence_time_instant_s") is not None for r in sel])) if sel else math.nan
 
 
 def _significant_positive(diff: dict) -> bool | None:
