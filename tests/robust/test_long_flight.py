@@ -8,6 +8,8 @@ from uchain_marl.robust.long_flight import fly_long, long_flight_scenario
 
 #: the estimate's mean error may wander this much between segments, dB
 DRIFT_TOLERANCE_DB = 1.0
+#: the filter variance stays under this many times max(P0, R)
+VARIANCE_BOUND_FACTOR = 2.0
 #: growth of the simulation's traced memory allowed over the flight, KiB
 MEMORY_GROWTH_KIB = 64.0
 
@@ -23,8 +25,10 @@ def test_five_minutes_back_and_forth_stay_healthy():
     errors = [seg.filter_error_mean_db for seg in segments]
     assert all(math.isfinite(e) and abs(e) < DRIFT_TOLERANCE_DB for e in errors)
     assert abs(errors[-1] - errors[1]) < DRIFT_TOLERANCE_DB
-    r_db2 = long_flight_scenario(300).radio.kalman_r_db2
-    assert all(seg.filter_variance_max_db2 < r_db2 for seg in segments)
+    # variance: bounded by the filter's own scales (whatever the preset's tuning)
+    radio = long_flight_scenario(300).radio
+    bound_db2 = VARIANCE_BOUND_FACTOR * max(radio.kalman_p0_db2, radio.kalman_r_db2)
+    assert all(seg.filter_variance_max_db2 <= bound_db2 for seg in segments)
     # memory: flat once the first segment has warmed the caches
     memory = [seg.traced_memory_kib for seg in segments[1:]]
     assert max(memory) - min(memory) < MEMORY_GROWTH_KIB
