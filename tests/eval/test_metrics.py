@@ -122,8 +122,8 @@ def test_bottleneck_connectivity_delivery_and_relays_launched():
     assert m["relays_launched"] == 1
 
 
-def _launch_trace(base_link_db: float) -> Trace:
-    """One relay on the ground, launched at step 50 while the base link read base_link_db."""
+def _launch_trace(base_link_db: float, head_m: float = 20.0) -> Trace:
+    """One relay flying, a second launched at step 50 while the base link read base_link_db."""
     steps = 100
     status = np.full((steps, 2), GROUND)
     status[:, 0] = FLYING
@@ -133,14 +133,24 @@ def _launch_trace(base_link_db: float) -> Trace:
     links[:, 0] = 55.0
     links[:55, 1] = base_link_db
     links[55:, 1:] = 52.0
-    return make_trace(links, status=status)
+    pos = np.tile([head_m, head_m / 2, head_m / 4, 0.0], (steps, 1))
+    return make_trace(links, positions_m=pos, status=status)
 
 
-@pytest.mark.parametrize(("base_link_db", "unneeded"), [(58.0, 1), (63.0, 0)])
-def test_a_takeoff_is_unneeded_when_the_true_base_link_was_under_s_min(base_link_db, unneeded):
+@pytest.mark.parametrize(("base_link_db", "noise_triggered"), [(58.0, 1), (63.0, 0)])
+def test_a_takeoff_is_noise_triggered_when_the_true_base_link_was_under_s_min(base_link_db,
+                                                                              noise_triggered):
     m = compute_metrics(_launch_trace(base_link_db), oracle=None)
     assert m["relays_launched"] == 2
+    assert m["noise_triggered_takeoffs"] == noise_triggered
+
+
+@pytest.mark.parametrize(("head_m", "unneeded"), [(15.0, 1), (25.0, 0)])
+def test_a_takeoff_is_unneeded_when_the_relays_already_up_sufficed(head_m, unneeded):
+    # straight tunnel: one relay keeps both links at or under 60 dB up to a head at 20 m
+    m = compute_metrics(_launch_trace(61.0, head_m))
     assert m["unneeded_takeoffs"] == unneeded
+    assert m["oracle_relays"] == (1 if head_m <= 20.0 else 2)
 
 
 def test_oracle_keys_on_a_straight_tunnel():

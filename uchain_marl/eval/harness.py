@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import UChainError
-from .metrics import ALL_METRIC_KEYS
+from .metrics import ALL_METRIC_KEYS, METRICS_VERSION
 
 #: the reference of the paired differences when it is among the policies
 DEFAULT_REFERENCE = "uchain-k"
@@ -125,6 +125,7 @@ class EvalConfig:
     def fingerprint(self) -> dict:
         content = {
             "version": CONFIG_VERSION,
+            "metrics_version": METRICS_VERSION,
             "scenarios": list(self.scenarios),
             "policies": list(self.policies),
             "replicates": self.replicates,

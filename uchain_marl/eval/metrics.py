@@ -8,10 +8,17 @@ the trace's metadata); pass ``oracle=None`` to skip them (they are then null).
 
 Definitions (beyond SPEC section 4, where it leaves a choice):
 
-- ``unneeded_takeoffs``: take-off decisions taken while the true RSSI of the
-  link the base reads was at or under s_min (the base acted on noise or on a
-  lagging estimate, not on the signal). ``excess_relays`` is the other view:
-  relays launched beyond the oracle's count for the final head position.
+- ``unneeded_takeoffs`` (oracle): take-off decisions after which the relays
+  already launched could have kept every link at or under s_min for the rest
+  of the episode (the oracle bottleneck with that count, at the head's
+  positions from the decision on, never exceeds s_min): the launch was not
+  needed by the true signal, now or later. ``excess_relays`` is the final
+  count's view: relays launched beyond the oracle's count for the final head
+  position.
+- ``noise_triggered_takeoffs`` (extension): take-off decisions taken while the
+  true RSSI of the link the base reads was at or under s_min (the base acted
+  on noise or on its estimate running ahead of the signal; such a launch may
+  still be needed seconds later).
 - convergence: the link spread (max - min over the chain's links), judged on
   its centred moving average over ``CONVERGENCE_WINDOW_S`` (see the constant
   for why; 0 judges every step), must stay under the tolerance until the end
@@ -42,7 +49,10 @@ METRIC_KEYS = (
     "mean_speed_mps", "connected_fraction", "delivery_ratio",
 )
 #: keys beyond DESIGN.md section 4 (appended, so the contract's columns keep their order)
-EXTRA_METRIC_KEYS = ("settled_bottleneck_gap_db", "direction_reversals_per_min")
+EXTRA_METRIC_KEYS = ("settled_bottleneck_gap_db", "direction_reversals_per_min",
+                     "noise_triggered_takeoffs")
+#: bumped whenever a metric's definition changes (part of an evaluation's configuration)
+METRICS_VERSION = 2
 ALL_METRIC_KEYS = METRIC_KEYS + EXTRA_METRIC_KEYS
 #: spread of the links under which the chain counts as converged, dB (SPEC section 4)
 CONVERGENCE_TOLERANCE_DB = 3.0
@@ -176,17 +186,17 @@ def compute_metrics(
     decisions = takeoff_decision_rows(status)
     base_true = base_link_true_db(links)
     s_min = radio.get("rssi_takeoff_db")
-    unneeded = None
+    noise_triggered = None
     if s_min is not None:
         # the base decided on the estimate it had after the previous step
-        unneeded = int(np.sum(base_true[decisions - 1] <= s_min))
+        noise_triggered = int(np.sum(base_true[decisions - 1] <= s_min))
     out = {
         "scenario": trace.meta.get("scenario"),
         "policy": trace.meta.get("policy"),
         "seed": trace.meta.get("seed"),
         "duration_s": float(t[-1] - t[0]),
         "relays_launched": int(np.sum(np.any(status >= FLYING, axis=0))),
-        "unneeded_takeoffs": unneeded,
+        "noise_triggered_takeoffs": noise_triggered,
         "bottleneck_rssi_mean": float(np.mean(bottleneck)),
         "converged": bool(converged),
         "convergence_time_s": float(t[conv] - t[start]) if converged else None,
@@ -212,10 +222,19 @@ def oracle_metrics(trace: Trace, map_oracle, oracle_series_db: np.ndarray) -> di
     gap = np.nanmax(links, axis=1) - oracle_series_db
     settled = t >= t[-1] - SETTLED_WINDOW_S
     oracle_relays = map_oracle.min_relays(float(trace["position_m"][-1, 0]))
-    launched = int(np.sum(np.any(trace["status"] >= FLYING, axis=0)))
+    status = trace["status"]
+    launched = int(np.sum(np.any(status >= FLYING, axis=0)))
+    s_min = map_oracle.params.rssi_takeoff_db
+    head = trace["position_m"][:, 0]
+    unneeded = 0
+    for row in takeoff_decision_rows(status):
+        before = int(np.sum(status[row - 1] >= ARMING))
+        worst_after = map_oracle.bottleneck_db(head[row:], np.full(len(head) - row, before)).max()
+        unneeded += bool(worst_after <= s_min)
     return {
         "oracle_relays": oracle_relays,
         "excess_relays": None if oracle_relays is None else launched - oracle_relays,
+        "unneeded_takeoffs": unneeded,
         "oracle_bottleneck_rssi_mean": float(np.mean(oracle_series_db)),
         "bottleneck_gap_db": float(np.mean(gap)),
         "settled_bottleneck_gap_db": float(np.mean(gap[settled])),

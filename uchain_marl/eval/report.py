@@ -28,12 +28,14 @@ TABLE_COLUMNS = (
     ("converged", "converged %"),
     ("convergence_time_s", "conv. time s"),
     ("position_std_m", "pos. std m"),
+    ("mean_speed_mps", "speed m/s"),
     ("direction_reversals_per_min", "reversals /min"),
     ("bottleneck_gap_db", "gap dB"),
     ("settled_bottleneck_gap_db", "settled gap dB"),
     ("relays_launched", "relays"),
     ("oracle_relays", "oracle relays"),
     ("unneeded_takeoffs", "unneeded take-offs"),
+    ("noise_triggered_takeoffs", "noise-triggered take-offs"),
     ("connected_fraction", "connected"),
 )
 
