@@ -185,10 +185,12 @@ def available_policies(wanted: Sequence[str] = ROBUST_POLICIES) -> tuple[list[st
 def fault_table_rows(policies: Sequence[str], seeds: Sequence[int]) -> list[dict]:
     """One row per (fault kind, policy): the measures averaged over the seeds."""
     rows = []
+    # load each policy once: a policy file replaced mid-table must not mix versions
+    loaded = {policy: make_policy(policy) for policy in policies}
     for name in fault_scenario_names():
         scn = load_scenario(name)
         for policy in policies:
-            batch = run_batch(scn, policy, seeds)
+            batch = run_batch(scn, loaded[policy], seeds)
             runs = [fault_metrics(tr, batch.member_blackout[k], scn.faults[0])
                     for k, tr in enumerate(batch.traces)]
             reconnects = [r["reconnect_time_s"] for r in runs if r["reconnect_time_s"] is not None]
