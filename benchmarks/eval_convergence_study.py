@@ -25,17 +25,12 @@ WINDOWS_S = (0.0, 1.0, 2.0, 5.0)
 VARIANTS = {
     "preset": {},
     "k=40": {"radio": {"lipschitz_k_db_per_m": 40.0}},
-    "k=10": {"radio": {"lipschitz_k_db_per_m": 10.0}},
-    "Q=0.02": {"radio": {"kalman_q_db2": 0.02, "kalman_p0_db2": 0.02}},
-    "Q=0.5": {"radio": {"kalman_q_db2": 0.5, "kalman_p0_db2": 0.5}},
-    "A=0": {"radio": {"kalman_a_db_per_m": 0.0}},
-    "A=4": {"radio": {"kalman_a_db_per_m": 4.0}},
+    "k=80": {"radio": {"lipschitz_k_db_per_m": 80.0}},
+    "Q=0.05": {"radio": {"kalman_q_db2": 0.05}},
     "rock=0.25": {"radio": {"alpha_per_rock_m": 0.25}},
-    "rock=1.0": {"radio": {"alpha_per_rock_m": 1.0}},
     "walls": {"radio": {"shadowing": "walls"}},
     "centerline": {"dynamics": "centerline"},
 }
-
 
 def one(job: tuple[str, str, dict, int]) -> dict:
     from uchain_marl.eval.metrics import compute_metrics, link_spread_db

@@ -180,17 +180,28 @@ def report_markdown(static: dict, explore: dict, static_records: list[dict],
     for r in explore_records:
         if r["metrics"]["policy"] == "uchain-t0" and (r["metrics"]["unneeded_takeoffs"] or 0) > 0:
             late += [t for t in r.get("launch_times_s", [])]
+    t0_speed = _paired(explore, sc, "uchain-t0", "mean_speed_mps")
+    t0_rev = _paired(explore, sc, "uchain-t0", "direction_reversals_per_min")
+    k_ct = _stat(explore, sc, "uchain-k", "convergence_time_s")
+    t5_median = _stat(explore, sc, "uchain-t5", "convergence_time_s")["median"]
     faster = _significant_positive(t5_ct)
     calmer = _significant_positive(t0_std)
     lines += ["",
               f"- Claim: K converges faster than T5. Paired difference T5 - K of the convergence "
               f"time: {_ci(t5_ct, 1, ' s')} over {t5_ct['n']} seeds where both converged: "
-              f"{_holds(faster)}.",
-              f"- Claim: K oscillates less than T0. Paired difference T0 - K of the position std "
-              f"after convergence: {_ci(t0_std, 3, ' m')} over {t0_std['n']} seeds: {_holds(calmer)}.",
+              f"{_holds(faster)} on the mean; the medians are T5 "
+              + (f"{t5_median:.1f}" if t5_median is not None else "-")
+              + f" s and K {k_ct['median']:.1f} s (K's times are tight, T5's have a long tail).",
+              f"- Claim: K oscillates less than T0 (Fig. 4F: position variance). Paired "
+              f"difference T0 - K of the position std after convergence: {_ci(t0_std, 3, ' m')} "
+              f"over {t0_std['n']} seeds: {_holds(calmer)}. Other oscillation measures: mean "
+              f"speed T0 - K {_ci(t0_speed, 3, ' m/s')} "
+              f"({_holds(_significant_positive(t0_speed))}), direction reversals T0 - K "
+              f"{_ci(t0_rev, 1, ' /min')} ({_holds(_significant_positive(t0_rev))}).",
               f"- Claim: T0 launches an extra relay on a noise spike that the true signal did not "
               f"need (near t = 80 s in the paper). Measured: unneeded take-offs per run T0 "
-              f"{_ci(t0_unneeded)}, K {_ci(k_unneeded)}; launch times of T0 runs with one: "
+              f"{_ci(t0_unneeded)}, K {_ci(k_unneeded)}; all launch times in the T0 runs "
+              f"with an unneeded one: "
               + (", ".join(f"{t:.0f}" for t in sorted(late)[:40]) or "none") + " s: "
               + _holds(bool(t0_unneeded["mean"] and t0_unneeded["mean"] > (k_unneeded["mean"] or 0)))
               + ".", ""]
