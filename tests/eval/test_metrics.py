@@ -164,3 +164,9 @@ def test_oracle_keys_on_a_straight_tunnel():
     assert m["settled_bottleneck_gap_db"] == pytest.approx(2.0, abs=0.02)
     assert m["oracle_relays"] == 1  # 60 dB is at s_min: one relay is enough
     assert m["excess_relays"] == 0
+
+
+def test_settling_only_in_the_last_seconds_is_not_convergence():
+    steps = 600  # 120 s
+    assert compute_metrics(make_trace(settling_links(steps, steps - 10)), oracle=None)["converged"] is False
+    assert compute_metrics(make_trace(settling_links(steps, steps - 50)), oracle=None)["converged"] is True

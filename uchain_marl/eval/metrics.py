@@ -22,8 +22,9 @@ Definitions (beyond SPEC section 4, where it leaves a choice):
 - convergence: the link spread (max - min over the chain's links), judged on
   its centred moving average over ``CONVERGENCE_WINDOW_S`` (see the constant
   for why; 0 judges every step), must stay under the tolerance until the end
-  of the episode; the convergence time is the start of the settled stretch
-  (see :func:`convergence_index`).
+  of the episode, and for at least ``CONVERGENCE_MIN_SETTLED_S``; the
+  convergence time is the start of the settled stretch (see
+  :func:`convergence_index`).
 - ``position_std_m``: per relay flying at the end, the standard deviation of
   its abscissa after convergence, averaged over relays.
 - ``settled_bottleneck_gap_db`` (extension): the gap averaged over the last
@@ -52,7 +53,7 @@ METRIC_KEYS = (
 EXTRA_METRIC_KEYS = ("settled_bottleneck_gap_db", "direction_reversals_per_min",
                      "noise_triggered_takeoffs")
 #: bumped whenever a metric's definition changes (part of an evaluation's configuration)
-METRICS_VERSION = 2
+METRICS_VERSION = 3
 ALL_METRIC_KEYS = METRIC_KEYS + EXTRA_METRIC_KEYS
 #: spread of the links under which the chain counts as converged, dB (SPEC section 4)
 CONVERGENCE_TOLERANCE_DB = 3.0
@@ -63,6 +64,10 @@ CONVERGENCE_TOLERANCE_DB = 3.0
 #: is settled; 2 s (10 control steps) averages that flicker out while still
 #: resolving the paper's convergence times (tens of seconds).
 CONVERGENCE_WINDOW_S = 2.0
+#: a chain counts as converged only if it stays so for at least this long before the
+#: episode ends, seconds (a spread that first drops under the tolerance in the last
+#: steps says nothing about convergence)
+CONVERGENCE_MIN_SETTLED_S = 5.0
 #: the window at the end of an episode over which the settled gap is averaged, seconds
 SETTLED_WINDOW_S = 25.0
 #: a commanded speed under this counts as hovering for direction reversals, m/s
@@ -169,6 +174,8 @@ def compute_metrics(
     start = evaluation_start_index(trace)
     conv = convergence_index(link_spread_db(links), start, tolerance_db,
                              judged_spread_db(trace, window_s))
+    if conv is not None and t[-1] - t[conv] < CONVERGENCE_MIN_SETTLED_S:
+        conv = None
     converged = conv is not None
     flying_final = status[-1] == FLYING
     position_std = mean_speed = reversals = None
