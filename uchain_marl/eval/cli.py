@@ -3,8 +3,18 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import time
 from pathlib import Path
+
+
+def _interrupt_on_sigterm() -> None:
+    """Turn SIGTERM into KeyboardInterrupt, so the worker pool is shut down, not orphaned."""
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, handler)
 
 
 def _positive_int(text: str) -> int:
@@ -37,6 +47,7 @@ def _names(text: str) -> tuple[str, ...]:
 def cmd_eval(args: argparse.Namespace) -> int:
     from .harness import EvalConfig, run_evaluation
 
+    _interrupt_on_sigterm()
     config = EvalConfig(args.scenarios, args.policies, args.replicates, args.first_seed, args.dynamics)
     out = Path(args.out) if args.out else Path("out") / "eval"
     started = time.perf_counter()
@@ -61,6 +72,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from .reproduce import reproduce
 
+    _interrupt_on_sigterm()
     out = Path(args.out) if args.out else Path("out") / "reproduce"
     report = reproduce(out, replicates=args.replicates, workers=args.workers,
                        progress=not args.no_progress,
