@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .cliargs import nonneg_int
 from .errors import UChainError
 
 #: subcommand modules, in help order; each exposes add_parser() and run()
@@ -149,7 +150,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--scenario", help="preset name or scenario JSON file")
     src.add_argument("--tunnel", help="scenario JSON file (same as --scenario FILE)")
     p.add_argument("--policy", default="uchain-k", help="policy name or learned-policy path")
-    p.add_argument("--seed", type=_nonneg_int, default=None, help="episode seed (default: the scenario's)")
+    p.add_argument("--seed", type=nonneg_int, default=None, help="episode seed (default: the scenario's)")
     p.add_argument("--dynamics", choices=("2d", "centerline"), default=None,
                    help="2-D with ToF centering (default) or the fast centerline mode")
     p.add_argument("--out", help="output folder (default out/SCENARIO-POLICY-SEED)")
@@ -158,16 +159,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_scenarios)
     p = sub.add_parser("policies", help="list the policies")
     p.set_defaults(func=cmd_policies)
-
-
-def _nonneg_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
-    return value
 
 
 def run(args: argparse.Namespace) -> int:

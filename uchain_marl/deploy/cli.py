@@ -14,34 +14,15 @@ import sys
 import threading
 from pathlib import Path
 
+from ..cliargs import nonneg_int, positive_float
 from ..errors import UChainError
 
 #: how long the bridge waits for each drone's handshake by default, s
 FLY_CONNECT_TIMEOUT_S = 10.0
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
-    return value
-
-
-def _nonneg_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
-    return value
-
-
 def _port(text: str) -> int:
-    value = _nonneg_int(text)
+    value = nonneg_int(text)
     if not 0 < value < 1 << 16:
         raise argparse.ArgumentTypeError(f"expected a UDP port 1..65535, got {value}")
     return value
@@ -65,8 +46,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         f"from the network)")
     p.add_argument("--base-port", type=_port, default=DEFAULT_BASE_PORT,
                    help=f"port of the head; slot k gets base-port + k (default {DEFAULT_BASE_PORT})")
-    p.add_argument("--seed", type=_nonneg_int, default=None, help="seed (default: the scenario's)")
-    p.add_argument("--time-scale", type=_positive_float, default=1.0,
+    p.add_argument("--seed", type=nonneg_int, default=None, help="seed (default: the scenario's)")
+    p.add_argument("--time-scale", type=positive_float, default=1.0,
                    help="simulated seconds per real second (default 1)")
     p.set_defaults(func=cmd_sim_crazyflie)
 
@@ -82,14 +63,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "space stop, q land)")
     p.add_argument("--out", default=None, help="folder for trace.npz and metrics.json "
                                                 "(default out/fly-SCENARIO-POLICY)")
-    p.add_argument("--connect-timeout", type=_positive_float, default=FLY_CONNECT_TIMEOUT_S,
+    p.add_argument("--connect-timeout", type=positive_float, default=FLY_CONNECT_TIMEOUT_S,
                    help=f"seconds to wait for each drone's handshake (default {FLY_CONNECT_TIMEOUT_S:g})")
-    p.add_argument("--log-period-ms", type=_nonneg_int, default=None,
+    p.add_argument("--log-period-ms", type=nonneg_int, default=None,
                    help="period of the link log blocks, ms (default: the control period; "
                         "10 for a time-scaled software chain)")
-    p.add_argument("--duration", type=_positive_float, default=None,
+    p.add_argument("--duration", type=positive_float, default=None,
                    help="flight length, s of control time (default: the scenario's)")
-    p.add_argument("--seed", type=_nonneg_int, default=None,
+    p.add_argument("--seed", type=nonneg_int, default=None,
                    help="seed named in the trace (a procedural scenario's tunnel)")
     p.add_argument("--no-oracle", dest="oracle", action="store_false",
                    help="leave the oracle's metric keys null (the oracle can take minutes)")

@@ -7,6 +7,8 @@ import signal
 import time
 from pathlib import Path
 
+from ..cliargs import nonneg_int, positive_int
+
 
 def _interrupt_on_sigterm() -> None:
     """Turn SIGTERM into KeyboardInterrupt, so the worker pool is shut down, not orphaned."""
@@ -15,26 +17,6 @@ def _interrupt_on_sigterm() -> None:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, handler)
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
-
-
-def _nonneg_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
-    return value
 
 
 def _names(text: str) -> tuple[str, ...]:
@@ -100,9 +82,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="scenarios x policies x seeds: metrics, summaries, figures")
     p.add_argument("--scenarios", type=_names, required=True, help="comma-separated names or files")
     p.add_argument("--policies", type=_names, required=True, help="comma-separated policy names")
-    p.add_argument("--replicates", type=_positive_int, default=30, help="seeds per pair (default 30)")
-    p.add_argument("--first-seed", type=_nonneg_int, default=0, help="seed of replicate 0 (default 0)")
-    p.add_argument("--workers", type=_positive_int, default=None,
+    p.add_argument("--replicates", type=positive_int, default=30, help="seeds per pair (default 30)")
+    p.add_argument("--first-seed", type=nonneg_int, default=0, help="seed of replicate 0 (default 0)")
+    p.add_argument("--workers", type=positive_int, default=None,
                    help="parallel processes (default: all cores)")
     p.add_argument("--out", help="output folder (default out/eval); a re-run resumes it")
     p.add_argument("--reference", default=None,
@@ -114,8 +96,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("reproduce", help="the paper's Fig. 4 experiment and a report on its claims")
-    p.add_argument("--replicates", type=_positive_int, default=30, help="runs per map and policy")
-    p.add_argument("--workers", type=_positive_int, default=None, help="parallel processes")
+    p.add_argument("--replicates", type=positive_int, default=30, help="runs per map and policy")
+    p.add_argument("--workers", type=positive_int, default=None, help="parallel processes")
     p.add_argument("--out", help="output folder (default out/reproduce); a re-run resumes it")
     p.add_argument("--report", help="where to write the report (default OUT/reproduction.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -124,9 +106,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("tune-kalman", help="choose the Kalman A, Q, R by replaying simulated runs")
     p.add_argument("--scenarios", type=_names, default=("paper-explore", "paper-a", "paper-b", "paper-c"),
                    help="scenarios to record (default the paper's four)")
-    p.add_argument("--seeds", type=_positive_int, default=8, help="recorded runs per scenario")
+    p.add_argument("--seeds", type=positive_int, default=8, help="recorded runs per scenario")
     p.add_argument("--policy", default="uchain-k", help="policy flown while recording")
-    p.add_argument("--workers", type=_positive_int, default=None, help="parallel processes")
+    p.add_argument("--workers", type=positive_int, default=None, help="parallel processes")
     p.add_argument("--out", help="output folder (default out/tune-kalman)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_tune_kalman)

@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from ..cliargs import positive_int
 from ..errors import UChainError
 from .harness import ROBUST_POLICIES, available_policies, fault_table_markdown, fault_table_rows
 
@@ -14,20 +15,10 @@ from .harness import ROBUST_POLICIES, available_policies, fault_table_markdown, 
 DEFAULT_SEEDS = 10
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
-
-
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("faults", help="fly the faults-* scenarios and write the fault table")
     p.add_argument("--out", required=True, help="output folder (faults.md, faults.json)")
-    p.add_argument("--seeds", type=_positive_int, default=DEFAULT_SEEDS,
+    p.add_argument("--seeds", type=positive_int, default=DEFAULT_SEEDS,
                    help=f"episodes per fault and policy, seeds 0..N-1 (default {DEFAULT_SEEDS})")
     p.add_argument("--policies", default=",".join(ROBUST_POLICIES),
                    help="comma-separated policy names; missing ones are reported in the table")

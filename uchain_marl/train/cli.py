@@ -5,27 +5,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
+from ..cliargs import nonneg_int, positive_count
 from .config import load_config
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(float(text)) if "e" in text.lower() else int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
-
-
-def _nonneg_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
-    return value
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -43,9 +24,9 @@ def cmd_train(args: argparse.Namespace) -> int:
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train PPO relays (stable-baselines3) on the batched core")
     p.add_argument("--config", help="JSON file of TrainConfig settings (default: the built-in ones)")
-    p.add_argument("--timesteps", type=_positive_int, default=None,
+    p.add_argument("--timesteps", type=positive_count, default=None,
                    help="total relay timesteps (overrides the config; 2e7 is accepted)")
-    p.add_argument("--seed", type=_nonneg_int, default=None, help="training seed (overrides the config)")
+    p.add_argument("--seed", type=nonneg_int, default=None, help="training seed (overrides the config)")
     p.add_argument("--out", default="out/train", help="output folder (default out/train)")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
