@@ -12,7 +12,7 @@ from .policies.base import Policy
 from .policies.registry import make_policy
 from .sim.core import ChainSim
 from .sim.scenario import Scenario, load_scenario
-from .trace import Trace, TraceRecorder
+from .trace import Trace, TraceRecorder, episode_meta
 
 
 def run_episode(
@@ -37,16 +37,5 @@ def run_episode(
         recorder.record(result, float(sim.head_cmd[0]), sim.relay_cmd[0])
         if on_step is not None:
             on_step(sim)
-    meta = {
-        "scenario": scn.name,
-        "policy": pol.name,
-        "seed": seed,
-        "dynamics": sim.dynamics,
-        "duration_s": scn.duration_s,
-        "relays": scn.relays,
-        "start": scn.start,
-        "head": {"mode": scn.head.mode, "travel_s": scn.head.travel_s},
-        "radio": scn.radio.to_json(),
-        "tunnel": sim.tunnels.tunnels[0].to_json(),
-    }
+    meta = episode_meta(scn, pol.name, seed, sim)
     return recorder.trace(meta)

@@ -91,6 +91,24 @@ class Trace:
         return Trace(arrays, meta)
 
 
+def episode_meta(scenario, policy_name: str, seed: int | None, sim: ChainSim, env: int = 0,
+                 duration_s: float | None = None) -> dict:
+    """The metadata every trace carries (what the harness needs to score it)."""
+    tunnels = sim.tunnels.tunnels
+    return {
+        "scenario": scenario.name,
+        "policy": policy_name,
+        "seed": seed,
+        "dynamics": sim.dynamics,
+        "duration_s": scenario.duration_s if duration_s is None else duration_s,
+        "relays": scenario.relays,
+        "start": scenario.start,
+        "head": {"mode": scenario.head.mode, "travel_s": scenario.head.travel_s},
+        "radio": scenario.radio.to_json(),
+        "tunnel": tunnels[min(env, len(tunnels) - 1)].to_json(),
+    }
+
+
 class TraceRecorder:
     """Collects one environment of a ChainSim batch, one row per step."""
 

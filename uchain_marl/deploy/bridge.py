@@ -38,7 +38,7 @@ import numpy as np
 from ..policies.registry import make_policy
 from ..sim.core import ARMING, FLYING, GONE, GROUND, ChainSim
 from ..sim.scenario import Scenario, load_scenario
-from ..trace import TRACE_ARRAYS, Trace
+from ..trace import TRACE_ARRAYS, Trace, episode_meta
 from .cflink import DEFAULT_CONNECT_TIMEOUT_S, connect_with_timeout
 from .onboard import INPUT_INDEX, INPUT_SIZE, OnboardStep
 from .simchain import (
@@ -443,10 +443,7 @@ class _Bridge:
         sim = ChainSim(scn, 1)
         sim.reset(seed)
         meta = {
-            "scenario": scn.name, "policy": self.policy.name, "seed": seed,
-            "dynamics": sim.dynamics, "duration_s": self.duration_s, "relays": scn.relays,
-            "start": scn.start, "head": {"mode": scn.head.mode, "travel_s": scn.head.travel_s},
-            "radio": scn.radio.to_json(), "tunnel": sim.tunnels.tunnels[0].to_json(),
+            **episode_meta(scn, self.policy.name, seed, sim, duration_s=self.duration_s),
             "source": "uchain fly", "uris": self.config.uris, "head_control": self.config.head,
             "link_true_source": ("software Crazyflie truth (uchain.bTrue, simulator only)"
                                  if self.has_truth else "the drones' filtered estimates "

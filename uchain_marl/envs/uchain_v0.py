@@ -22,7 +22,7 @@ from ..errors import UChainError
 from ..sim.core import FLYING, ChainSim
 from ..sim.observation import OBS_HIGH, OBS_LOW, OBS_SIZE
 from ..sim.scenario import SCENARIO_KEYS, Scenario, load_scenario
-from ..trace import Trace, TraceRecorder
+from ..trace import Trace, TraceRecorder, episode_meta
 from .reward import RewardWeights, link_imbalance_db, relay_rewards, team_reward
 
 
@@ -248,13 +248,7 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
         """The episode so far, in the harness's trace format."""
         if self._recorder is None:
             raise UChainError("no trace: reset() the environment with record_trace=True first")
-        meta = {
-            "scenario": self.scenario.name, "policy": "external", "seed": self.seed_used,
-            "dynamics": self.sim.dynamics, "duration_s": self.scenario.duration_s,
-            "relays": self.scenario.relays, "start": self.scenario.start,
-            "head": {"mode": self.scenario.head.mode, "travel_s": self.scenario.head.travel_s},
-            "radio": self.scenario.radio.to_json(), "tunnel": self.sim.tunnels.tunnels[0].to_json(),
-        }
+        meta = episode_meta(self.scenario, "external", self.seed_used, self.sim)
         return self._recorder.trace(meta)
 
     # rendering --------------------------------------------------------------

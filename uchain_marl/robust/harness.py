@@ -40,7 +40,7 @@ from ..policies.registry import make_policy, policy_names
 from ..sim.core import FLYING, GONE, ChainSim
 from ..sim.faults import FAULT_KINDS, FaultSpec
 from ..sim.scenario import Scenario, load_scenario
-from ..trace import Trace, TraceRecorder
+from ..trace import Trace, TraceRecorder, episode_meta
 
 #: a reconnection counts once the chain stays usable this long, seconds
 RECONNECT_HOLD_S = 5.0
@@ -97,24 +97,8 @@ def run_batch(
         blackout[:, step + 1] = np.any(sim.blackout & sim.members, axis=1)
     traces = []
     for k, rec in enumerate(recorders):
-        traces.append(rec.trace(episode_meta(scn, pol, int(seeds[k]), sim, k)))
+        traces.append(rec.trace(episode_meta(scn, pol.name, int(seeds[k]), sim, k)))
     return BatchEpisodes(traces, blackout)
-
-
-def episode_meta(scn: Scenario, pol: Policy, seed: int, sim: ChainSim, env: int = 0) -> dict:
-    """The trace metadata ``run_episode`` writes, for environment ``env`` of ``sim``."""
-    return {
-        "scenario": scn.name,
-        "policy": pol.name,
-        "seed": seed,
-        "dynamics": sim.dynamics,
-        "duration_s": scn.duration_s,
-        "relays": scn.relays,
-        "start": scn.start,
-        "head": {"mode": scn.head.mode, "travel_s": scn.head.travel_s},
-        "radio": scn.radio.to_json(),
-        "tunnel": sim.tunnels.tunnels[min(env, len(sim.tunnels.tunnels) - 1)].to_json(),
-    }
 
 
 def fault_metrics(trace: Trace, member_blackout: np.ndarray, fault: FaultSpec) -> dict:
