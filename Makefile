@@ -21,7 +21,7 @@ demo: $(STAMP)
 	$(BIN)/uchain simulate --scenario paper-b --policy uchain-k --seed 0 --out out/demo
 
 lint: $(STAMP)
-	$(BIN)/ruff check uchain_marl tests benchmarks scripts
+	$(BIN)/ruff check .
 
 test: lint
 	$(BIN)/python -m pytest
