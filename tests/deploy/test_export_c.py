@@ -29,6 +29,8 @@ CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Os"]
 UCHAIN_POLICIES = ["uchain-k", "uchain-t0", "uchain-t5", "uchain-firmware"]
 TOLERANCE = 1e-4
 STEPS = 300
+#: moving commands the recorded sequences must contain for a policy's comparison to mean much
+MIN_MOVING_STEPS = 100
 
 
 def _scenario(radio: str, start: str, head: dict, relays: int, packet_loss: float):
@@ -109,7 +111,8 @@ def test_c_step_matches_the_reference(policy: str, radio: str, recorded, tmp_pat
     ref = _reference(RADIO_PRESETS[radio], policy, recorded[radio])
     _compare(c_out, ref)
     commands = np.concatenate([r[:, 0] for r in ref])
-    assert np.count_nonzero(commands) > len(commands) // 10, "the policy should move the relays"
+    # the recording must exercise the policy's moves, not only its dead band
+    assert np.count_nonzero(commands) >= MIN_MOVING_STEPS, "the policy should move the relays"
 
 
 @pytest.mark.parametrize("hidden", [(64, 64), (16,)])

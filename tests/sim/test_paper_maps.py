@@ -91,12 +91,16 @@ def test_uchain_k_in_2d_keeps_the_links_near_equal_on_average(flights):
     assert np.all(mean_spread < SPREAD_TOLERANCE_DB), f"{name}: mean spread {np.round(mean_spread, 2)}"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "measured: with the paper's noise and 2-D flight the spread exceeds 3 dB at some step of "
-    "the last 20 s in nearly every run (links grazing corners + the relays' random walk + ToF "
-    "centering limit cycles at turns; see the module docstring). strict: passes -> XPASS fails"))
-def test_uchain_k_in_2d_spread_stays_under_3_db_through_the_last_20_s(flights):
+#: maps where, measured, the instantaneous spread still exceeds 3 dB at some step of the
+#: last 20 s (links grazing corners + the relays' random walk + ToF centering limit
+#: cycles at turns; see the module docstring); paper-a holds since the rock rate is 0.25
+SPREAD_FLICKERS_ON = ("paper-b", "paper-c")
+
+
+def test_uchain_k_in_2d_spread_stays_under_3_db_through_the_last_20_s(flights, request):
     name, _, noisy = flights
+    if name in SPREAD_FLICKERS_ON:
+        request.applymarker(pytest.mark.xfail(strict=True, reason=f"{name}: measured flicker"))
     worst = _spread(noisy).max(axis=0)
     assert np.all(worst < SPREAD_TOLERANCE_DB), f"{name}: max spread {np.round(worst, 2)}"
 

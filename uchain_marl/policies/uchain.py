@@ -9,8 +9,8 @@ capped at the top speed.
 The choice of k (``RadioParams.lipschitz_k_db_per_m``, 20 dB/m by default):
 in line of sight, RSSI = 20 log10(d / d0) grows at 8.7 / d dB/m, i.e. under
 9 dB/m for links longer than 1 m, which the too-close rule (RSSI 40, 1 m)
-keeps; past a corner the continuous shadowing adds about 0.5 x 10 log10(d / d0)
-~ 13 dB per metre of rock, so 20 dB/m bounds both for the paper's maps. A
+keeps; past a corner the continuous shadowing adds about 0.25 x 10 log10(d / d0)
+~ 7 dB per metre of rock, so 20 dB/m bounds both for the paper's maps. A
 larger k converges more slowly but never overshoots; a smaller one turns the
 filtered noise into a random walk of the relays (measured on paper-a/b/c,
 centerline mode: position std 0.15 m at k = 10, 0.10 m at k = 20).

@@ -48,8 +48,11 @@ class RadioParams:
     shadowing: str = "continuous"
     #: alpha added per wall crossed ("walls" mode)
     alpha_per_wall: float = 1.0
-    #: alpha added per metre of rock crossed ("continuous" mode)
-    alpha_per_rock_m: float = 0.5
+    #: alpha added per metre of rock crossed ("continuous" mode). The paper gives no
+    #: rate; 0.25 is calibrated on its Fig. 4A-C claim (every static run converges):
+    #: at 0.5, RSSI past a corner rises ~13 dB/m and the relays' 0.1 m random walk
+    #: moves the links by more than 3 dB (docs/eval-notes.md, section a)
+    alpha_per_rock_m: float = 0.25
     #: measurement noise variance, dB^2 (paper: 3)
     noise_var_db2: float = 3.0
     #: probability that a packet is lost
