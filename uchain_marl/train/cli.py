@@ -21,6 +21,14 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_import_sb3(args: argparse.Namespace) -> int:
+    from .sb3_import import import_sb3_zip
+
+    path = import_sb3_zip(args.zip, args.out, args.vecnormalize, trust_file=args.i_trust_this_file)
+    print(f"uchain import-sb3: wrote {path} (and its .npz); use it as --policy {path}")
+    return 0
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train PPO relays (stable-baselines3) on the batched core")
     p.add_argument("--config", help="JSON file of TrainConfig settings (default: the built-in ones)")
@@ -31,6 +39,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
+    p = sub.add_parser("import-sb3", help="convert a trusted SB3 PPO zip into a safe policy file")
+    p.add_argument("zip", help="the SB3 PPO zip (it is unpickled: only files you trust)")
+    p.add_argument("--vecnormalize", help="the VecNormalize statistics saved with it (also a pickle)")
+    p.add_argument("--out", required=True, help="output policy path (writes OUT.json and OUT.npz)")
+    p.add_argument("--i-trust-this-file", action="store_true",
+                   help="required: loading runs code from the file; say you trust its source")
+    p.set_defaults(func=cmd_import_sb3)
 
 
 def run(args: argparse.Namespace) -> int:
