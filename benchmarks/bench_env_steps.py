@@ -1,0 +1,44 @@
+"""Steps per second of the PettingZoo environment for a chosen relay count.
+
+    python benchmarks/bench_env_steps.py --scenario paper-a --relays 5 --seconds 5
+
+Zero actions, trace recording off (as in training); both dynamics modes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from uchain_marl.envs import uchain_v0
+
+
+def steps_per_second(scenario: str, relays: int, dynamics: str, seconds: float) -> float:
+    env = uchain_v0.parallel_env(scenario=scenario, relays=relays, dynamics=dynamics, record_trace=False)
+    env.reset(seed=0)
+    actions = {agent: np.zeros(1, np.float32) for agent in env.possible_agents}
+    steps, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        if not env.agents:
+            env.reset()
+        env.step(actions)
+        steps += 1
+    return steps / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default="paper-a")
+    parser.add_argument("--relays", type=int, default=5)
+    parser.add_argument("--seconds", type=float, default=5.0)
+    args = parser.parse_args()
+    for dynamics in ("2d", "centerline"):
+        rate = steps_per_second(args.scenario, args.relays, dynamics, args.seconds)
+        print(f"uchain_v0 {args.scenario} relays={args.relays} {dynamics:10s} {rate:8,.0f} steps/s "
+              f"{rate * args.relays:10,.0f} agent-steps/s")
+
+
+if __name__ == "__main__":
+    main()
