@@ -22,10 +22,12 @@ under parameter sharing (:func:`relay_rewards`).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import UChainError
 from ..sim.observation import RSSI_SCALE_DB
 from ..sim.radio import RadioParams
 
@@ -49,6 +51,24 @@ class RewardWeights:
     motion: float = 0.0
     #: per-relay cost of its own link imbalance |front - back| / RSSI_SCALE_DB (0: off)
     balance: float = 0.0
+
+
+
+def reward_weights(spec: RewardWeights | dict | None) -> RewardWeights:
+    """Weights from a RewardWeights, a dict of overrides or None (defaults), validated."""
+    if spec is None:
+        return RewardWeights()
+    if isinstance(spec, dict):
+        try:
+            spec = RewardWeights(**spec)
+        except TypeError as exc:
+            raise UChainError(f"reward: {exc}") from None
+    if not isinstance(spec, RewardWeights):
+        raise UChainError(f"reward: expected RewardWeights or a dict, got {type(spec).__name__}")
+    for f in dataclasses.fields(spec):
+        if getattr(spec, f.name) < 0:
+            raise UChainError(f"reward.{f.name}: must be >= 0")
+    return spec
 
 
 def team_reward(

@@ -9,7 +9,6 @@ Usage::
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from typing import Any
 
@@ -23,7 +22,7 @@ from ..sim.core import FLYING, ChainSim
 from ..sim.observation import OBS_HIGH, OBS_LOW, OBS_SIZE
 from ..sim.scenario import SCENARIO_KEYS, Scenario, load_scenario
 from ..trace import Trace, TraceRecorder, episode_meta
-from .reward import RewardWeights, link_imbalance_db, relay_rewards, team_reward
+from .reward import RewardWeights, link_imbalance_db, relay_rewards, reward_weights, team_reward
 
 
 class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
@@ -122,15 +121,7 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
         if overrides:
             scn = scn.with_overrides(**overrides)
         self.scenario = scn
-        if isinstance(reward, dict):
-            try:
-                reward = RewardWeights(**reward)
-            except TypeError as exc:
-                raise UChainError(f"reward: {exc}") from None
-        self.reward_weights = reward or RewardWeights()
-        for f in dataclasses.fields(self.reward_weights):
-            if getattr(self.reward_weights, f.name) < 0:
-                raise UChainError(f"reward.{f.name}: must be >= 0")
+        self.reward_weights = reward_weights(reward)
         self.render_mode = render_mode
         self.sim = ChainSim(scn, 1, dynamics=dynamics, base_signal=base_signal)
         self.max_cycles = int(max_cycles) if max_cycles is not None else scn.n_steps

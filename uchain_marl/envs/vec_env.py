@@ -46,7 +46,7 @@ from ..errors import UChainError
 from ..sim.core import FLYING, ChainSim
 from ..sim.observation import OBS_HIGH, OBS_LOW, OBS_SIZE
 from ..sim.scenario import Scenario, load_scenario
-from .reward import RewardWeights, link_imbalance_db, relay_rewards, team_reward
+from .reward import RewardWeights, link_imbalance_db, relay_rewards, reward_weights, team_reward
 
 #: random stream (with the episode seed) of the domain randomisation draws
 _DOMAIN_STREAM = 13
@@ -145,12 +145,7 @@ class UChainVecEnv(VecEnv):
             groups = [ChainGroup(groups, n_envs)]
         if not groups:
             raise UChainError("UChainVecEnv: needs at least one group")
-        if isinstance(reward, dict):
-            try:
-                reward = RewardWeights(**reward)
-            except TypeError as exc:
-                raise UChainError(f"reward: {exc}") from None
-        self.reward_weights = reward or RewardWeights()
+        self.reward_weights = reward_weights(reward)
         self.groups: list[_Group] = []
         offset_env = 0
         for spec in groups:
