@@ -38,8 +38,8 @@ from uchain_marl.sim.core import FLYING, GONE
 from uchain_marl.sim.scenario import load_scenario
 from uchain_marl.trace import Trace
 
-PORT_RANGE = (20000, 60000)
-BIND_ATTEMPTS = 50
+from .loopback import PORT_RANGE, serve_on_random_ports
+
 TIME_SCALE = 10.0
 LOG_PERIOD_MS = 10
 """Link blocks every server tick: every core step reaches the bridge."""
@@ -74,20 +74,10 @@ def _cflib_drivers() -> None:
 
 @contextmanager
 def chain(scenario: dict, time_scale: float = TIME_SCALE) -> Iterator[SimChainServer]:
-    rng = random.Random()
-    for _ in range(BIND_ATTEMPTS):
-        server = SimChainServer(scenario, time_scale=time_scale,
-                                base_port=rng.randrange(*PORT_RANGE))
-        try:
-            server.start()
-        except OSError:
-            continue
-        try:
-            yield server
-        finally:
-            server.stop()
-        return
-    pytest.fail("no free consecutive UDP ports found")
+    with serve_on_random_ports(
+        lambda port: SimChainServer(scenario, time_scale=time_scale, base_port=port)
+    ) as server:
+        yield server
 
 
 def flight(server: SimChainServer, scenario: dict, policy: str, out: Path) -> FlightConfig:

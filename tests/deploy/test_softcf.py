@@ -46,9 +46,9 @@ from uchain_marl.deploy.softcf import (
     StaticBackend,
 )
 
+from .loopback import serve_on_random_ports
+
 CONNECT_TIMEOUT_S = 10.0
-PORT_RANGE = (20000, 60000)
-BIND_ATTEMPTS = 50
 RAW_RECV_TIMEOUT_S = 1.0
 POLL_S = 0.005
 SETPOINT_PERIOD_S = 0.05
@@ -71,23 +71,10 @@ def _cflib_drivers() -> None:
 @contextmanager
 def serve(backends: Sequence[Backend], **kwargs: object) -> Iterator[SoftCrazyflieServer]:
     """A started server on random free consecutive loopback ports."""
-    rng = random.Random()
-    for _ in range(BIND_ATTEMPTS):
-        server = SoftCrazyflieServer(
-            backends,
-            base_port=rng.randrange(*PORT_RANGE),
-            **kwargs,  # type: ignore[arg-type]
-        )
-        try:
-            server.start()
-        except OSError:
-            continue
-        try:
-            yield server
-        finally:
-            server.stop()
-        return
-    pytest.fail("no free consecutive UDP ports found")
+    with serve_on_random_ports(
+        lambda port: SoftCrazyflieServer(backends, base_port=port, **kwargs)  # type: ignore[arg-type]
+    ) as server:
+        yield server
 
 
 @contextmanager
