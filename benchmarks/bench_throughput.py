@@ -84,19 +84,7 @@ def bench_pettingzoo(scenario: str, seconds: float, dynamics: str) -> float:
     from uchain_marl.envs import uchain_v0
 
     env = uchain_v0.parallel_env(scenario=scenario, dynamics=dynamics, record_trace=False)
-    env.reset(seed=0)
-    rng = np.random.default_rng(0)
-    actions = [{a: rng.uniform(-1, 1, 1).astype(np.float32) for a in env.possible_agents}
-               for _ in range(ACTION_SETS)]
-    k = [0]
-
-    def step():
-        if not env.agents:
-            env.reset()
-        env.step(actions[k[0] % ACTION_SETS])
-        k[0] += 1
-
-    return _timed(step, seconds, len(env.possible_agents), min_calls=50)
+    return _time_parallel_env(env, -1.0, seconds)
 
 
 def bench_mpe2(seconds: float) -> float | None:
@@ -105,9 +93,14 @@ def bench_mpe2(seconds: float) -> float | None:
     except ImportError:
         return None
     env = simple_spread_v3.parallel_env(N=SPREAD_AGENTS, continuous_actions=True)
+    return _time_parallel_env(env, 0.0, seconds)
+
+
+def _time_parallel_env(env, action_low: float, seconds: float) -> float:
+    """Agent-steps/s of a PettingZoo parallel env under pre-drawn uniform actions in [low, 1]."""
     env.reset(seed=0)
     rng = np.random.default_rng(0)
-    actions = [{a: rng.uniform(0, 1, env.action_space(a).shape).astype(np.float32)
+    actions = [{a: rng.uniform(action_low, 1, env.action_space(a).shape).astype(np.float32)
                 for a in env.possible_agents} for _ in range(ACTION_SETS)]
     k = [0]
 
@@ -117,7 +110,7 @@ def bench_mpe2(seconds: float) -> float | None:
         env.step(actions[k[0] % ACTION_SETS])
         k[0] += 1
 
-    return _timed(step, seconds, SPREAD_AGENTS, min_calls=50)
+    return _timed(step, seconds, len(env.possible_agents), min_calls=50)
 
 
 def _fmt(x: float | None) -> str:

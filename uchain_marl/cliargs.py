@@ -29,15 +29,15 @@ def nonneg_int(text: str) -> int:
 
 
 def positive_int(text: str) -> int:
-    value = _integer(text, allow_exponent=False)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
+    return _at_least_one(_integer(text, allow_exponent=False))
 
 
 def positive_count(text: str) -> int:
     """A positive integer that may be written like 2e7 (timesteps)."""
-    value = _integer(text, allow_exponent=True)
+    return _at_least_one(_integer(text, allow_exponent=True))
+
+
+def _at_least_one(value: int) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
     return value
