@@ -13,7 +13,7 @@ from uchain_marl.deploy.onboard import (
     record_episode,
 )
 from uchain_marl.sim.core import ChainSim
-from uchain_marl.sim.observation import OBS_INDEX
+from uchain_marl.sim.observation import OBS_INDEX, OBS_SIZE
 from uchain_marl.sim.radio import RADIO_PRESETS
 from uchain_marl.sim.scenario import load_scenario
 
@@ -135,8 +135,12 @@ def test_reference_step_reproduces_the_core_with_a_learned_policy() -> None:
     scenario = _scenario("paper", *CASES["launching"])
     episode = record_episode(ChainSim(scenario), mlp, seed=1, steps=STEPS)
     obs, cmd = _replay(scenario.radio, mlp, episode.inputs)
-    np.testing.assert_allclose(obs, episode.observations, rtol=0, atol=1e-9)
-    # the network runs in float32 and BLAS sums a (1, 22) row in another order than the
-    # core's (1, R, 22) batch: the last float32 bits of an action may differ (~1e-7 m/s)
+    # the network runs in float32 and BLAS sums a (1, OBS_SIZE) row in another order than
+    # the core's (1, R, OBS_SIZE) batch: the last float32 bits of an action may differ
+    # (~1e-7 m/s), and so may the last command the next observation reports
+    last = OBS_INDEX["last_command"]
+    others = np.arange(OBS_SIZE) != last
+    np.testing.assert_allclose(obs[..., others], episode.observations[..., others], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(obs[..., last], episode.observations[..., last], rtol=0, atol=1e-6)
     np.testing.assert_allclose(cmd, episode.commands_mps, rtol=0, atol=1e-6)
     assert np.count_nonzero(cmd) > 0

@@ -53,7 +53,8 @@ def test_onnx_applies_normalisation_clip_action_clip_and_active(tmp_path: Path) 
     obs[128:, OBS_INDEX["active"]] = 0.0
     out = export_policy(mlp, "onnx", tmp_path / "onnx")
     got = _session(out / "policy.onnx").run(["action"], {"obs": obs})[0][:, 0]
-    np.testing.assert_allclose(got, mlp.act(obs), rtol=0, atol=1e-5)
+    # the last layer is scaled 50x, and so is the float32 rounding of its sum
+    np.testing.assert_allclose(got, mlp.act(obs), rtol=0, atol=50 * 1e-6)
     assert np.isclose(np.abs(got[:128]), 1.0).any() and not got[128:].any()
 
 

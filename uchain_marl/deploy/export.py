@@ -66,7 +66,8 @@ ONNX_OPSET = 17
 #: the RadioParams fields the onboard step reads, emitted as UCHAIN_<NAME> in the C header
 ONBOARD_PARAMS = (
     "control_dt_s", "rssi_lost_db", "rssi_takeoff_db", "rssi_too_close_db", "link_timeout_s",
-    "kalman_a_db_per_m", "kalman_q_db2", "kalman_r_db2", "kalman_p0_db2", "max_speed_mps",
+    "kalman_a_db_per_m", "kalman_q_db2", "kalman_slow_q_db2", "kalman_r_db2", "kalman_p0_db2",
+    "max_speed_mps",
     "rollback_speed_mps", "push_speed_mps", "lipschitz_k_db_per_m",
 )
 #: of those, the ones the Crazyflie app lets the host tune as firmware parameters

@@ -65,6 +65,9 @@ class RelayState:
 
     estimate_db: np.ndarray = field(default_factory=lambda: np.zeros(2))
     variance_db2: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    #: the slow filter bank (``kalman_slow_q_db2``), initialised with the fast one
+    estimate_slow_db: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    variance_slow_db2: np.ndarray = field(default_factory=lambda: np.zeros(2))
     initialised: np.ndarray = field(default_factory=lambda: np.zeros(2, dtype=bool))
     unheard_s: np.ndarray = field(default_factory=lambda: np.zeros(2))
     neighbour_speed_mps: np.ndarray = field(default_factory=lambda: np.zeros(2))
@@ -72,6 +75,8 @@ class RelayState:
     #: this period's packets (the observation's raw fields)
     received: np.ndarray = field(default_factory=lambda: np.zeros(2, dtype=bool))
     raw_db: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    #: the command this relay sent last period, after the rules, m/s
+    last_command_mps: float = 0.0
 
 
 @dataclass
@@ -96,7 +101,8 @@ class OnboardStep:
 
     def reset(self) -> None:
         """Fresh filters, timers and policy memory (power-up)."""
-        self.state = RelayState(variance_db2=np.full(2, self.params.kalman_p0_db2))
+        p0 = self.params.kalman_p0_db2
+        self.state = RelayState(variance_db2=np.full(2, p0), variance_slow_db2=np.full(2, p0))
         self.policy.reset((1,))
 
     def step(self, inputs: np.ndarray) -> StepOutput:
@@ -107,7 +113,9 @@ class OnboardStep:
         self._radio(x)
         obs = self.observation(x)
         action = float(np.asarray(self.policy.act(obs[None]))[0])
-        return StepOutput(self.command_mps(action, bool(x[INPUT_INDEX["active"]])), action, obs)
+        command = self.command_mps(action, bool(x[INPUT_INDEX["active"]]))
+        self.state.last_command_mps = command
+        return StepOutput(command, action, obs)
 
     def _radio(self, x: np.ndarray) -> None:
         prm, st, i = self.params, self.state, INPUT_INDEX
@@ -126,6 +134,11 @@ class OnboardStep:
         speed = np.where(received, reported, speed)
         own = x[i["own_speed_mps"]]
         separation = np.array([speed[FRONT] - own, own - speed[BACK]])
+        st.estimate_slow_db, st.variance_slow_db2, _ = kalman_step(
+            st.estimate_slow_db, st.variance_slow_db2, initialised, raw, received, separation,
+            prm.kalman_a_db_per_m, prm.control_dt_s, prm.kalman_slow_q_db2, prm.kalman_r_db2,
+            prm.kalman_p0_db2,
+        )
         st.estimate_db, st.variance_db2, st.initialised = kalman_step(
             st.estimate_db, st.variance_db2, initialised, raw, received, separation,
             prm.kalman_a_db_per_m, prm.control_dt_s, prm.kalman_q_db2, prm.kalman_r_db2,
@@ -161,6 +174,10 @@ class OnboardStep:
                 (prm.rssi_lost_db - est[side]) / RSSI_SCALE_DB if init[side] else 0.0
             )
             obs[i[f"{name}_lost"]] = lost[side]
+            obs[i[f"{name}_slow"]] = (
+                (st.estimate_slow_db[side] - RSSI_CENTER_DB) / RSSI_SCALE_DB if init[side] else 0.0
+            )
+        obs[i["last_command"]] = st.last_command_mps / prm.max_speed_mps
         obs[i["own_speed"]] = self._own_speed_mps / prm.max_speed_mps
         obs[i["front_is_head"]] = x[INPUT_INDEX["front_is_head"]] > 0
         obs[i["back_is_base"]] = x[INPUT_INDEX["back_is_base"]] > 0

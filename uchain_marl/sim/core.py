@@ -126,6 +126,10 @@ class ChainSim:
         self.since_launch = np.full(b, np.inf)
         self.est = np.zeros((b, n, 2))
         self.var = np.full((b, n, 2), self.params.kalman_p0_db2)
+        #: the slow filter bank (kalman_slow_q_db2): initialised with the fast one, so it
+        #: shares ``init``
+        self.est_slow = np.zeros((b, n, 2))
+        self.var_slow = np.full((b, n, 2), self.params.kalman_p0_db2)
         self.init = np.zeros((b, n, 2), dtype=bool)
         self.unheard_s = np.zeros((b, n, 2))
         self.neigh_speed = np.zeros((b, n, 2))
@@ -192,10 +196,12 @@ class ChainSim:
         self.v_along[idx] = 0.0
         self.relay_cmd[idx] = 0.0
         self.head_cmd[idx] = 0.0
-        for arr, value in ((self.est, 0.0), (self.unheard_s, 0.0), (self.neigh_speed, 0.0),
-                           (self.raw, 0.0), (self.flow, 0.0), (self.tof, self.params.tof_range_m)):
+        for arr, value in ((self.est, 0.0), (self.est_slow, 0.0), (self.unheard_s, 0.0),
+                           (self.neigh_speed, 0.0), (self.raw, 0.0), (self.flow, 0.0),
+                           (self.tof, self.params.tof_range_m)):
             arr[idx] = value
         self.var[idx] = self.params.kalman_p0_db2
+        self.var_slow[idx] = self.params.kalman_p0_db2
         self.init[idx] = False
         self.received[idx] = False
         self.tof_ok[idx] = True
@@ -543,17 +549,25 @@ class ChainSim:
             self.est, self.var, self.init, raw, received, separation,
             prm.kalman_a_db_per_m, self.dt, prm.kalman_q_db2, prm.kalman_r_db2, prm.kalman_p0_db2,
         )
+        est_slow, var_slow, _ = kalman_step(
+            self.est_slow, self.var_slow, self.init, raw, received, separation,
+            prm.kalman_a_db_per_m, self.dt, prm.kalman_slow_q_db2, prm.kalman_r_db2,
+            prm.kalman_p0_db2,
+        )
         unheard = np.where(received, 0.0, self.unheard_s + self.dt)
         if mask is not None:
             keep = ~mask[:, None, None]
             est = np.where(keep, self.est, est)
             var = np.where(keep, self.var, var)
+            est_slow = np.where(keep, self.est_slow, est_slow)
+            var_slow = np.where(keep, self.var_slow, var_slow)
             init = np.where(keep, self.init, init)
             unheard = np.where(keep, self.unheard_s, unheard)
             neigh_speed = np.where(keep, self.neigh_speed, neigh_speed)
             raw = np.where(keep, self.raw, raw)
             received = np.where(keep, self.received, received)
         self.est, self.var, self.init = est, var, init
+        self.est_slow, self.var_slow = est_slow, var_slow
         self.unheard_s = np.where(has_side, unheard, 0.0)
         self.neigh_speed = neigh_speed
         self.raw = np.where(received, raw, 0.0)
@@ -600,6 +614,10 @@ class ChainSim:
                 init[..., side], (prm.rssi_lost_db - est[..., side]) / RSSI_SCALE_DB, 0.0
             )
             obs[..., i[f"{name}_lost"]] = lost[..., side]
+            obs[..., i[f"{name}_slow"]] = np.where(
+                init[..., side], (self.est_slow[:, sl, side] - RSSI_CENTER_DB) / RSSI_SCALE_DB, 0.0
+            )
+        obs[..., i["last_command"]] = self.relay_cmd / prm.max_speed_mps
         obs *= active[..., None]
         obs[..., i["active"]] = active
         return np.clip(obs, -30.0, 30.0)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-OBS_LAYOUT_VERSION = 1
+OBS_LAYOUT_VERSION = 2
 RSSI_CENTER_DB = 60.0
 RSSI_SCALE_DB = 10.0
 VAR_SCALE_DB2 = 10.0
@@ -41,6 +41,10 @@ OBS_FIELDS: tuple[tuple[str, str], ...] = (
     ("back_margin_lost", "(lost threshold - back estimate) / RSSI_SCALE_DB"),
     ("front_lost", "1 if the front link counts as lost (timeout or estimate past lost)"),
     ("back_lost", "1 if the back link counts as lost"),
+    # layout 2: what lets a policy hold still once the links are equal
+    ("front_slow", "slow Kalman estimate of the front link (kalman_slow_q_db2, scaled), 0 if not valid"),
+    ("back_slow", "slow Kalman estimate of the back link (scaled), 0 if not valid"),
+    ("last_command", "own forward-speed command of the last step, after the safety rules (/ top speed)"),
 )
 OBS_INDEX: dict[str, int] = {name: i for i, (name, _) in enumerate(OBS_FIELDS)}
 OBS_SIZE = len(OBS_FIELDS)

@@ -94,6 +94,11 @@ class RadioParams:
     #: initial variance P0, dB^2 (the paper initialises P with Q; the first measurement's
     #: variance R estimates better)
     kalman_p0_db2: float = 3.0
+    #: process noise of the second, slow filter of each link, dB^2 per step (same A, R
+    #: and P0). Not in the paper: a relay that holds still can average over a longer
+    #: window (steady-state std 0.48 dB against 0.83 dB at Q = 0.2); the learned
+    #: policies read it (observation fields ``*_slow``), the U-Chain laws do not
+    kalman_slow_q_db2: float = 0.02
     # --- drones ---
     #: top forward speed along the tunnel, m/s
     max_speed_mps: float = 0.3
@@ -198,6 +203,7 @@ RADIO_PRESETS: dict[str, RadioParams] = {
         kalman_q_db2=0.5,
         kalman_r_db2=5.0,
         kalman_p0_db2=5.0,
+        kalman_slow_q_db2=0.05,
         max_speed_mps=0.4,
         takeoff_delay_s=5.5,
         flow_noise_mps=0.03,

@@ -17,6 +17,8 @@ void uchain_reset(uchain_state_t *state)
   for (side = 0; side < 2; side++) {
     state->estimate_db[side] = 0.0f;
     state->variance_db2[side] = UCHAIN_KALMAN_P0_DB2;
+    state->estimate_slow_db[side] = 0.0f;
+    state->variance_slow_db2[side] = UCHAIN_KALMAN_P0_DB2;
     state->initialised[side] = 0;
     state->unheard_periods[side] = 0;
     state->neighbour_speed_mps[side] = 0.0f;
@@ -27,6 +29,7 @@ void uchain_reset(uchain_state_t *state)
     state->policy_last_valid[side] = 0;
   }
   state->own_speed_mps = 0.0f;
+  state->last_command_mps = 0.0f;
 }
 
 uint8_t uchain_side_lost(const uchain_state_t *state, int side)
@@ -35,28 +38,41 @@ uint8_t uchain_side_lost(const uchain_state_t *state, int side)
                    || (state->initialised[side] && state->estimate_db[side] > UCHAIN_RSSI_LOST_DB));
 }
 
-/* Paper Eq. 16-19: predict with the separation speed, update where a packet arrived. */
+/* Paper Eq. 16-19 on one filter (estimate, variance) with process noise q:
+ * predict with the separation speed, update where a packet arrived. */
+static void kalman_filter(float *estimate_db, float *variance_db2, uint8_t initialised,
+                          uint8_t received, float raw_db, float separation_mps, float q_db2)
+{
+  float predicted = *estimate_db + UCHAIN_KALMAN_A_DB_PER_M * separation_mps * UCHAIN_CONTROL_DT_S;
+  float predicted_var = *variance_db2 + q_db2;
+  if (received && !initialised) {
+    *estimate_db = raw_db;
+    *variance_db2 = UCHAIN_KALMAN_P0_DB2;
+  } else if (received) {
+    float gain = predicted_var / (predicted_var + UCHAIN_KALMAN_R_DB2);
+    *estimate_db = predicted + gain * (raw_db - predicted);
+    *variance_db2 = (1.0f - gain) * predicted_var;
+  } else if (initialised) {
+    *estimate_db = predicted;
+    *variance_db2 = predicted_var;
+  } else {
+    /* a filter that never had a measurement stays empty */
+    *estimate_db = 0.0f;
+    *variance_db2 = UCHAIN_KALMAN_P0_DB2;
+  }
+}
+
+/* Both filters of one side: they see the same packets, so they share `initialised`. */
 static void kalman_side(uchain_state_t *state, int side, uint8_t received, float raw_db,
                         float separation_mps)
 {
-  float predicted = state->estimate_db[side]
-                    + UCHAIN_KALMAN_A_DB_PER_M * separation_mps * UCHAIN_CONTROL_DT_S;
-  float predicted_var = state->variance_db2[side] + UCHAIN_KALMAN_Q_DB2;
-  if (received && !state->initialised[side]) {
-    state->estimate_db[side] = raw_db;
-    state->variance_db2[side] = UCHAIN_KALMAN_P0_DB2;
+  uint8_t initialised = state->initialised[side];
+  kalman_filter(&state->estimate_db[side], &state->variance_db2[side], initialised, received,
+                raw_db, separation_mps, UCHAIN_KALMAN_Q_DB2);
+  kalman_filter(&state->estimate_slow_db[side], &state->variance_slow_db2[side], initialised,
+                received, raw_db, separation_mps, UCHAIN_KALMAN_SLOW_Q_DB2);
+  if (received) {
     state->initialised[side] = 1;
-  } else if (received) {
-    float gain = predicted_var / (predicted_var + UCHAIN_KALMAN_R_DB2);
-    state->estimate_db[side] = predicted + gain * (raw_db - predicted);
-    state->variance_db2[side] = (1.0f - gain) * predicted_var;
-  } else if (state->initialised[side]) {
-    state->estimate_db[side] = predicted;
-    state->variance_db2[side] = predicted_var;
-  } else {
-    /* a filter that never had a measurement stays empty */
-    state->estimate_db[side] = 0.0f;
-    state->variance_db2[side] = UCHAIN_KALMAN_P0_DB2;
   }
 }
 
@@ -107,6 +123,7 @@ static void observe(const uchain_state_t *state, const uchain_input_t *input, fl
   static const int margin_takeoff[2] = {UCHAIN_OBS_FRONT_MARGIN_TAKEOFF, UCHAIN_OBS_BACK_MARGIN_TAKEOFF};
   static const int margin_lost[2] = {UCHAIN_OBS_FRONT_MARGIN_LOST, UCHAIN_OBS_BACK_MARGIN_LOST};
   static const int lost[2] = {UCHAIN_OBS_FRONT_LOST, UCHAIN_OBS_BACK_LOST};
+  static const int slow[2] = {UCHAIN_OBS_FRONT_SLOW, UCHAIN_OBS_BACK_SLOW};
   int i, side;
   for (i = 0; i < UCHAIN_OBS_SIZE; i++) {
     obs[i] = 0.0f;
@@ -128,7 +145,9 @@ static void observe(const uchain_state_t *state, const uchain_input_t *input, fl
     obs[margin_takeoff[side]] = init ? (UCHAIN_RSSI_TAKEOFF_DB - est) / UCHAIN_RSSI_SCALE_DB : 0.0f;
     obs[margin_lost[side]] = init ? (UCHAIN_RSSI_LOST_DB - est) / UCHAIN_RSSI_SCALE_DB : 0.0f;
     obs[lost[side]] = uchain_side_lost(state, side) ? 1.0f : 0.0f;
+    obs[slow[side]] = init ? scaled_rssi(state->estimate_slow_db[side]) : 0.0f;
   }
+  obs[UCHAIN_OBS_LAST_COMMAND] = state->last_command_mps / UCHAIN_MAX_SPEED_MPS;
   obs[UCHAIN_OBS_OWN_SPEED] = state->own_speed_mps / UCHAIN_MAX_SPEED_MPS;
   obs[UCHAIN_OBS_FRONT_IS_HEAD] = input->front_is_head ? 1.0f : 0.0f;
   obs[UCHAIN_OBS_BACK_IS_BASE] = input->back_is_base ? 1.0f : 0.0f;
@@ -174,4 +193,5 @@ void uchain_step(uchain_state_t *state, const uchain_input_t *input, uchain_outp
   output->command_mps = input->active
                             ? safety_rules(state, clampf(action, -1.0f, 1.0f) * UCHAIN_MAX_SPEED_MPS)
                             : 0.0f;
+  state->last_command_mps = output->command_mps;
 }

@@ -48,6 +48,8 @@ typedef struct {
 typedef struct {
   float estimate_db[2];       /* Kalman estimate of each link's RSSI, dB */
   float variance_db2[2];      /* its variance, dB^2 */
+  float estimate_slow_db[2];  /* the slow filter (UCHAIN_KALMAN_SLOW_Q_DB2), same updates */
+  float variance_slow_db2[2];
   uint8_t initialised[2];     /* 1 once the filter has had a measurement */
   uint16_t unheard_periods[2]; /* periods since the last packet (saturating) */
   float neighbour_speed_mps[2]; /* last reported neighbour speeds, m/s */
@@ -55,6 +57,7 @@ typedef struct {
   uint8_t received[2];        /* this period's packets (observation raw fields) */
   float raw_db[2];
   float own_speed_mps;
+  float last_command_mps;     /* the command sent last period, after the rules, m/s */
   /* policy memory: the last raw RSSI heard per side (raw-signal U-Chain) */
   float policy_last_raw[2];
   uint8_t policy_last_valid[2];
