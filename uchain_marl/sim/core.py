@@ -55,6 +55,10 @@ RANDOM_START_MARGIN_DB = 3.0
 _S_MEAS_NOISE, _S_MEAS_LOSS, _S_FLOW, _S_TOF = 1, 2, 3, 4
 #: ToF draws are counted per physics sub-step: step * _MAX_SUBSTEPS + sub-step
 _MAX_SUBSTEPS = 1024
+#: an arming timer within this of zero has run out (it sums control periods), seconds
+ARM_TIMER_SLACK_S = 1e-9
+#: ``backend`` choices: numba's compiled step where eligible ("auto"), or one of them
+BACKENDS = ("auto", "numpy", "numba")
 
 
 @dataclass
@@ -84,6 +88,7 @@ class ChainSim:
         batch_size: int = 1,
         dynamics: str | None = None,
         base_signal: str = "filtered",
+        backend: str = "auto",
     ):
         if batch_size < 1:
             raise ValueError(f"batch_size: must be >= 1, got {batch_size}")
@@ -109,6 +114,28 @@ class ChainSim:
             from .faults import FaultInjector
 
             self.faults = FaultInjector(self, scenario.faults)
+        self._fast = self._fast_path(backend)
+        #: the backend that steps this sim: "numba" or "numpy"
+        self.backend = "numpy" if self._fast is None else "numba"
+
+    def _fast_path(self, backend: str):
+        """The numba fast path (sim/fastpath.py) when ``backend`` asks for it and it applies."""
+        if backend not in BACKENDS:
+            raise ValueError(f"backend: must be one of {BACKENDS}, got {backend!r}")
+        if backend == "numpy":
+            return None
+        try:
+            from . import fastpath
+        except ImportError as exc:
+            if backend == "numba":
+                raise ValueError(f"backend: 'numba' needs the numba package ({exc})") from None
+            return None
+        reason = fastpath.ineligible_reason(self.params, self.dynamics)
+        if reason is not None:
+            if backend == "numba":
+                raise ValueError(f"backend: 'numba' does not implement {reason}")
+            return None
+        return fastpath.FastPath(self)
 
     # ------------------------------------------------------------------ setup
     def _alloc(self) -> None:
@@ -301,6 +328,8 @@ class ChainSim:
             raise ValueError("relay actions: contain NaN or infinite values")
         if self.faults is not None:
             self.faults.apply(self)
+        if self._fast is not None:
+            return self._fast.step(self, np.ascontiguousarray(action))
         cmd = np.zeros((b, self.n_slots))
         cmd[:, 1:-1] = np.clip(action, -1.0, 1.0) * prm.max_speed_mps
         cmd[:, 0] = self._head_command()
@@ -459,7 +488,7 @@ class ChainSim:
         prm = self.params
         arming = self.status == ARMING
         self.arm_timer = np.where(arming, self.arm_timer - self.dt, 0.0)
-        joined = arming & (self.arm_timer <= 1e-9)
+        joined = arming & (self.arm_timer <= ARM_TIMER_SLACK_S)
         if joined.any():
             self.status = np.where(joined, FLYING, self.status).astype(np.int8)
             s = self.s.copy()
@@ -576,6 +605,8 @@ class ChainSim:
     # ------------------------------------------------------------ observation
     def observations(self) -> np.ndarray:
         """Relay observations (B, R, OBS_SIZE) float32 (see observation.py)."""
+        if self._fast is not None:
+            return self._fast.observations(self)
         prm = self.params
         b, r = self.batch_size, self.n_relays
         obs = np.zeros((b, r, OBS_SIZE), dtype=np.float32)

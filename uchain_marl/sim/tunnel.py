@@ -34,6 +34,10 @@ COLLINEAR_SIN = 1e-9
 MITRE_LIMIT = 4.0
 #: Padding coordinate for unused polygon edges: far from any map, never hit.
 PAD_COORD_M = 1e7
+#: The parity ray of ``TunnelBatch.inside``: an irrational-ish direction avoids vertex
+#: hits; long enough to leave any map, metres.
+INSIDE_RAY_DIRECTION = (0.6, 0.8)
+INSIDE_RAY_LENGTH_M = 1e6
 
 
 class TunnelError(UChainError):
@@ -358,9 +362,8 @@ class TunnelBatch:
     def inside(self, xy: np.ndarray) -> np.ndarray:
         """Whether points (B, K, 2) lie in the free space (crossing parity)."""
         ray = np.zeros(xy.shape[:-1] + (1, 2))
-        ray[..., 0, 0] = 0.6  # an irrational-ish direction avoids vertex hits
-        ray[..., 0, 1] = 0.8
-        hits = self._crossing_params(xy, xy[..., None, :] + ray * 1e6)[..., 0, :]
+        ray[..., 0, :] = INSIDE_RAY_DIRECTION
+        hits = self._crossing_params(xy, xy[..., None, :] + ray * INSIDE_RAY_LENGTH_M)[..., 0, :]
         return (np.isfinite(hits).sum(-1) % 2) == 1
 
     def _crossing_params(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:

@@ -1,0 +1,120 @@
+"""The numba fast path (sim/fastpath.py) steps exactly like the numpy reference.
+
+Both backends run the same scenario side by side under the same actions; every
+state array, every StepResult field and the observations must agree bit for bit
+(the fast path evaluates log10, log1p and cos with the same numpy calls as the
+reference, so nothing is left to rounding).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uchain_marl.policies.registry import make_policy
+from uchain_marl.sim import fastpath
+from uchain_marl.sim.core import ChainSim
+from uchain_marl.sim.scenario import load_scenario
+
+#: scenario, overrides, batch size, steps, reset mask every this many steps (0: never)
+CASES = {
+    # one shared L-shaped map, random starts, head static
+    "paper-a": ("paper-a", {}, 3, 300, 0),
+    # take-offs from the base while the head explores; the base's raw take-off signal
+    "paper-explore": ("paper-explore", {}, 2, 500, 0),
+    # a procedural tunnel per environment, re-drawn by masked resets
+    "random-masked-resets": ("random", {}, 4, 400, 90),
+    # the firmware preset (10 Hz, 2 sub-steps, other thresholds), walls shadowing, back-and-forth head
+    "firmware": ("paper-explore", {"radio": {"preset": "firmware", "shadowing": "walls"},
+                                   "head": {"mode": "back_and_forth", "speed_mps": 0.4, "travel_s": 35.0}},
+                 2, 600, 0),
+    # faults: a relay blacked out, a packet-loss burst, a fast head, a relay lost
+    "faults": ("faults-link_blackout", {"faults": [
+        {"kind": "link_blackout", "relay": 1, "at_s": 20, "duration_s": 5},
+        {"kind": "packet_loss_burst", "at_s": 40, "duration_s": 10, "probability": 0.7},
+        {"kind": "relay_loss", "relay": 2, "at_s": 70},
+        {"kind": "head_too_fast", "at_s": 55, "duration_s": 10, "speed_mps": 0.6}]}, 2, 400, 0),
+}
+#: ChainSim arrays that only the 2-D dynamics change
+TWO_D_ONLY = ("tof", "tof_ok")
+
+
+def _assert_same_state(ref: ChainSim, fast: ChainSim, where: str) -> None:
+    for name in fastpath.STATE_ARRAYS + TWO_D_ONLY:
+        a, b = getattr(ref, name), getattr(fast, name)
+        assert a.dtype == b.dtype and a.shape == b.shape, f"{where}: {name} dtype/shape"
+        assert np.array_equal(a, b, equal_nan=True), f"{where}: {name} differs"
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_numba_backend_steps_bit_identical_to_numpy(case):
+    name, overrides, batch, steps, reset_every = CASES[case]
+    scenario = load_scenario(name).with_overrides(dynamics="centerline", **overrides)
+    base_signal = "raw" if case == "paper-explore" else "filtered"
+    ref = ChainSim(scenario, batch, base_signal=base_signal, backend="numpy")
+    fast = ChainSim(scenario, batch, base_signal=base_signal, backend="numba")
+    assert (ref.backend, fast.backend) == ("numpy", "numba")
+    ref.reset(11)
+    fast.reset(11)
+    policy = make_policy("uchain-k").bind(scenario.radio)
+    noise = np.random.default_rng(3)
+    launched = 0
+    for k in range(steps):
+        obs = ref.observations()
+        assert np.array_equal(obs, fast.observations()), f"step {k}: observations differ"
+        # the analytic policy plus noise (actions past +-1 exercise the clipping)
+        action = policy.act(obs) + noise.normal(0.0, 0.5, (batch, scenario.relays))
+        results = ref.step(action), fast.step(action)
+        for field in ("link_true_db", "bottleneck_db", "connected", "joined"):
+            a, b = (getattr(r, field) for r in results)
+            assert np.array_equal(a, b, equal_nan=True), f"step {k}: StepResult.{field} differs"
+        launched += int(results[0].joined.sum())
+        _assert_same_state(ref, fast, f"step {k}")
+        if reset_every and k % reset_every == reset_every - 1:
+            mask = np.arange(batch) % 2 == (k // reset_every) % 2
+            ref.reset(100 + k, mask=mask)
+            fast.reset(100 + k, mask=mask)
+            _assert_same_state(ref, fast, f"reset after step {k}")
+    assert np.array_equal(ref.observations(), fast.observations())
+    if case in ("paper-explore", "firmware"):
+        assert launched > 0, "the case should exercise take-offs"
+
+
+def test_env_k_of_a_numba_batch_equals_a_single_numba_env():
+    """Batch-size independence holds on the fast path too, serial or parallel."""
+    scenario = load_scenario("random").with_overrides(dynamics="centerline")
+    big = fastpath.PARALLEL_MIN_BATCH
+    batch = ChainSim(scenario, big, backend="numba")
+    batch._fast.threads = 2  # the parallel kernels (one thread runs them where there is one core)
+    single = ChainSim(scenario, 1, backend="numba")
+    batch.reset(20)
+    single.reset(20 + big - 1)
+    actions = np.random.default_rng(0).uniform(-1, 1, (60, big, scenario.relays))
+    for action in actions:
+        batch.step(action)
+        single.step(action[-1:])
+    for name in fastpath.STATE_ARRAYS:
+        assert np.array_equal(getattr(batch, name)[-1:], getattr(single, name), equal_nan=True), name
+
+
+def test_backend_choice():
+    scenario = load_scenario("paper-a")
+    assert ChainSim(scenario, 1, dynamics="centerline").backend == "numba"
+    # what the kernels do not implement falls back to numpy under "auto", and is an error under "numba"
+    assert ChainSim(scenario, 1, dynamics="2d").backend == "numpy"
+    with pytest.raises(ValueError, match="dynamics '2d'"):
+        ChainSim(scenario, 1, dynamics="2d", backend="numba")
+    corner = scenario.with_overrides(radio={"corner_loss_db": 3.0})
+    assert ChainSim(corner, 1, dynamics="centerline").backend == "numpy"
+    with pytest.raises(ValueError, match="corner_loss_db"):
+        ChainSim(corner, 1, dynamics="centerline", backend="numba")
+    with pytest.raises(ValueError, match="backend: must be one of"):
+        ChainSim(scenario, 1, backend="fortran")
+
+
+@pytest.mark.parametrize("length", [1, 7, 8, 9, 127, 128, 129, 300, 1000])
+def test_pairwise_sum_adds_in_numpys_order(length):
+    """The rock length sums interval widths like numpy's np.sum (pairwise, 8 accumulators)."""
+    rng = np.random.default_rng(length)
+    values = rng.standard_normal(length) * 10.0 ** rng.integers(-8, 9, length)
+    assert fastpath.pairwise_sum(values, 0, length) == values.sum()

@@ -1,0 +1,743 @@
+"""Numba fast path of :class:`~uchain_marl.sim.core.ChainSim`: one compiled call per control step.
+
+``ChainSim(..., backend="auto" | "numpy" | "numba")`` picks it. The numpy code in
+core.py stays the reference (and the fallback when numba is missing or the
+scenario uses something the kernels do not implement, see :func:`ineligible_reason`);
+these kernels redo, per environment and per slot, exactly the arithmetic of the
+reference in the same order:
+
+* the head command (script, external speed, fault override, end clearances), the
+  onboard rules (rules.py), the static-head hold, the physics sub-steps along the
+  centerline, the centerline point of every slot;
+* take-off (arming timers, joining, the base's launch rule);
+* optic flow, and the radio pass: chain neighbours, true link RSSI (the
+  crossing-parity obstruction of tunnel.py with the rock length summed like numpy's
+  pairwise ``sum``), noise and packet loss from the counter-based streams of rng.py
+  (the same splitmix64 words, bit for bit), the Kalman filters;
+* the relay observation (observation.py's layout).
+
+The fault injector keeps running in Python before each step: it only writes
+arrays the kernels read (status, blackouts, sensor flags, loss, speed limits).
+
+Floating point: every operation is the reference's IEEE operation, except that
+numpy evaluates ``log10`` and ``log1p`` with its own SIMD routines (SVML on
+AVX-512 machines) while the kernels call the C library, and the two differ in
+the last bit on some inputs. State then agrees to about 1e-13 (not bit for bit)
+on such machines and bit for bit where numpy uses the C library too; the integer
+random words are identical everywhere. A last-bit difference could only change a
+discrete decision (packet lost, rule fired) for a value within one ulp of its
+threshold.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+import os
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+from . import rng as crng
+from .core import (
+    _S_FLOW,
+    _S_MEAS_LOSS,
+    _S_MEAS_NOISE,
+    ARM_TIMER_SLACK_S,
+    ARMING,
+    BACK,
+    FLYING,
+    FRONT,
+    GROUND,
+    StepResult,
+)
+from .observation import OBS_HIGH, OBS_INDEX, OBS_LOW, OBS_SIZE, RSSI_CENTER_DB, RSSI_SCALE_DB, VAR_SCALE_DB2
+from .radio import RadioParams
+from .rules import TIMER_SLACK_S
+from .scenario import END_CLEARANCE_M
+from .tunnel import INSIDE_RAY_DIRECTION, INSIDE_RAY_LENGTH_M
+
+#: batches at least this large step their environments on numba's thread pool, when
+#: more than one thread is asked for
+PARALLEL_MIN_BATCH = 256
+#: environment variable: threads of the fast path (default 1; a busy machine's cores make
+#: a parallel loop wait for its slowest thread)
+THREADS_ENV = "UCHAIN_SIM_THREADS"
+
+# ------------------------------------------------------------------ parameters
+#: indices into the parameter vector the kernels read (derived values computed in
+#: Python with the reference's expressions, so they round the same way)
+(P_DT, P_SUB_DT, P_MAX_DV, P_MAX_SPEED, P_LOST, P_TOO_CLOSE, P_TAKEOFF, P_TIMEOUT, P_HEAD_STOP,
+ P_PUSH, P_ROLLBACK, P_JOIN_M, P_COOLDOWN, P_DELAY, P_FLOW_NOISE, P_D0, P_ALPHA_LOS, P_ALPHA_MAX,
+ P_ALPHA_PER_WALL, P_ALPHA_PER_ROCK, P_KALMAN_A, P_KALMAN_Q, P_KALMAN_SLOW_Q, P_KALMAN_R, P_KALMAN_P0,
+ P_HEAD_SPEED, P_HEAD_TRAVEL, P_SIZE) = range(28)
+HEAD_STATIC, HEAD_EXPLORE, HEAD_BACK_AND_FORTH = 0, 1, 2
+_HEAD_MODES = {"static": HEAD_STATIC, "explore": HEAD_EXPLORE, "back_and_forth": HEAD_BACK_AND_FORTH}
+
+# random streams: the constants of rng.py (numba freezes module globals as constants)
+_GOLDEN = crng._GOLDEN
+_MIX1 = crng._MIX1
+_MIX2 = crng._MIX2
+_STEP_MUL = crng._STEP_MUL
+_STREAM_MUL = crng._STREAM_MUL
+_INV_2_53 = crng._INV_2_53
+_NORMAL_BASE = crng._NORMAL_STREAM_BASE
+_TWO_PI = 2.0 * np.pi  # rng.normal's factor, rounded once the same way
+#: the far end of TunnelBatch.inside's parity ray, relative to the point, metres
+_INSIDE_RAY_X_M = INSIDE_RAY_DIRECTION[0] * INSIDE_RAY_LENGTH_M
+_INSIDE_RAY_Y_M = INSIDE_RAY_DIRECTION[1] * INSIDE_RAY_LENGTH_M
+
+
+def ineligible_reason(params: RadioParams, dynamics: str) -> str | None:
+    """Why the kernels cannot step this configuration, or None when they can."""
+    if dynamics != "centerline":
+        return f"dynamics {dynamics!r} (the fast path implements 'centerline')"
+    for name in ("breakpoint_m", "corner_loss_db", "antenna_loss_db"):
+        if getattr(params, name) > 0:
+            return f"radio.{name} > 0 (an extension the fast path does not implement)"
+    return None
+
+
+def param_vector(params: RadioParams, head) -> np.ndarray:
+    """The float parameters of the kernels, in P_* order."""
+    prm = params
+    sub_dt = prm.control_dt_s / prm.physics_substeps
+    vec = np.zeros(P_SIZE)
+    vec[P_DT] = prm.control_dt_s
+    vec[P_SUB_DT] = sub_dt
+    vec[P_MAX_DV] = prm.max_accel_mps2 * sub_dt
+    vec[P_MAX_SPEED] = prm.max_speed_mps
+    vec[P_LOST] = prm.rssi_lost_db
+    vec[P_TOO_CLOSE] = prm.rssi_too_close_db
+    vec[P_TAKEOFF] = prm.rssi_takeoff_db
+    vec[P_TIMEOUT] = prm.link_timeout_s - TIMER_SLACK_S
+    vec[P_HEAD_STOP] = prm.rssi_lost_db - prm.head_stop_margin_db
+    vec[P_PUSH] = prm.push_speed_mps
+    vec[P_ROLLBACK] = prm.rollback_speed_mps
+    vec[P_JOIN_M] = prm.takeoff_join_m
+    vec[P_COOLDOWN] = prm.takeoff_cooldown_s
+    vec[P_DELAY] = prm.takeoff_delay_s
+    vec[P_FLOW_NOISE] = prm.flow_noise_mps
+    vec[P_D0] = prm.d0_m
+    vec[P_ALPHA_LOS] = prm.alpha_los
+    vec[P_ALPHA_MAX] = prm.alpha_max
+    vec[P_ALPHA_PER_WALL] = prm.alpha_per_wall
+    vec[P_ALPHA_PER_ROCK] = prm.alpha_per_rock_m
+    vec[P_KALMAN_A] = prm.kalman_a_db_per_m
+    vec[P_KALMAN_Q] = prm.kalman_q_db2
+    vec[P_KALMAN_SLOW_Q] = prm.kalman_slow_q_db2
+    vec[P_KALMAN_R] = prm.kalman_r_db2
+    vec[P_KALMAN_P0] = prm.kalman_p0_db2
+    vec[P_HEAD_SPEED] = head.speed_mps
+    vec[P_HEAD_TRAVEL] = head.travel_s
+    return vec
+
+
+# ---------------------------------------------------------------- random words
+@njit(cache=True, inline="always")
+def _mix(z):
+    z = (z ^ (z >> np.uint64(30))) * _MIX1
+    z = (z ^ (z >> np.uint64(27))) * _MIX2
+    return z ^ (z >> np.uint64(31))
+
+
+@njit(cache=True, inline="always")
+def stream_base(key, step, stream):
+    """rng.uniform's per-(env, step, stream) word."""
+    base = key ^ (np.uint64(step) * _STEP_MUL)
+    return _mix(base ^ (np.uint64(stream) * _STREAM_MUL))
+
+
+@njit(cache=True, inline="always")
+def uniform_at(base, element):
+    """Element ``element`` (flat index) of rng.uniform's draw from ``base``."""
+    word = _mix(base + np.uint64(element + 1) * _GOLDEN)
+    return np.float64(word >> np.uint64(11)) * _INV_2_53
+
+
+# -------------------------------------------------------------------- geometry
+@njit(cache=True, inline="always")
+def _segment_of(cum_s, nseg, g, s):
+    count = 0
+    for k in range(cum_s.shape[1] - 1):
+        if s >= cum_s[g, k + 1]:
+            count += 1
+    return min(count, nseg[g] - 1)
+
+
+@njit(cache=True, inline="always")
+def _point_at(seg_start, seg_tangent, cum_s, nseg, seg_heading, g, s, xy_out, yaw_out, b, j):
+    """TunnelBatch.point_at for one abscissa, written to xy_out[b, j], yaw_out[b, j]."""
+    idx = _segment_of(cum_s, nseg, g, s)
+    ds = s - cum_s[g, idx]
+    xy_out[b, j, 0] = seg_start[g, idx, 0] + seg_tangent[g, idx, 0] * ds
+    xy_out[b, j, 1] = seg_start[g, idx, 1] + seg_tangent[g, idx, 1] * ds
+    yaw_out[b, j] = seg_heading[g, idx]
+
+
+@njit(cache=True, inline="always")
+def _crossings(edges, g, ox, oy, qx, qy, t_out):
+    """TunnelBatch._crossing_params for the segment o -> q: the hit parameters in
+    edge order into t_out, returns how many."""
+    dx, dy = qx - ox, qy - oy
+    count = 0
+    for e in range(edges.shape[1]):
+        e0x, e0y = edges[g, e, 0, 0], edges[g, e, 0, 1]
+        e1x, e1y = edges[g, e, 1, 0], edges[g, e, 1, 1]
+        edx, edy = e1x - e0x, e1y - e0y
+        diffx, diffy = e0x - ox, e0y - oy
+        straddles = (dx * diffy - dy * diffx > 0) != (dx * (e1y - oy) - dy * (e1x - ox) > 0)
+        if not straddles:
+            continue
+        denom = dx * edy - dy * edx
+        t = (diffx * edy - diffy * edx) / denom
+        if t > 0 and t < 1:
+            t_out[count] = t
+            count += 1
+    return count
+
+
+@njit(cache=True, inline="always")
+def _inside(edges, g, x, y, scratch):
+    """TunnelBatch.inside for one point (crossing parity along a fixed long ray)."""
+    hits = _crossings(edges, g, x, y, x + _INSIDE_RAY_X_M, y + _INSIDE_RAY_Y_M, scratch)
+    return hits % 2 == 1
+
+
+#: numpy's pairwise summation: blocks up to this size are summed with 8 accumulators
+_PAIRWISE_BLOCK = 128
+#: deepest halving pairwise_sum may need (2^32 terms)
+_PAIRWISE_DEPTH = 32
+
+
+@njit(cache=True, inline="always")
+def _block_sum(a, start, n):
+    """numpy's pairwise_sum of a[start:start + n] for n <= _PAIRWISE_BLOCK."""
+    if n < 8:
+        res = 0.0
+        for i in range(start, start + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[start], a[start + 1], a[start + 2], a[start + 3]
+    r4, r5, r6, r7 = a[start + 4], a[start + 5], a[start + 6], a[start + 7]
+    i = 8
+    while i < n - (n % 8):
+        k = start + i
+        r0 += a[k]
+        r1 += a[k + 1]
+        r2 += a[k + 2]
+        r3 += a[k + 3]
+        r4 += a[k + 4]
+        r5 += a[k + 5]
+        r6 += a[k + 6]
+        r7 += a[k + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[start + i]
+        i += 1
+    return res
+
+
+@njit(cache=True)
+def pairwise_sum(a, start, n):
+    """numpy's pairwise summation of a[start:start + n] (the order ``np.sum`` adds in).
+
+    Longer runs are halved (the first half a multiple of 8) and the halves' sums
+    added; written with an explicit stack because numba's cache mishandles recursion.
+    """
+    if n <= _PAIRWISE_BLOCK:
+        return _block_sum(a, start, n)
+    # post-order walk: each frame is (start, n, stage); stage 0 = not split yet,
+    # 1 = left half summed, 2 = both halves summed
+    frames = np.empty((_PAIRWISE_DEPTH, 3), dtype=np.int64)
+    left = np.empty(_PAIRWISE_DEPTH)
+    depth = 0
+    frames[0, 0], frames[0, 1], frames[0, 2] = start, n, 0
+    result = 0.0
+    while depth >= 0:
+        f_start, f_n, stage = frames[depth, 0], frames[depth, 1], frames[depth, 2]
+        half = f_n // 2
+        half -= half % 8
+        if stage == 0 and f_n <= _PAIRWISE_BLOCK:
+            result = _block_sum(a, f_start, f_n)
+            depth -= 1
+        elif stage == 0:
+            frames[depth, 2] = 1
+            depth += 1
+            frames[depth, 0], frames[depth, 1], frames[depth, 2] = f_start, half, 0
+            continue
+        elif stage == 1:
+            left[depth] = result
+            frames[depth, 2] = 2
+            depth += 1
+            frames[depth, 0], frames[depth, 1], frames[depth, 2] = f_start + half, f_n - half, 0
+            continue
+        else:
+            result = left[depth] + result
+            depth -= 1
+        # a finished frame hands ``result`` to its parent, whose stage says which half it was
+    return result
+
+
+@njit(cache=True, inline="always")
+def _insertion_sort(a, n):
+    """Sort a[:n] in place, ascending."""
+    for i in range(1, n):
+        value = a[i]
+        k = i - 1
+        while k >= 0 and a[k] > value:
+            a[k + 1] = a[k]
+            k -= 1
+        a[k + 1] = value
+
+
+@njit(cache=True, inline="always")
+def _link_factors(edges, g, px, py, qx, qy, prm, walls_mode, t_hits, widths):
+    """RadioModel.true_rssi's ``d / d0`` and ``10 alpha`` of one link (no extensions), with
+    tunnel.obstruction's rock length."""
+    n_edges = edges.shape[1]
+    count = _crossings(edges, g, px, py, qx, qy, t_hits)
+    dx, dy = qx - px, qy - py
+    length = math.sqrt(dx * dx + dy * dy)
+    if walls_mode:
+        extra = prm[P_ALPHA_PER_WALL] * count
+    else:
+        # the reference sorts every edge's parameter (misses read 1.0) and sums the rock
+        # intervals' widths (E + 1 of them) with numpy's pairwise order
+        start_inside = _inside(edges, g, px, py, widths)  # widths: scratch until filled below
+        _insertion_sort(t_hits, count)  # a few hits: cheaper than np.sort's allocation
+        prev = 0.0
+        for i in range(n_edges + 1):
+            bound = t_hits[i] if i < count else 1.0
+            width = bound - prev
+            prev = bound
+            interval_inside = (i % 2 == 0) == start_inside
+            widths[i] = 0.0 if interval_inside else width
+        extra = prm[P_ALPHA_PER_ROCK] * (pairwise_sum(widths, 0, n_edges + 1) * length)
+    d = max(length, prm[P_D0])
+    alpha = min(prm[P_ALPHA_LOS] + extra, prm[P_ALPHA_MAX])
+    return d / prm[P_D0], 10 * alpha
+
+
+# ------------------------------------------------------------------------ step
+@njit(cache=True, inline="always")
+def _clip(x, low, high):
+    return min(max(x, low), high)
+
+
+#: the order of the state arrays in the kernels' ``state`` tuple (ChainSim attribute names)
+STATE_ARRAYS = ("keys", "step_count", "t", "s", "xy", "yaw", "v_body", "v_along", "status", "arm_timer",
+                "since_launch", "est", "var", "est_slow", "var_slow", "init", "unheard_s", "neigh_speed",
+                "neighbours", "raw", "received", "flow", "relay_cmd", "head_cmd", "flow_ok", "blackout",
+                "speed_limit_mps", "head_speed_override_mps", "external_head_speed_mps", "launches",
+                "noise_var_db2", "packet_loss")
+#: the TunnelBatch arrays of the ``geometry`` tuple (nseg: segments per tunnel)
+GEOMETRY_ARRAYS = ("seg_start", "seg_tangent", "cum_s", "nseg", "seg_heading", "edges", "length")
+
+
+@njit(cache=True)
+def _advance_env(b, action, state, geometry, prm, config, ratio, ten_alpha, u1, u2, joined):
+    """ChainSim.step up to the radio's RSSI for environment b (one slot at a time).
+
+    Leaves, for the numpy pass between the kernels, each link's ``d / d0`` and
+    ``10 alpha`` (RSSI = 10 alpha log10(d / d0)) and the Box-Muller uniforms of
+    this step's optic-flow (columns 0..slots-1) and measurement noise (slots + the
+    (slot, side) index) normals.
+    """
+    (keys, step_count, t, s, xy, yaw, v_body, v_along, status, arm_timer, since_launch, est, var,
+     est_slow, var_slow, init, unheard_s, neigh_speed, neighbours, raw, received, flow, relay_cmd,
+     head_cmd, flow_ok, blackout, speed_limit, head_override, external_head, launches, noise_var,
+     packet_loss) = state
+    seg_start, seg_tangent, cum_s, nseg, seg_heading, edges, length = geometry
+    substeps, head_mode, base_raw, walls_mode = config
+    n = s.shape[1]
+    r = n - 2
+    g = b if length.shape[0] > 1 else 0
+    cmd = np.zeros(n)
+    # 1. the head's script speed, the bridge's and the fault's overrides, the end clearances
+    if head_mode == HEAD_STATIC:
+        speed = 0.0
+    elif head_mode == HEAD_EXPLORE:
+        speed = prm[P_HEAD_SPEED] if t[b] < prm[P_HEAD_TRAVEL] else 0.0
+    else:
+        leg = int(np.floor(t[b] / prm[P_HEAD_TRAVEL]))
+        speed = prm[P_HEAD_SPEED] if leg % 2 == 0 else -prm[P_HEAD_SPEED]
+    if not np.isnan(external_head[b]):
+        speed = external_head[b]
+    if not np.isnan(head_override[b]):
+        speed = head_override[b]
+    if s[b, 0] >= length[g] - END_CLEARANCE_M and speed > 0:
+        speed = 0.0
+    if s[b, 0] <= END_CLEARANCE_M and speed < 0:
+        speed = 0.0
+    cmd[0] = speed
+    for i in range(r):
+        cmd[i + 1] = _clip(action[b, i], -1.0, 1.0) * prm[P_MAX_SPEED]
+    # 2. the onboard rules (rules.onboard_rules), on every slot
+    for j in range(n):
+        is_head = j == 0
+        lost_f = unheard_s[b, j, FRONT] >= prm[P_TIMEOUT] or (init[b, j, FRONT]
+                                                              and est[b, j, FRONT] > prm[P_LOST])
+        lost_b = unheard_s[b, j, BACK] >= prm[P_TIMEOUT] or (init[b, j, BACK]
+                                                             and est[b, j, BACK] > prm[P_LOST])
+        close_f = init[b, j, FRONT] and est[b, j, FRONT] < prm[P_TOO_CLOSE] and not is_head
+        close_b = init[b, j, BACK] and est[b, j, BACK] < prm[P_TOO_CLOSE] and not is_head
+        out = cmd[j]
+        if close_b and not close_f:
+            out = max(out, prm[P_PUSH])
+        if close_f and not close_b:
+            out = min(out, -prm[P_PUSH])
+        if close_f and close_b:
+            out = 0.0
+        if lost_f and not is_head:
+            out = 0.0
+        if is_head and init[b, j, BACK] and est[b, j, BACK] > prm[P_HEAD_STOP]:
+            out = min(out, 0.0)
+        if lost_b:
+            out = -prm[P_ROLLBACK]
+        cmd[j] = out
+    if head_mode == HEAD_STATIC and np.isnan(head_override[b]) and np.isnan(external_head[b]):
+        cmd[0] = 0.0
+    for i in range(r):
+        if status[b, i] != FLYING:
+            cmd[i + 1] = 0.0
+        relay_cmd[b, i] = cmd[i + 1]
+    cmd[n - 1] = 0.0
+    head_cmd[b] = cmd[0]
+    # 3. physics sub-steps along the centerline (the base never moves)
+    sub_dt, max_dv = prm[P_SUB_DT], prm[P_MAX_DV]
+    for _ in range(substeps):
+        for j in range(n):
+            moving = j < n - 1 and (j == 0 or status[b, j - 1] == FLYING)
+            v = v_along[b, j] + _clip(cmd[j] - v_along[b, j], -max_dv, max_dv)
+            if moving:
+                v = _clip(v, -speed_limit[b, j], speed_limit[b, j])
+                s[b, j] = s[b, j] + v * sub_dt
+            else:
+                v = 0.0
+            v_along[b, j] = v
+            s[b, j] = _clip(s[b, j], 0.0, length[g])
+            v_body[b, j, 0] = v
+    for j in range(n):
+        _point_at(seg_start, seg_tangent, cum_s, nseg, seg_heading, g, s[b, j], xy, yaw, b, j)
+    dt = prm[P_DT]
+    t[b] += dt
+    step_count[b] += 1
+    since_launch[b] += dt
+    # 4. take-off
+    any_joined = False
+    for i in range(r):
+        joined[b, i] = False
+        if status[b, i] == ARMING:
+            arm_timer[b, i] = arm_timer[b, i] - dt
+            if arm_timer[b, i] <= ARM_TIMER_SLACK_S:
+                joined[b, i] = True
+                any_joined = True
+                status[b, i] = FLYING
+                s[b, i + 1] = prm[P_JOIN_M]
+                _point_at(seg_start, seg_tangent, cum_s, nseg, seg_heading, g, prm[P_JOIN_M],
+                          xy, yaw, b, i + 1)
+        else:
+            arm_timer[b, i] = 0.0
+    if any_joined:
+        since_launch[b] = 0.0
+    if base_raw:
+        signal = raw[b, n - 1, FRONT] if received[b, n - 1, FRONT] else -np.inf
+    else:
+        signal = est[b, n - 1, FRONT] if init[b, n - 1, FRONT] else -np.inf
+    first_ground = -1
+    any_arming = False
+    for i in range(r):
+        if status[b, i] == GROUND and first_ground < 0:
+            first_ground = i
+        any_arming |= status[b, i] == ARMING
+    if (first_ground >= 0 and not any_arming and since_launch[b] >= prm[P_COOLDOWN]
+            and signal > prm[P_TAKEOFF]):
+        status[b, first_ground] = ARMING
+        arm_timer[b, first_ground] = prm[P_DELAY]
+        launches[b] += 1
+        since_launch[b] = 0.0
+    # 5. the step's normal draws: uniforms here, Box-Muller in numpy (rng.box_muller)
+    key, step = keys[b], step_count[b]
+    flow_bases = (stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW),
+                  stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW + 1))
+    noise_bases = (stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE),
+                   stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE + 1))
+    for j in range(n):
+        u1[b, j] = uniform_at(flow_bases[0], j)
+        u2[b, j] = uniform_at(flow_bases[1], j)
+    for k in range(2 * n):
+        u1[b, n + k] = uniform_at(noise_bases[0], k)
+        u2[b, n + k] = uniform_at(noise_bases[1], k)
+    # 6. chain neighbours (a changed neighbour restarts that side's filters)
+    front = 0
+    for j in range(n):
+        member = j == 0 or j == n - 1 or status[b, j - 1] == FLYING
+        new_front = 0 if j == 0 else front
+        if member:
+            front = j
+        back = n - 1
+        for k in range(j + 1, n):
+            if k == n - 1 or status[b, k - 1] == FLYING:
+                back = k
+                break
+        for side in range(2):
+            new = new_front if side == FRONT else back
+            if neighbours[b, j, side] != new:
+                init[b, j, side] = False
+                unheard_s[b, j, side] = 0.0
+                neigh_speed[b, j, side] = 0.0
+                neighbours[b, j, side] = new
+    # 7. each member's back link: distance and attenuation factor
+    n_edges = edges.shape[1]
+    t_hits = np.empty(n_edges)
+    widths = np.empty(n_edges + 1)
+    for j in range(n - 1):
+        ratio[b, j], ten_alpha[b, j] = 1.0, 0.0
+        if j == 0 or status[b, j - 1] == FLYING:
+            q = neighbours[b, j, BACK]
+            ratio[b, j], ten_alpha[b, j] = _link_factors(edges, g, xy[b, j, 0], xy[b, j, 1], xy[b, q, 0],
+                                                         xy[b, q, 1], prm, walls_mode, t_hits, widths)
+
+
+@njit(cache=True)
+def _radio_env(b, state, prm, rssi, normal, link_true, bottleneck, connected):
+    """The rest of ChainSim.step for environment b: optic flow, packets, Kalman filters."""
+    (keys, step_count, t, s, xy, yaw, v_body, v_along, status, arm_timer, since_launch, est, var,
+     est_slow, var_slow, init, unheard_s, neigh_speed, neighbours, raw, received, flow, relay_cmd,
+     head_cmd, flow_ok, blackout, speed_limit, head_override, external_head, launches, noise_var,
+     packet_loss) = state
+    n = s.shape[1]
+    for j in range(n - 1):
+        flow[b, j] = v_body[b, j, 0] + normal[b, j] * prm[P_FLOW_NOISE] if flow_ok[b, j] else 0.0
+    flow[b, n - 1] = 0.0
+    worst = -np.inf
+    connected[b] = True
+    for j in range(n - 1):
+        if j == 0 or status[b, j - 1] == FLYING:
+            link_true[b, j] = rssi[b, j]
+            worst = max(worst, rssi[b, j])
+            connected[b] &= rssi[b, j] <= prm[P_LOST]
+        else:
+            link_true[b, j] = np.nan
+    bottleneck[b] = worst
+    noise_sd = math.sqrt(noise_var[b])
+    loss_base = stream_base(keys[b], step_count[b], _S_MEAS_LOSS)
+    kalman_a, dt, r_db2, p0_db2 = prm[P_KALMAN_A], prm[P_DT], prm[P_KALMAN_R], prm[P_KALMAN_P0]
+    q_db2, slow_q_db2, lost_db = prm[P_KALMAN_Q], prm[P_KALMAN_SLOW_Q], prm[P_LOST]
+    # the helpers below take scalars only: an array handed to a numba function costs
+    # reference-count updates on every call, more than the arithmetic here
+    for j in range(n):
+        member = j == 0 or j == n - 1 or status[b, j - 1] == FLYING
+        has_front = member and j != 0
+        has_back = member and j != n - 1
+        front, back = neighbours[b, j, FRONT], neighbours[b, j, BACK]
+        # packets first (each one updates its sender's reported speed), then the filters
+        true_front = link_true[b, min(front, n - 2)] if has_front else 0.0
+        true_back = link_true[b, j] if has_back else 0.0
+        # the reference draws (slots, 2) arrays, flattened in C order: element 2 slot + side
+        ok_front, meas_front = _packet(has_front, true_front, normal[b, n + 2 * j] * noise_sd,
+                                       uniform_at(loss_base, 2 * j), packet_loss[b], lost_db,
+                                       blackout[b, j] or blackout[b, front])
+        ok_back, meas_back = _packet(has_back, true_back, normal[b, n + 2 * j + 1] * noise_sd,
+                                     uniform_at(loss_base, 2 * j + 1), packet_loss[b], lost_db,
+                                     blackout[b, j] or blackout[b, back])
+        if ok_front:
+            neigh_speed[b, j, FRONT] = flow[b, front]
+        if ok_back:
+            neigh_speed[b, j, BACK] = flow[b, back]
+        own = flow[b, j]
+        for side in range(2):
+            ok = ok_front if side == FRONT else ok_back
+            measurement = meas_front if side == FRONT else meas_back
+            separation = neigh_speed[b, j, FRONT] - own if side == FRONT else own - neigh_speed[b, j, BACK]
+            has_side = has_front if side == FRONT else has_back
+            initialised = init[b, j, side]
+            est[b, j, side], var[b, j, side] = _kalman(
+                est[b, j, side], var[b, j, side], initialised, ok, measurement, separation, kalman_a, dt,
+                q_db2, r_db2, p0_db2)
+            # the slow bank shares ``init`` with the fast one
+            est_slow[b, j, side], var_slow[b, j, side] = _kalman(
+                est_slow[b, j, side], var_slow[b, j, side], initialised, ok, measurement, separation,
+                kalman_a, dt, slow_q_db2, r_db2, p0_db2)
+            init[b, j, side] = initialised or ok
+            unheard = 0.0 if ok else unheard_s[b, j, side] + dt
+            unheard_s[b, j, side] = unheard if has_side else 0.0
+            raw[b, j, side] = measurement if ok else 0.0
+            received[b, j, side] = ok
+
+
+@njit(cache=True, inline="always")
+def _packet(has_side, true_db, noise_db, loss_u, packet_loss, lost_db, blacked_out):
+    """One packet (rssi measure): (received, raw RSSI). Lost at random, when its RSSI
+    reads past lost, and when either end is blacked out."""
+    value = true_db + noise_db
+    ok = has_side and loss_u >= packet_loss and value <= lost_db and not blacked_out
+    return ok, value
+
+
+@njit(cache=True, inline="always")
+def _kalman(estimate, variance, initialised, ok, measurement, separation, kalman_a, dt, q_db2, r_db2,
+            p0_db2):
+    """kalman.kalman_step of one filter: (estimate, variance)."""
+    predicted = estimate + kalman_a * separation * dt
+    predicted_var = variance + q_db2
+    gain = predicted_var / (predicted_var + r_db2)
+    if ok and not initialised:
+        return measurement, p0_db2
+    if ok:
+        return predicted + gain * (measurement - predicted), (1.0 - gain) * predicted_var
+    if not initialised:
+        # filters never initialised stay empty
+        return 0.0, p0_db2
+    return predicted, predicted_var
+
+
+@njit(cache=True)
+def _advance_serial(action, state, geometry, prm, config, ratio, ten_alpha, u1, u2, joined):
+    for b in range(action.shape[0]):
+        _advance_env(b, action, state, geometry, prm, config, ratio, ten_alpha, u1, u2, joined)
+
+
+@njit(cache=True, parallel=True)
+def _advance_parallel(action, state, geometry, prm, config, ratio, ten_alpha, u1, u2, joined):
+    for b in prange(action.shape[0]):
+        # prange's index is unsigned; the kernel indexes with a signed one
+        _advance_env(np.int64(b), action, state, geometry, prm, config, ratio, ten_alpha, u1, u2, joined)
+
+
+@njit(cache=True)
+def _radio_serial(state, prm, rssi, normal, link_true, bottleneck, connected):
+    for b in range(rssi.shape[0]):
+        _radio_env(b, state, prm, rssi, normal, link_true, bottleneck, connected)
+
+
+@njit(cache=True, parallel=True)
+def _radio_parallel(state, prm, rssi, normal, link_true, bottleneck, connected):
+    for b in prange(rssi.shape[0]):
+        _radio_env(np.int64(b), state, prm, rssi, normal, link_true, bottleneck, connected)
+
+
+# ------------------------------------------------------------------ observation
+_I = OBS_INDEX
+(O_ACTIVE, O_FRONT_RAW_VALID, O_FRONT_RAW, O_BACK_RAW_VALID, O_BACK_RAW, O_FRONT_FILT_VALID,
+ O_BACK_FILT_VALID, O_FRONT_FILT, O_BACK_FILT, O_FRONT_VAR, O_BACK_VAR, O_OWN_SPEED, O_FRONT_SPEED,
+ O_BACK_SPEED, O_FRONT_IS_HEAD, O_BACK_IS_BASE, O_FRONT_TAKEOFF, O_BACK_TAKEOFF, O_FRONT_LOST_MARGIN,
+ O_BACK_LOST_MARGIN, O_FRONT_LOST, O_BACK_LOST, O_FRONT_SLOW, O_BACK_SLOW, O_LAST_COMMAND) = (
+    _I["active"], _I["front_raw_valid"], _I["front_raw"], _I["back_raw_valid"], _I["back_raw"],
+    _I["front_filtered_valid"], _I["back_filtered_valid"], _I["front_filtered"], _I["back_filtered"],
+    _I["front_variance"], _I["back_variance"], _I["own_speed"], _I["front_speed"], _I["back_speed"],
+    _I["front_is_head"], _I["back_is_base"], _I["front_margin_takeoff"], _I["back_margin_takeoff"],
+    _I["front_margin_lost"], _I["back_margin_lost"], _I["front_lost"], _I["back_lost"], _I["front_slow"],
+    _I["back_slow"], _I["last_command"])
+_SIDE_FIELDS = ((O_FRONT_RAW_VALID, O_FRONT_RAW, O_FRONT_FILT_VALID, O_FRONT_FILT, O_FRONT_VAR, O_FRONT_SPEED,
+                 O_FRONT_TAKEOFF, O_FRONT_LOST_MARGIN, O_FRONT_LOST, O_FRONT_SLOW),
+                (O_BACK_RAW_VALID, O_BACK_RAW, O_BACK_FILT_VALID, O_BACK_FILT, O_BACK_VAR, O_BACK_SPEED,
+                 O_BACK_TAKEOFF, O_BACK_LOST_MARGIN, O_BACK_LOST, O_BACK_SLOW))
+
+
+@njit(cache=True)
+def _observe(status, received, raw, init, est, var, est_slow, flow, neigh_speed, neighbours, unheard_s,
+             relay_cmd, prm, obs):
+    """ChainSim.observations: every field computed in float64, stored as float32, clipped."""
+    bsz, r = status.shape
+    n = r + 2
+    for b in range(bsz):
+        for i in range(r):
+            j = i + 1
+            for f in range(OBS_SIZE):
+                obs[b, i, f] = 0.0
+            if status[b, i] != FLYING:
+                continue
+            obs[b, i, O_ACTIVE] = 1.0
+            obs[b, i, O_OWN_SPEED] = flow[b, j] / prm[P_MAX_SPEED]
+            obs[b, i, O_FRONT_IS_HEAD] = 1.0 if neighbours[b, j, FRONT] == 0 else 0.0
+            obs[b, i, O_BACK_IS_BASE] = 1.0 if neighbours[b, j, BACK] == n - 1 else 0.0
+            obs[b, i, O_LAST_COMMAND] = relay_cmd[b, i] / prm[P_MAX_SPEED]
+            for side in range(2):
+                (f_raw_valid, f_raw, f_filt_valid, f_filt, f_var, f_speed, f_takeoff, f_lost_margin,
+                 f_lost, f_slow) = _SIDE_FIELDS[side]
+                if received[b, j, side]:
+                    obs[b, i, f_raw_valid] = 1.0
+                    obs[b, i, f_raw] = (raw[b, j, side] - RSSI_CENTER_DB) / RSSI_SCALE_DB
+                e = est[b, j, side]
+                if init[b, j, side]:
+                    obs[b, i, f_filt_valid] = 1.0
+                    obs[b, i, f_filt] = (e - RSSI_CENTER_DB) / RSSI_SCALE_DB
+                    obs[b, i, f_takeoff] = (prm[P_TAKEOFF] - e) / RSSI_SCALE_DB
+                    obs[b, i, f_lost_margin] = (prm[P_LOST] - e) / RSSI_SCALE_DB
+                    obs[b, i, f_slow] = (est_slow[b, j, side] - RSSI_CENTER_DB) / RSSI_SCALE_DB
+                obs[b, i, f_var] = var[b, j, side] / VAR_SCALE_DB2
+                obs[b, i, f_speed] = neigh_speed[b, j, side] / prm[P_MAX_SPEED]
+                lost = unheard_s[b, j, side] >= prm[P_TIMEOUT] or (init[b, j, side] and e > prm[P_LOST])
+                obs[b, i, f_lost] = 1.0 if lost else 0.0
+            for f in range(OBS_SIZE):
+                obs[b, i, f] = min(max(obs[b, i, f], np.float32(OBS_LOW)), np.float32(OBS_HIGH))
+
+
+# ----------------------------------------------------------------------- driver
+def _threads_from_env() -> int:
+    text = os.environ.get(THREADS_ENV, "1")
+    try:
+        threads = int(text)
+    except ValueError:
+        threads = 0
+    if threads < 1:
+        raise ValueError(f"{THREADS_ENV}: must be an integer >= 1, got {text!r}")
+    return threads
+
+
+class FastPath:
+    """The kernels bound to one ChainSim (its parameters; its arrays are read at each call)."""
+
+    def __init__(self, sim) -> None:
+        self.prm = param_vector(sim.params, sim.head)
+        #: physics sub-steps, head script, base take-off signal, shadowing mode
+        self.config = (int(sim.params.physics_substeps), _HEAD_MODES[sim.head.mode],
+                       sim.base_signal == "raw", sim.params.shadowing == "walls")
+        self._tunnels = None
+        self._nseg = np.zeros(1, dtype=np.int64)
+        self._state = operator.attrgetter(*STATE_ARRAYS)
+        #: threads that step a batch of at least PARALLEL_MIN_BATCH environments
+        self.threads = _threads_from_env()
+
+    def _segments(self, tunnels) -> np.ndarray:
+        if tunnels is not self._tunnels:
+            self._nseg = tunnels.seg_mask.sum(axis=1).astype(np.int64)
+            self._tunnels = tunnels
+        return self._nseg
+
+    def step(self, sim, action: np.ndarray) -> StepResult:
+        """One control step of every environment, in place on the sim's arrays."""
+        b, n = sim.batch_size, sim.n_slots
+        tb = sim.tunnels
+        state = self._state(sim)
+        geometry = (tb.seg_start, tb.seg_tangent, tb.cum_s, self._segments(tb), tb.seg_heading, tb.edges,
+                    tb.length)
+        parallel = self.threads > 1 and b >= PARALLEL_MIN_BATCH
+        if parallel:
+            numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
+        ratio, ten_alpha = np.empty((b, n - 1)), np.empty((b, n - 1))
+        u1, u2 = np.empty((b, 3 * n)), np.empty((b, 3 * n))
+        joined = np.empty((b, n - 2), dtype=bool)
+        (_advance_parallel if parallel else _advance_serial)(
+            action, state, geometry, self.prm, self.config, ratio, ten_alpha, u1, u2, joined)
+        # the transcendental functions run in numpy, as in the reference: numpy's SIMD
+        # log10/log1p may round differently from the C library the kernels would call
+        rssi = ten_alpha * np.log10(ratio)
+        normal = crng.box_muller(u1, u2)
+        link_true = np.empty((b, n - 1))
+        bottleneck = np.empty(b)
+        connected = np.empty(b, dtype=bool)
+        (_radio_parallel if parallel else _radio_serial)(
+            state, self.prm, rssi, normal, link_true, bottleneck, connected)
+        sim._link_true = link_true
+        return StepResult(link_true, bottleneck, connected, joined)
+
+    def observations(self, sim) -> np.ndarray:
+        obs = np.empty((sim.batch_size, sim.n_relays, OBS_SIZE), dtype=np.float32)
+        _observe(sim.status, sim.received, sim.raw, sim.init, sim.est, sim.var, sim.est_slow, sim.flow,
+                 sim.neigh_speed, sim.neighbours, sim.unheard_s, sim.relay_cmd, self.prm, obs)
+        return obs
