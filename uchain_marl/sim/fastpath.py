@@ -338,13 +338,13 @@ GEOMETRY_ARRAYS = ("seg_start", "seg_tangent", "cum_s", "nseg", "seg_heading", "
 
 
 @njit(cache=True)
-def _advance_env(b, action, state, geometry, prm, config, ratio, ten_alpha, u1, u2, joined):
+def _advance_env(b, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase, joined):
     """ChainSim.step up to the radio's RSSI for environment b (one slot at a time).
 
-    Leaves, for the numpy pass between the kernels, each link's ``d / d0`` and
-    ``10 alpha`` (RSSI = 10 alpha log10(d / d0)) and the Box-Muller uniforms of
-    this step's optic-flow (columns 0..slots-1) and measurement noise (slots + the
-    (slot, side) index) normals.
+    Leaves, for the numpy pass between the kernels (see FastPath.step), each link's
+    ``d / d0`` and ``10 alpha`` (RSSI = 10 alpha log10(d / d0)) and the Box-Muller
+    arguments ``-u1`` and ``2 pi u2`` of this step's optic-flow (columns 0..slots-1)
+    and measurement noise (slots + 2 slot + side) normals.
     """
     (keys, step_count, t, s, xy, yaw, v_body, v_along, status, arm_timer, since_launch, est, var,
      est_slow, var_slow, init, unheard_s, neigh_speed, neighbours, raw, received, flow, relay_cmd,
@@ -459,18 +459,18 @@ def _advance_env(b, action, state, geometry, prm, config, ratio, ten_alpha, u1, 
         arm_timer[b, first_ground] = prm[P_DELAY]
         launches[b] += 1
         since_launch[b] = 0.0
-    # 5. the step's normal draws: uniforms here, Box-Muller in numpy (rng.box_muller)
+    # 5. the step's normal draws (rng.normal): uniforms here, log1p and cos in numpy
     key, step = keys[b], step_count[b]
     flow_bases = (stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW),
                   stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW + 1))
     noise_bases = (stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE),
                    stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE + 1))
     for j in range(n):
-        u1[b, j] = uniform_at(flow_bases[0], j)
-        u2[b, j] = uniform_at(flow_bases[1], j)
+        neg_u1[b, j] = -uniform_at(flow_bases[0], j)
+        phase[b, j] = _TWO_PI * uniform_at(flow_bases[1], j)
     for k in range(2 * n):
-        u1[b, n + k] = uniform_at(noise_bases[0], k)
-        u2[b, n + k] = uniform_at(noise_bases[1], k)
+        neg_u1[b, n + k] = -uniform_at(noise_bases[0], k)
+        phase[b, n + k] = _TWO_PI * uniform_at(noise_bases[1], k)
     # 6. chain neighbours (a changed neighbour restarts that side's filters)
     front = 0
     for j in range(n):
@@ -503,23 +503,30 @@ def _advance_env(b, action, state, geometry, prm, config, ratio, ten_alpha, u1, 
 
 
 @njit(cache=True)
-def _radio_env(b, state, prm, rssi, normal, link_true, bottleneck, connected):
-    """The rest of ChainSim.step for environment b: optic flow, packets, Kalman filters."""
+def _radio_env(b, state, prm, ten_alpha, log10_ratio, log1p_neg_u1, cos_phase, link_true, bottleneck,
+               connected):
+    """The rest of ChainSim.step for environment b: optic flow, packets, Kalman filters.
+
+    Takes the numpy pass's log10(d / d0), log1p(-u1) and cos(2 pi u2), and finishes
+    the RSSI and the normals with the reference's own operations.
+    """
     (keys, step_count, t, s, xy, yaw, v_body, v_along, status, arm_timer, since_launch, est, var,
      est_slow, var_slow, init, unheard_s, neigh_speed, neighbours, raw, received, flow, relay_cmd,
      head_cmd, flow_ok, blackout, speed_limit, head_override, external_head, launches, noise_var,
      packet_loss) = state
     n = s.shape[1]
     for j in range(n - 1):
-        flow[b, j] = v_body[b, j, 0] + normal[b, j] * prm[P_FLOW_NOISE] if flow_ok[b, j] else 0.0
+        normal = _box_muller(log1p_neg_u1[b, j], cos_phase[b, j])
+        flow[b, j] = v_body[b, j, 0] + normal * prm[P_FLOW_NOISE] if flow_ok[b, j] else 0.0
     flow[b, n - 1] = 0.0
     worst = -np.inf
     connected[b] = True
     for j in range(n - 1):
         if j == 0 or status[b, j - 1] == FLYING:
-            link_true[b, j] = rssi[b, j]
-            worst = max(worst, rssi[b, j])
-            connected[b] &= rssi[b, j] <= prm[P_LOST]
+            rssi = ten_alpha[b, j] * log10_ratio[b, j]
+            link_true[b, j] = rssi
+            worst = max(worst, rssi)
+            connected[b] &= rssi <= prm[P_LOST]
         else:
             link_true[b, j] = np.nan
     bottleneck[b] = worst
@@ -538,10 +545,12 @@ def _radio_env(b, state, prm, rssi, normal, link_true, bottleneck, connected):
         true_front = link_true[b, min(front, n - 2)] if has_front else 0.0
         true_back = link_true[b, j] if has_back else 0.0
         # the reference draws (slots, 2) arrays, flattened in C order: element 2 slot + side
-        ok_front, meas_front = _packet(has_front, true_front, normal[b, n + 2 * j] * noise_sd,
+        noise_front = _box_muller(log1p_neg_u1[b, n + 2 * j], cos_phase[b, n + 2 * j])
+        noise_back = _box_muller(log1p_neg_u1[b, n + 2 * j + 1], cos_phase[b, n + 2 * j + 1])
+        ok_front, meas_front = _packet(has_front, true_front, noise_front * noise_sd,
                                        uniform_at(loss_base, 2 * j), packet_loss[b], lost_db,
                                        blackout[b, j] or blackout[b, front])
-        ok_back, meas_back = _packet(has_back, true_back, normal[b, n + 2 * j + 1] * noise_sd,
+        ok_back, meas_back = _packet(has_back, true_back, noise_back * noise_sd,
                                      uniform_at(loss_base, 2 * j + 1), packet_loss[b], lost_db,
                                      blackout[b, j] or blackout[b, back])
         if ok_front:
@@ -567,6 +576,12 @@ def _radio_env(b, state, prm, rssi, normal, link_true, bottleneck, connected):
             unheard_s[b, j, side] = unheard if has_side else 0.0
             raw[b, j, side] = measurement if ok else 0.0
             received[b, j, side] = ok
+
+
+@njit(cache=True, inline="always")
+def _box_muller(log1p_neg_u1, cos_phase):
+    """rng.normal's sqrt(-2 log1p(-u1)) cos(2 pi u2) from the numpy pass's two factors."""
+    return math.sqrt(-2.0 * log1p_neg_u1) * cos_phase
 
 
 @njit(cache=True, inline="always")
@@ -596,28 +611,33 @@ def _kalman(estimate, variance, initialised, ok, measurement, separation, kalman
 
 
 @njit(cache=True)
-def _advance_serial(action, state, geometry, prm, config, ratio, ten_alpha, u1, u2, joined):
+def _advance_serial(action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase, joined):
     for b in range(action.shape[0]):
-        _advance_env(b, action, state, geometry, prm, config, ratio, ten_alpha, u1, u2, joined)
+        _advance_env(b, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase, joined)
 
 
 @njit(cache=True, parallel=True)
-def _advance_parallel(action, state, geometry, prm, config, ratio, ten_alpha, u1, u2, joined):
+def _advance_parallel(action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase, joined):
     for b in prange(action.shape[0]):
         # prange's index is unsigned; the kernel indexes with a signed one
-        _advance_env(np.int64(b), action, state, geometry, prm, config, ratio, ten_alpha, u1, u2, joined)
+        _advance_env(np.int64(b), action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
+                     joined)
 
 
 @njit(cache=True)
-def _radio_serial(state, prm, rssi, normal, link_true, bottleneck, connected):
-    for b in range(rssi.shape[0]):
-        _radio_env(b, state, prm, rssi, normal, link_true, bottleneck, connected)
+def _radio_serial(state, prm, ten_alpha, log10_ratio, log1p_neg_u1, cos_phase, link_true, bottleneck,
+                  connected):
+    for b in range(link_true.shape[0]):
+        _radio_env(b, state, prm, ten_alpha, log10_ratio, log1p_neg_u1, cos_phase, link_true, bottleneck,
+                   connected)
 
 
 @njit(cache=True, parallel=True)
-def _radio_parallel(state, prm, rssi, normal, link_true, bottleneck, connected):
-    for b in prange(rssi.shape[0]):
-        _radio_env(np.int64(b), state, prm, rssi, normal, link_true, bottleneck, connected)
+def _radio_parallel(state, prm, ten_alpha, log10_ratio, log1p_neg_u1, cos_phase, link_true, bottleneck,
+                    connected):
+    for b in prange(link_true.shape[0]):
+        _radio_env(np.int64(b), state, prm, ten_alpha, log10_ratio, log1p_neg_u1, cos_phase, link_true,
+                   bottleneck, connected)
 
 
 # ------------------------------------------------------------------ observation
@@ -700,6 +720,10 @@ class FastPath:
         self._tunnels = None
         self._nseg = np.zeros(1, dtype=np.int64)
         self._state = operator.attrgetter(*STATE_ARRAYS)
+        b, n = sim.batch_size, sim.n_slots
+        #: what the kernels hand to numpy's log10, log1p and cos (see step)
+        self._scratch = (np.empty((b, n - 1)), np.empty((b, n - 1)), np.empty((b, 3 * n)),
+                         np.empty((b, 3 * n)))
         #: threads that step a batch of at least PARALLEL_MIN_BATCH environments
         self.threads = _threads_from_env()
 
@@ -719,20 +743,20 @@ class FastPath:
         parallel = self.threads > 1 and b >= PARALLEL_MIN_BATCH
         if parallel:
             numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
-        ratio, ten_alpha = np.empty((b, n - 1)), np.empty((b, n - 1))
-        u1, u2 = np.empty((b, 3 * n)), np.empty((b, 3 * n))
+        ratio, ten_alpha, neg_u1, phase = self._scratch
         joined = np.empty((b, n - 2), dtype=bool)
         (_advance_parallel if parallel else _advance_serial)(
-            action, state, geometry, self.prm, self.config, ratio, ten_alpha, u1, u2, joined)
-        # the transcendental functions run in numpy, as in the reference: numpy's SIMD
-        # log10/log1p may round differently from the C library the kernels would call
-        rssi = ten_alpha * np.log10(ratio)
-        normal = crng.box_muller(u1, u2)
+            action, state, geometry, self.prm, self.config, ratio, ten_alpha, neg_u1, phase, joined)
+        # the transcendental functions run in numpy, as in the reference (numpy's SIMD
+        # log10 and log1p round differently from the C library's on some inputs)
+        np.log10(ratio, out=ratio)
+        np.log1p(neg_u1, out=neg_u1)
+        np.cos(phase, out=phase)
         link_true = np.empty((b, n - 1))
         bottleneck = np.empty(b)
         connected = np.empty(b, dtype=bool)
         (_radio_parallel if parallel else _radio_serial)(
-            state, self.prm, rssi, normal, link_true, bottleneck, connected)
+            state, self.prm, ten_alpha, ratio, neg_u1, phase, link_true, bottleneck, connected)
         sim._link_true = link_true
         return StepResult(link_true, bottleneck, connected, joined)
 

@@ -54,10 +54,4 @@ def normal(keys: np.ndarray, step: np.ndarray, stream: int, shape: tuple[int, ..
     """
     u1 = uniform(keys, step, _NORMAL_STREAM_BASE + 2 * stream, shape)
     u2 = uniform(keys, step, _NORMAL_STREAM_BASE + 2 * stream + 1, shape)
-    return box_muller(u1, u2)
-
-
-def box_muller(u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
-    """Standard normals from two arrays of uniform [0, 1) numbers (also used by the
-    numba fast path, so that both round alike)."""
     return np.sqrt(-2.0 * np.log1p(-u1)) * np.cos(2.0 * np.pi * u2)
