@@ -4,12 +4,16 @@ side by side with VMAS's and MPE2's simple_spread when they are installed
 
 One agent-step is one relay (or one simple_spread agent) advancing one control
 step, observations included. Actions are drawn before the timed loop, the same
-way for every simulator. Run::
+way for every simulator. The uchain core runs on both backends (numpy; numba,
+which steps the centerline dynamics only, so 2-D rows are numpy), single-threaded
+and, for batches of at least fastpath.PARALLEL_MIN_BATCH, on ``--threads``
+threads; VMAS runs at torch threads 1 and ``--threads``, and each ratio compares
+the same thread count. Run::
 
     .venv/bin/python benchmarks/bench_throughput.py [--seconds 3] [--scenario paper-explore]
 
-Figures depend on the machine and its load: compare the ratios, printed from
-runs made in the same process one after the other.
+Figures depend on the machine and its load (the header prints the load average):
+compare the ratios, printed from runs made in the same process one after the other.
 """
 
 from __future__ import annotations
@@ -41,12 +45,16 @@ def _timed(step, seconds: float, agents_per_call: int, min_calls: int = 3) -> fl
             return calls * agents_per_call / elapsed
 
 
-def bench_core(scenario: str, batch: int, seconds: float, dynamics: str) -> float:
+def bench_core(scenario: str, batch: int, seconds: float, dynamics: str, backend: str,
+               threads: int = 1) -> float:
+    from uchain_marl.sim import fastpath
     from uchain_marl.sim.core import ChainSim
     from uchain_marl.sim.scenario import load_scenario
 
     scn = load_scenario(scenario)
-    sim = ChainSim(scn, batch, dynamics=dynamics)
+    os.environ[fastpath.THREADS_ENV] = str(threads)
+    sim = ChainSim(scn, batch, dynamics=dynamics, backend=backend)
+    os.environ.pop(fastpath.THREADS_ENV)
     sim.reset(0)
     actions = np.random.default_rng(0).uniform(-1, 1, (ACTION_SETS, batch, scn.relays))
     k = [0]
@@ -59,12 +67,13 @@ def bench_core(scenario: str, batch: int, seconds: float, dynamics: str) -> floa
     return _timed(step, seconds, batch * scn.relays)
 
 
-def bench_vmas(batch: int, seconds: float) -> float | None:
+def bench_vmas(batch: int, seconds: float, threads: int) -> float | None:
     try:
         import torch
         import vmas
     except ImportError:
         return None
+    torch.set_num_threads(threads)
     env = vmas.make_env("simple_spread", num_envs=batch, device="cpu", continuous_actions=True,
                         n_agents=SPREAD_AGENTS, seed=0)
     env.reset()
@@ -80,10 +89,10 @@ def bench_vmas(batch: int, seconds: float) -> float | None:
     return _timed(step, seconds, batch * SPREAD_AGENTS)
 
 
-def bench_pettingzoo(scenario: str, seconds: float, dynamics: str) -> float:
+def bench_pettingzoo(scenario: str, seconds: float, dynamics: str, backend: str) -> float:
     from uchain_marl.envs import uchain_v0
 
-    env = uchain_v0.parallel_env(scenario=scenario, dynamics=dynamics, record_trace=False)
+    env = uchain_v0.parallel_env(scenario=scenario, dynamics=dynamics, record_trace=False, backend=backend)
     return _time_parallel_env(env, -1.0, seconds)
 
 
@@ -117,42 +126,55 @@ def _fmt(x: float | None) -> str:
     return "n/a" if x is None else f"{x:,.0f}"
 
 
+def _ratio(ours: float, theirs: float | None) -> str:
+    return f"{ours / theirs:6.1f}x" if theirs else "    -"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=3.0, help="timed seconds per figure")
     parser.add_argument("--scenario", default="paper-explore", help="uchain scenario (default paper-explore)")
     parser.add_argument("--batches", default=",".join(map(str, BATCH_SIZES)),
                         help="comma-separated batch sizes")
+    parser.add_argument("--threads", type=int, default=2,
+                        help="threads of the multi-threaded rows (default 2)")
     args = parser.parse_args()
     batches = [int(b) for b in args.batches.split(",")]
-    try:
-        import torch
+    from uchain_marl.sim.fastpath import PARALLEL_MIN_BATCH
 
-        torch.set_num_threads(1)  # both sides single-threaded: numpy here, torch there
-        threads = "torch threads 1"
-    except ImportError:
-        threads = "no torch"
-    print(f"# agent-steps per second, CPU ({os.cpu_count()} cores, {threads}); "
+    load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
+    print(f"# agent-steps per second, CPU ({os.cpu_count()} cores, load average {load}); "
           f"uchain scenario {args.scenario}; VMAS/MPE2 simple_spread with {SPREAD_AGENTS} agents")
-    vmas_missing = mpe_missing = False
-    print(f"{'batched core':24s} {'envs':>6s} {'uchain':>12s} {'VMAS':>12s} {'ratio':>7s}")
+    t = args.threads
+    print(f"{'batched core':18s} {'envs':>5s} {'backend':>7s} {'threads':>7s} {'uchain':>11s} "
+          f"{'VMAS t1':>11s} {'ratio':>7s} {f'VMAS t{t}':>11s} {'ratio':>7s}")
+    vmas_missing = False
     for dynamics in ("centerline", "2d"):
         for batch in batches:
-            ours = bench_core(args.scenario, batch, args.seconds, dynamics)
-            theirs = bench_vmas(batch, args.seconds) if dynamics == "centerline" else None
-            vmas_missing |= theirs is None and dynamics == "centerline"
-            ratio = f"{ours / theirs:6.1f}x" if theirs else "    -"
-            print(f"{'core ' + dynamics:24s} {batch:6d} {_fmt(ours):>12s} {_fmt(theirs):>12s} {ratio:>7s}")
-    print(f"{'PettingZoo env':24s} {'':6s} {'uchain_v0':>12s} {'MPE2':>12s} {'ratio':>7s}")
+            rows = [("numpy", 1)]
+            if dynamics == "centerline":
+                rows.append(("numba", 1))
+                if t > 1 and batch >= PARALLEL_MIN_BATCH:
+                    rows.append(("numba", t))
+                vmas = (bench_vmas(batch, args.seconds, 1), bench_vmas(batch, args.seconds, t))
+                vmas_missing |= vmas[0] is None
+            else:
+                vmas = (None, None)
+            for backend, threads in rows:
+                ours = bench_core(args.scenario, batch, args.seconds, dynamics, backend, threads)
+                print(f"{'core ' + dynamics:18s} {batch:5d} {backend:>7s} {threads:7d} {_fmt(ours):>11s} "
+                      f"{_fmt(vmas[0]):>11s} {_ratio(ours, vmas[0]):>7s} "
+                      f"{_fmt(vmas[1]):>11s} {_ratio(ours, vmas[1]):>7s}")
+    print(f"{'PettingZoo env':18s} {'':5s} {'backend':>7s} {'threads':>7s} {'uchain_v0':>11s} "
+          f"{'MPE2':>11s} {'ratio':>7s}")
     mpe = bench_mpe2(args.seconds)
-    mpe_missing = mpe is None
-    for dynamics in ("centerline", "2d"):
-        ours = bench_pettingzoo(args.scenario, args.seconds, dynamics)
-        ratio = f"{ours / mpe:6.1f}x" if mpe else "    -"
-        print(f"{'uchain_v0 ' + dynamics:24s} {1:6d} {_fmt(ours):>12s} {_fmt(mpe):>12s} {ratio:>7s}")
+    for dynamics, backend in (("centerline", "numpy"), ("centerline", "numba"), ("2d", "numpy")):
+        ours = bench_pettingzoo(args.scenario, args.seconds, dynamics, backend)
+        print(f"{'uchain_v0 ' + dynamics:18s} {1:5d} {backend:>7s} {1:7d} {_fmt(ours):>11s} "
+              f"{_fmt(mpe):>11s} {_ratio(ours, mpe):>7s}")
     if vmas_missing:
         print("VMAS is not installed (pip install -e '.[bench]'): uchain figures only")
-    if mpe_missing:
+    if mpe is None:
         print("MPE2 is not installed (pip install -e '.[bench]'): uchain figures only")
 
 

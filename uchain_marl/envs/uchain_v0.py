@@ -81,7 +81,8 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
     ``base_signal``: ``filtered`` or ``raw`` (what the base's take-off rule
     reads); ``reward``: a RewardWeights or dict; ``max_cycles``: steps per
     episode (default from the duration); ``record_trace``: keep the trace
-    (default True); any scenario key (``relays``, ``radio``, ``head``,
+    (default True); ``backend``: the core's ``auto`` (numba where it applies),
+    ``numpy`` or ``numba``; any scenario key (``relays``, ``radio``, ``head``,
     ``duration_s``, ...) as an override.
 
     ## Version History
@@ -104,6 +105,7 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
         reward: RewardWeights | dict | None = None,
         max_cycles: int | None = None,
         record_trace: bool = True,
+        backend: str = "auto",
         **overrides: Any,
     ):
         unknown = set(overrides) - SCENARIO_KEYS
@@ -123,7 +125,7 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
         self.scenario = scn
         self.reward_weights = reward_weights(reward)
         self.render_mode = render_mode
-        self.sim = ChainSim(scn, 1, dynamics=dynamics, base_signal=base_signal)
+        self.sim = ChainSim(scn, 1, dynamics=dynamics, base_signal=base_signal, backend=backend)
         self.max_cycles = int(max_cycles) if max_cycles is not None else scn.n_steps
         if self.max_cycles < 1:
             raise UChainError(f"max_cycles: must be >= 1, got {max_cycles}")
@@ -167,11 +169,49 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
             self._recorder = TraceRecorder(self.sim)
             self._recorder.record(None, 0.0, np.zeros(self.scenario.relays))
         obs = self.sim.observations()[0]
-        return self._obs_dict(obs), self._infos(self.sim.link_true_db()[0])
+        link_true = self.sim.link_true_db()[0]
+        return self._obs_dict(obs), self._infos(link_true, float(np.nanmax(link_true)))
 
     def step(self, actions: dict[str, np.ndarray]):
         if not self.agents:
             raise UChainError("step() called on a finished episode: call reset() first")
+        action = self._actions(actions)
+        result = self.sim.step(action[None, :])
+        self.steps += 1
+        if self._recorder is not None:
+            self._recorder.record(result, float(self.sim.head_cmd[0]), self.sim.relay_cmd[0])
+        bottleneck_db = float(result.bottleneck_db[0])
+        reward = self._team_reward(action, bottleneck_db, bool(result.connected[0]))
+        obs = self._obs_dict(self.sim.observations()[0])
+        truncated = self.steps >= self.max_cycles
+        if self.reward_weights.balance > 0:  # optional per-relay term (reward.py)
+            imbalance = link_imbalance_db(result.link_true_db, self.sim.neighbours,
+                                          self.sim.status == FLYING)
+            per_relay = relay_rewards(self.reward_weights, np.array([reward]), imbalance)[0]
+            rewards = {a: float(per_relay[i]) for i, a in enumerate(self.possible_agents) if a in self.agents}
+        else:
+            # without that term every relay earns the team reward (relay_rewards), so the
+            # per-step numpy round trip is skipped
+            rewards = dict.fromkeys(self.agents, reward)
+        terminations = dict.fromkeys(self.agents, False)
+        truncations = dict.fromkeys(self.agents, truncated)
+        infos = self._infos(result.link_true_db[0], bottleneck_db)
+        if truncated:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return obs, rewards, terminations, truncations, infos
+
+    def _actions(self, actions: dict[str, np.ndarray]) -> np.ndarray:
+        """The relays' actions (R,), 0 for a relay without one; one array conversion when
+        every action is well formed, else the agent-by-agent check that names the bad one."""
+        values = [actions.get(agent, 0.0) for agent in self.possible_agents]
+        try:
+            action = np.array(values, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            action = None
+        if action is not None and action.size == len(values) and np.isfinite(action).all():
+            return action
         action = np.zeros(self.scenario.relays)
         for i, agent in enumerate(self.possible_agents):
             if agent in actions:
@@ -181,28 +221,7 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
                         f"action of {agent}: expected one finite number, got {actions[agent]!r}"
                     )
                 action[i] = value[0]
-        result = self.sim.step(action[None, :])
-        self.steps += 1
-        if self._recorder is not None:
-            self._recorder.record(result, float(self.sim.head_cmd[0]), self.sim.relay_cmd[0])
-        reward = self._team_reward(action, result.bottleneck_db[0], bool(result.connected[0]))
-        obs = self._obs_dict(self.sim.observations()[0])
-        truncated = self.steps >= self.max_cycles
-        imbalance = None
-        if self.reward_weights.balance > 0:  # optional per-relay term (reward.py)
-            imbalance = link_imbalance_db(result.link_true_db, self.sim.neighbours,
-                                          self.sim.status == FLYING)
-        per_relay = relay_rewards(self.reward_weights, np.array([reward]), imbalance)[0]
-        rewards = {a: float(per_relay[min(i, len(per_relay) - 1)])
-                   for i, a in enumerate(self.possible_agents) if a in self.agents}
-        terminations = {a: False for a in self.agents}
-        truncations = {a: truncated for a in self.agents}
-        infos = self._infos(result.link_true_db[0])
-        if truncated:
-            self.agents = []
-        if self.render_mode == "human":
-            self.render()
-        return obs, rewards, terminations, truncations, infos
+        return action
 
     def _team_reward(self, action: np.ndarray, bottleneck_db: float, connected: bool) -> float:
         flying = self.sim.status[:1] == FLYING
@@ -215,23 +234,26 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
     def _obs_dict(self, obs: np.ndarray) -> dict[str, np.ndarray]:
         return {a: obs[i] for i, a in enumerate(self.possible_agents) if a in self.agents}
 
-    def _infos(self, link_true: np.ndarray) -> dict[str, dict]:
+    def _infos(self, link_true: np.ndarray, bottleneck_db: float) -> dict[str, dict]:
         sim = self.sim
-        neighbours = sim.neighbours[0]
+        # Python lists and one copy of the positions: per-element numpy indexing costs
+        # more than the rest of a step on the fast path
+        s, xy = sim.s[0].tolist(), sim.xy[0].copy()
+        front, flying = sim.neighbours[0, :, 0].tolist(), (sim.status[0] == FLYING).tolist()
+        links = link_true.tolist()
         out = {}
         for i, agent in enumerate(self.possible_agents):
             if agent not in self.agents:
                 continue
             slot = i + 1
-            front = neighbours[slot, 0]
             out[agent] = {
-                "position_m": float(sim.s[0, slot]),
-                "xy_m": sim.xy[0, slot].copy(),
-                "flying": bool(sim.status[0, i] == FLYING),
-                "link_front_true_db": float(link_true[front]) if sim.status[0, i] == FLYING else None,
-                "link_back_true_db": float(link_true[slot]) if sim.status[0, i] == FLYING else None,
-                "bottleneck_db": float(np.nanmax(link_true)),
-                "head_position_m": float(sim.s[0, 0]),
+                "position_m": s[slot],
+                "xy_m": xy[slot],
+                "flying": flying[i],
+                "link_front_true_db": links[front[slot]] if flying[i] else None,
+                "link_back_true_db": links[slot] if flying[i] else None,
+                "bottleneck_db": bottleneck_db,
+                "head_position_m": s[0],
             }
         return out
 
