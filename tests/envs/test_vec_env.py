@@ -9,6 +9,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 from uchain_marl.envs import uchain_v0
 from uchain_marl.envs.vec_env import ChainGroup, UChainVecEnv
 from uchain_marl.errors import UChainError
+from uchain_marl.sim.core import FLYING
 
 #: short episodes so that the comparison crosses an episode boundary (paper-explore
 #: long enough for the base to launch a relay)
@@ -130,3 +131,32 @@ def test_per_relay_balance_and_motion_terms_match_the_pettingzoo_env():
         np.testing.assert_array_equal(rewards, np.float32([pz_rewards[f"relay_{i + 1}"] for i in range(4)]))
         differ |= len(set(rewards.tolist())) > 1
     assert differ  # the balance term makes the relays' rewards their own
+
+
+def test_hold_term_matches_the_pettingzoo_env_and_only_charges_relays_at_equality():
+    weights = {"hold": 1.0, "hold_band_db": 2.0}
+    vec = UChainVecEnv([ChainGroup("paper-b", 1)], reward=weights, seed=3)
+    vec.reset()
+    base = UChainVecEnv([ChainGroup("paper-b", 1)], seed=3)
+    base.reset()
+    env = uchain_v0.parallel_env(scenario="paper-b", dynamics="centerline", record_trace=False,
+                                 reward=weights)
+    env.reset(seed=3)
+    rng = np.random.default_rng(1)
+    charged = free = 0
+    for _ in range(40):
+        action = rng.uniform(-1, 1, 4).astype(np.float32)
+        sim = vec.groups[0].sim
+        _, rewards, _, _ = vec.step(action.reshape(-1, 1))
+        _, plain, _, _ = base.step(action.reshape(-1, 1))
+        _, pz_rewards, *_ = env.step({f"relay_{i + 1}": action[i:i + 1] for i in range(4)})
+        np.testing.assert_array_equal(rewards, np.float32([pz_rewards[f"relay_{i + 1}"] for i in range(4)]))
+        links = sim.link_true_db()[0]
+        front = links[sim.neighbours[0, 1:5, 0]]
+        imbalance = np.abs(front - links[1:5])
+        at_equality = (sim.status[0] == FLYING) & (imbalance < 2.0)
+        want = np.where(at_equality, np.abs(action), 0.0)
+        np.testing.assert_allclose(plain - rewards, want, atol=1e-5)
+        charged += int(at_equality.sum())
+        free += int((~at_equality).sum())
+    assert charged > 0 and free > 0  # both cases were exercised

@@ -18,6 +18,12 @@ reward for every relay): each flying relay also pays
 ``balance * |front link - back link| / RSSI_SCALE_DB`` on its own true links,
 a per-relay signal of the equal-links optimum that eases credit assignment
 under parameter sharing (:func:`relay_rewards`).
+
+Optional hold term (``hold``, 0 by default): each flying relay pays
+``hold * |a_t|`` while its own true links are within ``hold_band_db`` of each
+other. Unlike ``motion`` it leaves the approach free (a relay far from
+equality may move at full speed) and only makes motion at equality cost:
+what the position-std metric measures after convergence.
 """
 
 from __future__ import annotations
@@ -51,6 +57,15 @@ class RewardWeights:
     motion: float = 0.0
     #: per-relay cost of its own link imbalance |front - back| / RSSI_SCALE_DB (0: off)
     balance: float = 0.0
+    #: per-relay cost of |action| while its own true links are within hold_band_db (0: off)
+    hold: float = 0.0
+    #: the link imbalance under which the hold term applies, dB
+    hold_band_db: float = 1.0
+
+    @property
+    def per_relay(self) -> bool:
+        """A term that differs between the relays of one chain is on."""
+        return self.balance > 0 or self.hold > 0
 
 
 
@@ -116,10 +131,22 @@ def link_imbalance_db(link_true_db: np.ndarray, neighbours: np.ndarray, flying: 
     return np.where(flying, np.abs(np.nan_to_num(front - back)), 0.0)
 
 
-def relay_rewards(weights: RewardWeights, team: np.ndarray, imbalance_db: np.ndarray | None) -> np.ndarray:
-    """Per-relay rewards (B, R): the team reward, less the optional balance term."""
+def relay_rewards(
+    weights: RewardWeights,
+    team: np.ndarray,
+    imbalance_db: np.ndarray | None,
+    action: np.ndarray | None = None,
+    flying: np.ndarray | None = None,
+) -> np.ndarray:
+    """Per-relay rewards (B, R): the team reward, less the optional balance and hold terms.
+
+    The hold term needs ``action`` and ``flying`` (B, R) besides the imbalance.
+    """
     shape = (len(team), imbalance_db.shape[1]) if imbalance_db is not None else (len(team), 1)
     out = np.broadcast_to(team[:, None], shape)
     if weights.balance > 0 and imbalance_db is not None:
         out = out - weights.balance * imbalance_db / RSSI_SCALE_DB
+    if weights.hold > 0 and imbalance_db is not None and action is not None and flying is not None:
+        at_equality = flying & (imbalance_db < weights.hold_band_db)
+        out = out - weights.hold * np.where(at_equality, np.abs(np.clip(action, -1.0, 1.0)), 0.0)
     return np.array(out)

@@ -184,10 +184,11 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
         reward = self._team_reward(action, bottleneck_db, bool(result.connected[0]))
         obs = self._obs_dict(self.sim.observations()[0])
         truncated = self.steps >= self.max_cycles
-        if self.reward_weights.balance > 0:  # optional per-relay term (reward.py)
-            imbalance = link_imbalance_db(result.link_true_db, self.sim.neighbours,
-                                          self.sim.status == FLYING)
-            per_relay = relay_rewards(self.reward_weights, np.array([reward]), imbalance)[0]
+        if self.reward_weights.per_relay:  # optional per-relay terms (reward.py)
+            flying = self.sim.status == FLYING
+            imbalance = link_imbalance_db(result.link_true_db, self.sim.neighbours, flying)
+            per_relay = relay_rewards(self.reward_weights, np.array([reward]), imbalance,
+                                      action[None, :], flying)[0]
             rewards = {a: float(per_relay[i]) for i, a in enumerate(self.possible_agents) if a in self.agents}
         else:
             # without that term every relay earns the team reward (relay_rewards), so the

@@ -211,8 +211,8 @@ class UChainVecEnv(VecEnv):
         )
         group.ret += reward
         imbalance = (link_imbalance_db(result.link_true_db, sim.neighbours, flying)
-                     if self.reward_weights.balance > 0 else None)
-        per_relay = relay_rewards(self.reward_weights, reward, imbalance)
+                     if self.reward_weights.per_relay else None)
+        per_relay = relay_rewards(self.reward_weights, reward, imbalance, action, flying)
         group.bottleneck_sum += result.bottleneck_db
         group.connected_sum += result.connected
         obs = sim.observations().reshape(b * r, OBS_SIZE)
