@@ -61,9 +61,18 @@ from .tunnel import INSIDE_RAY_DIRECTION, INSIDE_RAY_LENGTH_M
 #: batches at least this large step their environments on numba's thread pool, when
 #: more than one thread is asked for
 PARALLEL_MIN_BATCH = 256
+#: environments per task of the parallel kernels (each task unpacks the state once)
+PARALLEL_CHUNK = 64
 #: environment variable: threads of the fast path (default 1; a busy machine's cores make
 #: a parallel loop wait for its slowest thread)
 THREADS_ENV = "UCHAIN_SIM_THREADS"
+
+# numpy's error model: a float division follows IEEE (inf, nan) as in the numpy
+# reference, without the checks that would raise ZeroDivisionError
+kernel = njit(cache=True, error_model="numpy")
+#: small helpers, inlined into the kernels by numba
+inline_kernel = njit(cache=True, inline="always", error_model="numpy")
+parallel_kernel = njit(cache=True, parallel=True, error_model="numpy")
 
 # ------------------------------------------------------------------ parameters
 #: indices into the parameter vector the kernels read (derived values computed in
@@ -135,21 +144,21 @@ def param_vector(params: RadioParams, head) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- random words
-@njit(cache=True, inline="always")
+@inline_kernel
 def _mix(z):
     z = (z ^ (z >> np.uint64(30))) * _MIX1
     z = (z ^ (z >> np.uint64(27))) * _MIX2
     return z ^ (z >> np.uint64(31))
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def stream_base(key, step, stream):
     """rng.uniform's per-(env, step, stream) word."""
     base = key ^ (np.uint64(step) * _STEP_MUL)
     return _mix(base ^ (np.uint64(stream) * _STREAM_MUL))
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def uniform_at(base, element):
     """Element ``element`` (flat index) of rng.uniform's draw from ``base``."""
     word = _mix(base + np.uint64(element + 1) * _GOLDEN)
@@ -157,7 +166,7 @@ def uniform_at(base, element):
 
 
 # -------------------------------------------------------------------- geometry
-@njit(cache=True, inline="always")
+@inline_kernel
 def _segment_of(cum_s, nseg, g, s):
     count = 0
     for k in range(cum_s.shape[1] - 1):
@@ -166,7 +175,7 @@ def _segment_of(cum_s, nseg, g, s):
     return min(count, nseg[g] - 1)
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def _point_at(seg_start, seg_tangent, cum_s, nseg, seg_heading, g, s, xy_out, yaw_out, b, j):
     """TunnelBatch.point_at for one abscissa, written to xy_out[b, j], yaw_out[b, j]."""
     idx = _segment_of(cum_s, nseg, g, s)
@@ -176,7 +185,7 @@ def _point_at(seg_start, seg_tangent, cum_s, nseg, seg_heading, g, s, xy_out, ya
     yaw_out[b, j] = seg_heading[g, idx]
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def _crossings(edges, g, ox, oy, qx, qy, t_out):
     """TunnelBatch._crossing_params for the segment o -> q: the hit parameters in
     edge order into t_out, returns how many."""
@@ -198,7 +207,7 @@ def _crossings(edges, g, ox, oy, qx, qy, t_out):
     return count
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def _inside(edges, g, x, y, scratch):
     """TunnelBatch.inside for one point (crossing parity along a fixed long ray)."""
     hits = _crossings(edges, g, x, y, x + _INSIDE_RAY_X_M, y + _INSIDE_RAY_Y_M, scratch)
@@ -211,7 +220,7 @@ _PAIRWISE_BLOCK = 128
 _PAIRWISE_DEPTH = 32
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def _block_sum(a, start, n):
     """numpy's pairwise_sum of a[start:start + n] for n <= _PAIRWISE_BLOCK."""
     if n < 8:
@@ -240,7 +249,7 @@ def _block_sum(a, start, n):
     return res
 
 
-@njit(cache=True)
+@kernel
 def pairwise_sum(a, start, n):
     """numpy's pairwise summation of a[start:start + n] (the order ``np.sum`` adds in).
 
@@ -281,7 +290,7 @@ def pairwise_sum(a, start, n):
     return result
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def _insertion_sort(a, n):
     """Sort a[:n] in place, ascending."""
     for i in range(1, n):
@@ -293,7 +302,7 @@ def _insertion_sort(a, n):
         a[k + 1] = value
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def _link_factors(edges, g, px, py, qx, qy, prm, walls_mode, t_hits, widths):
     """RadioModel.true_rssi's ``d / d0`` and ``10 alpha`` of one link (no extensions), with
     tunnel.obstruction's rock length."""
@@ -303,6 +312,10 @@ def _link_factors(edges, g, px, py, qx, qy, prm, walls_mode, t_hits, widths):
     length = math.sqrt(dx * dx + dy * dy)
     if walls_mode:
         extra = prm[P_ALPHA_PER_WALL] * count
+    elif count == 0:
+        # no crossing: the one interval is free space or rock, and numpy's sum of
+        # [1, 0, ...] or [0, ...] is exact
+        extra = prm[P_ALPHA_PER_ROCK] * ((0.0 if _inside(edges, g, px, py, widths) else 1.0) * length)
     else:
         # the reference sorts every edge's parameter (misses read 1.0) and sums the rock
         # intervals' widths (E + 1 of them) with numpy's pairwise order
@@ -322,9 +335,33 @@ def _link_factors(edges, g, px, py, qx, qy, prm, walls_mode, t_hits, widths):
 
 
 # ------------------------------------------------------------------------ step
-@njit(cache=True, inline="always")
+@inline_kernel
 def _clip(x, low, high):
     return min(max(x, low), high)
+
+
+@inline_kernel
+def _onboard_rules(cmd, is_head, init_front, init_back, est_front, est_back, unheard_front, unheard_back,
+                   prm):
+    """rules.onboard_rules for one drone: its commanded forward speed after the rules."""
+    lost_front = unheard_front >= prm[P_TIMEOUT] or (init_front and est_front > prm[P_LOST])
+    lost_back = unheard_back >= prm[P_TIMEOUT] or (init_back and est_back > prm[P_LOST])
+    close_front = init_front and est_front < prm[P_TOO_CLOSE] and not is_head
+    close_back = init_back and est_back < prm[P_TOO_CLOSE] and not is_head
+    out = cmd
+    if close_back and not close_front:
+        out = max(out, prm[P_PUSH])
+    if close_front and not close_back:
+        out = min(out, -prm[P_PUSH])
+    if close_front and close_back:
+        out = 0.0
+    if lost_front and not is_head:
+        out = 0.0
+    if is_head and init_back and est_back > prm[P_HEAD_STOP]:
+        out = min(out, 0.0)
+    if lost_back:
+        out = -prm[P_ROLLBACK]
+    return out
 
 
 #: the order of the state arrays in the kernels' ``state`` tuple (ChainSim attribute names)
@@ -337,9 +374,13 @@ STATE_ARRAYS = ("keys", "step_count", "t", "s", "xy", "yaw", "v_body", "v_along"
 GEOMETRY_ARRAYS = ("seg_start", "seg_tangent", "cum_s", "nseg", "seg_heading", "edges", "length")
 
 
-@njit(cache=True)
-def _advance_env(b, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase, joined):
-    """ChainSim.step up to the radio's RSSI for environment b (one slot at a time).
+@kernel
+def _advance_range(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
+                   joined):
+    """ChainSim.step up to the radio's RSSI for environments first..stop-1 (one slot at a time).
+
+    One call per range, not per environment: unpacking the state tuple costs a
+    reference count update per array.
 
     Leaves, for the numpy pass between the kernels (see FastPath.step), each link's
     ``d / d0`` and ``10 alpha`` (RSSI = 10 alpha log10(d / d0)) and the Box-Muller
@@ -354,158 +395,142 @@ def _advance_env(b, action, state, geometry, prm, config, ratio, ten_alpha, neg_
     substeps, head_mode, base_raw, walls_mode = config
     n = s.shape[1]
     r = n - 2
-    g = b if length.shape[0] > 1 else 0
-    cmd = np.zeros(n)
-    # 1. the head's script speed, the bridge's and the fault's overrides, the end clearances
-    if head_mode == HEAD_STATIC:
-        speed = 0.0
-    elif head_mode == HEAD_EXPLORE:
-        speed = prm[P_HEAD_SPEED] if t[b] < prm[P_HEAD_TRAVEL] else 0.0
-    else:
-        leg = int(np.floor(t[b] / prm[P_HEAD_TRAVEL]))
-        speed = prm[P_HEAD_SPEED] if leg % 2 == 0 else -prm[P_HEAD_SPEED]
-    if not np.isnan(external_head[b]):
-        speed = external_head[b]
-    if not np.isnan(head_override[b]):
-        speed = head_override[b]
-    if s[b, 0] >= length[g] - END_CLEARANCE_M and speed > 0:
-        speed = 0.0
-    if s[b, 0] <= END_CLEARANCE_M and speed < 0:
-        speed = 0.0
-    cmd[0] = speed
-    for i in range(r):
-        cmd[i + 1] = _clip(action[b, i], -1.0, 1.0) * prm[P_MAX_SPEED]
-    # 2. the onboard rules (rules.onboard_rules), on every slot
-    for j in range(n):
-        is_head = j == 0
-        lost_f = unheard_s[b, j, FRONT] >= prm[P_TIMEOUT] or (init[b, j, FRONT]
-                                                              and est[b, j, FRONT] > prm[P_LOST])
-        lost_b = unheard_s[b, j, BACK] >= prm[P_TIMEOUT] or (init[b, j, BACK]
-                                                             and est[b, j, BACK] > prm[P_LOST])
-        close_f = init[b, j, FRONT] and est[b, j, FRONT] < prm[P_TOO_CLOSE] and not is_head
-        close_b = init[b, j, BACK] and est[b, j, BACK] < prm[P_TOO_CLOSE] and not is_head
-        out = cmd[j]
-        if close_b and not close_f:
-            out = max(out, prm[P_PUSH])
-        if close_f and not close_b:
-            out = min(out, -prm[P_PUSH])
-        if close_f and close_b:
-            out = 0.0
-        if lost_f and not is_head:
-            out = 0.0
-        if is_head and init[b, j, BACK] and est[b, j, BACK] > prm[P_HEAD_STOP]:
-            out = min(out, 0.0)
-        if lost_b:
-            out = -prm[P_ROLLBACK]
-        cmd[j] = out
-    if head_mode == HEAD_STATIC and np.isnan(head_override[b]) and np.isnan(external_head[b]):
-        cmd[0] = 0.0
-    for i in range(r):
-        if status[b, i] != FLYING:
-            cmd[i + 1] = 0.0
-        relay_cmd[b, i] = cmd[i + 1]
-    cmd[n - 1] = 0.0
-    head_cmd[b] = cmd[0]
-    # 3. physics sub-steps along the centerline (the base never moves)
-    sub_dt, max_dv = prm[P_SUB_DT], prm[P_MAX_DV]
-    for _ in range(substeps):
-        for j in range(n):
-            moving = j < n - 1 and (j == 0 or status[b, j - 1] == FLYING)
-            v = v_along[b, j] + _clip(cmd[j] - v_along[b, j], -max_dv, max_dv)
-            if moving:
-                v = _clip(v, -speed_limit[b, j], speed_limit[b, j])
-                s[b, j] = s[b, j] + v * sub_dt
-            else:
-                v = 0.0
-            v_along[b, j] = v
-            s[b, j] = _clip(s[b, j], 0.0, length[g])
-            v_body[b, j, 0] = v
-    for j in range(n):
-        _point_at(seg_start, seg_tangent, cum_s, nseg, seg_heading, g, s[b, j], xy, yaw, b, j)
-    dt = prm[P_DT]
-    t[b] += dt
-    step_count[b] += 1
-    since_launch[b] += dt
-    # 4. take-off
-    any_joined = False
-    for i in range(r):
-        joined[b, i] = False
-        if status[b, i] == ARMING:
-            arm_timer[b, i] = arm_timer[b, i] - dt
-            if arm_timer[b, i] <= ARM_TIMER_SLACK_S:
-                joined[b, i] = True
-                any_joined = True
-                status[b, i] = FLYING
-                s[b, i + 1] = prm[P_JOIN_M]
-                _point_at(seg_start, seg_tangent, cum_s, nseg, seg_heading, g, prm[P_JOIN_M],
-                          xy, yaw, b, i + 1)
+    for b in range(first, stop):
+        g = b if length.shape[0] > 1 else 0
+        # 1. the head's script speed, the bridge's and the fault's overrides, the end clearances
+        if head_mode == HEAD_STATIC:
+            head_speed = 0.0
+        elif head_mode == HEAD_EXPLORE:
+            head_speed = prm[P_HEAD_SPEED] if t[b] < prm[P_HEAD_TRAVEL] else 0.0
         else:
-            arm_timer[b, i] = 0.0
-    if any_joined:
-        since_launch[b] = 0.0
-    if base_raw:
-        signal = raw[b, n - 1, FRONT] if received[b, n - 1, FRONT] else -np.inf
-    else:
-        signal = est[b, n - 1, FRONT] if init[b, n - 1, FRONT] else -np.inf
-    first_ground = -1
-    any_arming = False
-    for i in range(r):
-        if status[b, i] == GROUND and first_ground < 0:
-            first_ground = i
-        any_arming |= status[b, i] == ARMING
-    if (first_ground >= 0 and not any_arming and since_launch[b] >= prm[P_COOLDOWN]
-            and signal > prm[P_TAKEOFF]):
-        status[b, first_ground] = ARMING
-        arm_timer[b, first_ground] = prm[P_DELAY]
-        launches[b] += 1
-        since_launch[b] = 0.0
-    # 5. the step's normal draws (rng.normal): uniforms here, log1p and cos in numpy
-    key, step = keys[b], step_count[b]
-    flow_bases = (stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW),
-                  stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW + 1))
-    noise_bases = (stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE),
-                   stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE + 1))
-    for j in range(n):
-        neg_u1[b, j] = -uniform_at(flow_bases[0], j)
-        phase[b, j] = _TWO_PI * uniform_at(flow_bases[1], j)
-    for k in range(2 * n):
-        neg_u1[b, n + k] = -uniform_at(noise_bases[0], k)
-        phase[b, n + k] = _TWO_PI * uniform_at(noise_bases[1], k)
-    # 6. chain neighbours (a changed neighbour restarts that side's filters)
-    front = 0
-    for j in range(n):
-        member = j == 0 or j == n - 1 or status[b, j - 1] == FLYING
-        new_front = 0 if j == 0 else front
-        if member:
-            front = j
-        back = n - 1
-        for k in range(j + 1, n):
-            if k == n - 1 or status[b, k - 1] == FLYING:
-                back = k
-                break
-        for side in range(2):
-            new = new_front if side == FRONT else back
-            if neighbours[b, j, side] != new:
-                init[b, j, side] = False
-                unheard_s[b, j, side] = 0.0
-                neigh_speed[b, j, side] = 0.0
-                neighbours[b, j, side] = new
-    # 7. each member's back link: distance and attenuation factor
-    n_edges = edges.shape[1]
-    t_hits = np.empty(n_edges)
-    widths = np.empty(n_edges + 1)
-    for j in range(n - 1):
-        ratio[b, j], ten_alpha[b, j] = 1.0, 0.0
-        if j == 0 or status[b, j - 1] == FLYING:
-            q = neighbours[b, j, BACK]
-            ratio[b, j], ten_alpha[b, j] = _link_factors(edges, g, xy[b, j, 0], xy[b, j, 1], xy[b, q, 0],
-                                                         xy[b, q, 1], prm, walls_mode, t_hits, widths)
+            leg = int(np.floor(t[b] / prm[P_HEAD_TRAVEL]))
+            head_speed = prm[P_HEAD_SPEED] if leg % 2 == 0 else -prm[P_HEAD_SPEED]
+        if not np.isnan(external_head[b]):
+            head_speed = external_head[b]
+        if not np.isnan(head_override[b]):
+            head_speed = head_override[b]
+        if s[b, 0] >= length[g] - END_CLEARANCE_M and head_speed > 0:
+            head_speed = 0.0
+        if s[b, 0] <= END_CLEARANCE_M and head_speed < 0:
+            head_speed = 0.0
+        # a static head holds its position unless a fault or the bridge drives it
+        head_held = head_mode == HEAD_STATIC and np.isnan(head_override[b]) and np.isnan(external_head[b])
+        sub_dt, max_dv = prm[P_SUB_DT], prm[P_MAX_DV]
+        # every slot on its own: command, onboard rules, physics sub-steps, centerline point
+        # (slots do not interact within a step's motion, so this is the reference's order per slot)
+        for j in range(n):
+            if j == 0:
+                cmd = head_speed
+            elif j < n - 1:
+                cmd = _clip(action[b, j - 1], -1.0, 1.0) * prm[P_MAX_SPEED]
+            else:
+                cmd = 0.0
+            # 2. the onboard rules (rules.onboard_rules)
+            cmd = _onboard_rules(cmd, j == 0, init[b, j, FRONT], init[b, j, BACK], est[b, j, FRONT],
+                                 est[b, j, BACK], unheard_s[b, j, FRONT], unheard_s[b, j, BACK], prm)
+            moving = j == 0 or (j < n - 1 and status[b, j - 1] == FLYING)
+            if (j == 0 and head_held) or not moving:
+                cmd = 0.0
+            if j == 0:
+                head_cmd[b] = cmd
+            elif j < n - 1:
+                relay_cmd[b, j - 1] = cmd
+            # 3. physics sub-steps along the centerline (the base never moves)
+            v, pos, limit = v_along[b, j], s[b, j], speed_limit[b, j]
+            for _ in range(substeps):
+                v = v + _clip(cmd - v, -max_dv, max_dv)
+                if moving:
+                    v = _clip(v, -limit, limit)
+                    pos = pos + v * sub_dt
+                else:
+                    v = 0.0
+                pos = _clip(pos, 0.0, length[g])
+            v_along[b, j], s[b, j], v_body[b, j, 0] = v, pos, v
+            _point_at(seg_start, seg_tangent, cum_s, nseg, seg_heading, g, pos, xy, yaw, b, j)
+        dt = prm[P_DT]
+        t[b] += dt
+        step_count[b] += 1
+        since_launch[b] += dt
+        # 4. take-off
+        any_joined = False
+        for i in range(r):
+            joined[b, i] = False
+            if status[b, i] == ARMING:
+                arm_timer[b, i] = arm_timer[b, i] - dt
+                if arm_timer[b, i] <= ARM_TIMER_SLACK_S:
+                    joined[b, i] = True
+                    any_joined = True
+                    status[b, i] = FLYING
+                    s[b, i + 1] = prm[P_JOIN_M]
+                    _point_at(seg_start, seg_tangent, cum_s, nseg, seg_heading, g, prm[P_JOIN_M],
+                              xy, yaw, b, i + 1)
+            else:
+                arm_timer[b, i] = 0.0
+        if any_joined:
+            since_launch[b] = 0.0
+        if base_raw:
+            signal = raw[b, n - 1, FRONT] if received[b, n - 1, FRONT] else -np.inf
+        else:
+            signal = est[b, n - 1, FRONT] if init[b, n - 1, FRONT] else -np.inf
+        first_ground = -1
+        any_arming = False
+        for i in range(r):
+            if status[b, i] == GROUND and first_ground < 0:
+                first_ground = i
+            any_arming |= status[b, i] == ARMING
+        if (first_ground >= 0 and not any_arming and since_launch[b] >= prm[P_COOLDOWN]
+                and signal > prm[P_TAKEOFF]):
+            status[b, first_ground] = ARMING
+            arm_timer[b, first_ground] = prm[P_DELAY]
+            launches[b] += 1
+            since_launch[b] = 0.0
+        # 5. the step's normal draws (rng.normal): uniforms here, log1p and cos in numpy
+        key, step = keys[b], step_count[b]
+        flow_bases = (stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW),
+                      stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW + 1))
+        noise_bases = (stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE),
+                       stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE + 1))
+        for j in range(n):
+            neg_u1[b, j] = -uniform_at(flow_bases[0], j)
+            phase[b, j] = _TWO_PI * uniform_at(flow_bases[1], j)
+        for k in range(2 * n):
+            neg_u1[b, n + k] = -uniform_at(noise_bases[0], k)
+            phase[b, n + k] = _TWO_PI * uniform_at(noise_bases[1], k)
+        # 6. chain neighbours (a changed neighbour restarts that side's filters)
+        front = 0
+        for j in range(n):
+            member = j == 0 or j == n - 1 or status[b, j - 1] == FLYING
+            new_front = 0 if j == 0 else front
+            if member:
+                front = j
+            back = n - 1
+            for k in range(j + 1, n):
+                if k == n - 1 or status[b, k - 1] == FLYING:
+                    back = k
+                    break
+            for side in range(2):
+                new = new_front if side == FRONT else back
+                if neighbours[b, j, side] != new:
+                    init[b, j, side] = False
+                    unheard_s[b, j, side] = 0.0
+                    neigh_speed[b, j, side] = 0.0
+                    neighbours[b, j, side] = new
+        # 7. each member's back link: distance and attenuation factor
+        n_edges = edges.shape[1]
+        t_hits = np.empty(n_edges)
+        widths = np.empty(n_edges + 1)
+        for j in range(n - 1):
+            ratio[b, j], ten_alpha[b, j] = 1.0, 0.0
+            if j == 0 or status[b, j - 1] == FLYING:
+                q = neighbours[b, j, BACK]
+                ratio[b, j], ten_alpha[b, j] = _link_factors(edges, g, xy[b, j, 0], xy[b, j, 1], xy[b, q, 0],
+                                                             xy[b, q, 1], prm, walls_mode, t_hits, widths)
 
 
-@njit(cache=True)
-def _radio_env(b, state, prm, ten_alpha, log10_ratio, log1p_neg_u1, cos_phase, link_true, bottleneck,
-               connected):
-    """The rest of ChainSim.step for environment b: optic flow, packets, Kalman filters.
+@kernel
+def _radio_range(first, stop, state, prm, ten_alpha, log10_ratio, log1p_neg_u1, cos_phase, link_true,
+                 bottleneck, connected):
+    """The rest of ChainSim.step for environments first..stop-1: optic flow, packets, Kalman filters.
 
     Takes the numpy pass's log10(d / d0), log1p(-u1) and cos(2 pi u2), and finishes
     the RSSI and the normals with the reference's own operations.
@@ -515,76 +540,80 @@ def _radio_env(b, state, prm, ten_alpha, log10_ratio, log1p_neg_u1, cos_phase, l
      head_cmd, flow_ok, blackout, speed_limit, head_override, external_head, launches, noise_var,
      packet_loss) = state
     n = s.shape[1]
-    for j in range(n - 1):
-        normal = _box_muller(log1p_neg_u1[b, j], cos_phase[b, j])
-        flow[b, j] = v_body[b, j, 0] + normal * prm[P_FLOW_NOISE] if flow_ok[b, j] else 0.0
-    flow[b, n - 1] = 0.0
-    worst = -np.inf
-    connected[b] = True
-    for j in range(n - 1):
-        if j == 0 or status[b, j - 1] == FLYING:
-            rssi = ten_alpha[b, j] * log10_ratio[b, j]
-            link_true[b, j] = rssi
-            worst = max(worst, rssi)
-            connected[b] &= rssi <= prm[P_LOST]
-        else:
-            link_true[b, j] = np.nan
-    bottleneck[b] = worst
-    noise_sd = math.sqrt(noise_var[b])
-    loss_base = stream_base(keys[b], step_count[b], _S_MEAS_LOSS)
-    kalman_a, dt, r_db2, p0_db2 = prm[P_KALMAN_A], prm[P_DT], prm[P_KALMAN_R], prm[P_KALMAN_P0]
-    q_db2, slow_q_db2, lost_db = prm[P_KALMAN_Q], prm[P_KALMAN_SLOW_Q], prm[P_LOST]
-    # the helpers below take scalars only: an array handed to a numba function costs
-    # reference-count updates on every call, more than the arithmetic here
-    for j in range(n):
-        member = j == 0 or j == n - 1 or status[b, j - 1] == FLYING
-        has_front = member and j != 0
-        has_back = member and j != n - 1
-        front, back = neighbours[b, j, FRONT], neighbours[b, j, BACK]
-        # packets first (each one updates its sender's reported speed), then the filters
-        true_front = link_true[b, min(front, n - 2)] if has_front else 0.0
-        true_back = link_true[b, j] if has_back else 0.0
-        # the reference draws (slots, 2) arrays, flattened in C order: element 2 slot + side
-        noise_front = _box_muller(log1p_neg_u1[b, n + 2 * j], cos_phase[b, n + 2 * j])
-        noise_back = _box_muller(log1p_neg_u1[b, n + 2 * j + 1], cos_phase[b, n + 2 * j + 1])
-        ok_front, meas_front = _packet(has_front, true_front, noise_front * noise_sd,
-                                       uniform_at(loss_base, 2 * j), packet_loss[b], lost_db,
-                                       blackout[b, j] or blackout[b, front])
-        ok_back, meas_back = _packet(has_back, true_back, noise_back * noise_sd,
-                                     uniform_at(loss_base, 2 * j + 1), packet_loss[b], lost_db,
-                                     blackout[b, j] or blackout[b, back])
-        if ok_front:
-            neigh_speed[b, j, FRONT] = flow[b, front]
-        if ok_back:
-            neigh_speed[b, j, BACK] = flow[b, back]
-        own = flow[b, j]
-        for side in range(2):
-            ok = ok_front if side == FRONT else ok_back
-            measurement = meas_front if side == FRONT else meas_back
-            separation = neigh_speed[b, j, FRONT] - own if side == FRONT else own - neigh_speed[b, j, BACK]
-            has_side = has_front if side == FRONT else has_back
-            initialised = init[b, j, side]
-            est[b, j, side], var[b, j, side] = _kalman(
-                est[b, j, side], var[b, j, side], initialised, ok, measurement, separation, kalman_a, dt,
-                q_db2, r_db2, p0_db2)
-            # the slow bank shares ``init`` with the fast one
-            est_slow[b, j, side], var_slow[b, j, side] = _kalman(
-                est_slow[b, j, side], var_slow[b, j, side], initialised, ok, measurement, separation,
-                kalman_a, dt, slow_q_db2, r_db2, p0_db2)
-            init[b, j, side] = initialised or ok
-            unheard = 0.0 if ok else unheard_s[b, j, side] + dt
-            unheard_s[b, j, side] = unheard if has_side else 0.0
-            raw[b, j, side] = measurement if ok else 0.0
-            received[b, j, side] = ok
+    for b in range(first, stop):
+        for j in range(n - 1):
+            normal = _box_muller(log1p_neg_u1[b, j], cos_phase[b, j])
+            flow[b, j] = v_body[b, j, 0] + normal * prm[P_FLOW_NOISE] if flow_ok[b, j] else 0.0
+        flow[b, n - 1] = 0.0
+        worst = -np.inf
+        connected[b] = True
+        for j in range(n - 1):
+            if j == 0 or status[b, j - 1] == FLYING:
+                rssi = ten_alpha[b, j] * log10_ratio[b, j]
+                link_true[b, j] = rssi
+                worst = max(worst, rssi)
+                connected[b] &= rssi <= prm[P_LOST]
+            else:
+                link_true[b, j] = np.nan
+        bottleneck[b] = worst
+        noise_sd = math.sqrt(noise_var[b])
+        loss_base = stream_base(keys[b], step_count[b], _S_MEAS_LOSS)
+        kalman_a, dt, r_db2, p0_db2 = prm[P_KALMAN_A], prm[P_DT], prm[P_KALMAN_R], prm[P_KALMAN_P0]
+        q_db2, slow_q_db2, lost_db = prm[P_KALMAN_Q], prm[P_KALMAN_SLOW_Q], prm[P_LOST]
+        # the helpers below take scalars only: an array handed to a numba function costs
+        # reference-count updates on every call, more than the arithmetic here
+        for j in range(n):
+            member = j == 0 or j == n - 1 or status[b, j - 1] == FLYING
+            has_front = member and j != 0
+            has_back = member and j != n - 1
+            front, back = neighbours[b, j, FRONT], neighbours[b, j, BACK]
+            # packets first (each one updates its sender's reported speed), then the filters
+            true_front = link_true[b, min(front, n - 2)] if has_front else 0.0
+            true_back = link_true[b, j] if has_back else 0.0
+            # the reference draws (slots, 2) arrays, flattened in C order: element 2 slot + side
+            noise_front = _box_muller(log1p_neg_u1[b, n + 2 * j], cos_phase[b, n + 2 * j])
+            noise_back = _box_muller(log1p_neg_u1[b, n + 2 * j + 1], cos_phase[b, n + 2 * j + 1])
+            ok_front, meas_front = _packet(has_front, true_front, noise_front * noise_sd,
+                                           uniform_at(loss_base, 2 * j), packet_loss[b], lost_db,
+                                           blackout[b, j] or blackout[b, front])
+            ok_back, meas_back = _packet(has_back, true_back, noise_back * noise_sd,
+                                         uniform_at(loss_base, 2 * j + 1), packet_loss[b], lost_db,
+                                         blackout[b, j] or blackout[b, back])
+            if ok_front:
+                neigh_speed[b, j, FRONT] = flow[b, front]
+            if ok_back:
+                neigh_speed[b, j, BACK] = flow[b, back]
+            own = flow[b, j]
+            for side in range(2):
+                ok = ok_front if side == FRONT else ok_back
+                measurement = meas_front if side == FRONT else meas_back
+                if side == FRONT:
+                    separation = neigh_speed[b, j, FRONT] - own
+                else:
+                    separation = own - neigh_speed[b, j, BACK]
+                has_side = has_front if side == FRONT else has_back
+                initialised = init[b, j, side]
+                est[b, j, side], var[b, j, side] = _kalman(
+                    est[b, j, side], var[b, j, side], initialised, ok, measurement, separation, kalman_a, dt,
+                    q_db2, r_db2, p0_db2)
+                # the slow bank shares ``init`` with the fast one
+                est_slow[b, j, side], var_slow[b, j, side] = _kalman(
+                    est_slow[b, j, side], var_slow[b, j, side], initialised, ok, measurement, separation,
+                    kalman_a, dt, slow_q_db2, r_db2, p0_db2)
+                init[b, j, side] = initialised or ok
+                unheard = 0.0 if ok else unheard_s[b, j, side] + dt
+                unheard_s[b, j, side] = unheard if has_side else 0.0
+                raw[b, j, side] = measurement if ok else 0.0
+                received[b, j, side] = ok
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def _box_muller(log1p_neg_u1, cos_phase):
     """rng.normal's sqrt(-2 log1p(-u1)) cos(2 pi u2) from the numpy pass's two factors."""
     return math.sqrt(-2.0 * log1p_neg_u1) * cos_phase
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def _packet(has_side, true_db, noise_db, loss_u, packet_loss, lost_db, blacked_out):
     """One packet (rssi measure): (received, raw RSSI). Lost at random, when its RSSI
     reads past lost, and when either end is blacked out."""
@@ -593,7 +622,7 @@ def _packet(has_side, true_db, noise_db, loss_u, packet_loss, lost_db, blacked_o
     return ok, value
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def _kalman(estimate, variance, initialised, ok, measurement, separation, kalman_a, dt, q_db2, r_db2,
             p0_db2):
     """kalman.kalman_step of one filter: (estimate, variance)."""
@@ -610,34 +639,23 @@ def _kalman(estimate, variance, initialised, ok, measurement, separation, kalman
     return predicted, predicted_var
 
 
-@njit(cache=True)
-def _advance_serial(action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase, joined):
-    for b in range(action.shape[0]):
-        _advance_env(b, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase, joined)
-
-
-@njit(cache=True, parallel=True)
+@parallel_kernel
 def _advance_parallel(action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase, joined):
-    for b in prange(action.shape[0]):
-        # prange's index is unsigned; the kernel indexes with a signed one
-        _advance_env(np.int64(b), action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
-                     joined)
+    size = action.shape[0]
+    for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
+        first = np.int64(chunk) * PARALLEL_CHUNK  # prange's index is unsigned
+        _advance_range(first, min(first + PARALLEL_CHUNK, size), action, state, geometry, prm, config,
+                       ratio, ten_alpha, neg_u1, phase, joined)
 
 
-@njit(cache=True)
-def _radio_serial(state, prm, ten_alpha, log10_ratio, log1p_neg_u1, cos_phase, link_true, bottleneck,
-                  connected):
-    for b in range(link_true.shape[0]):
-        _radio_env(b, state, prm, ten_alpha, log10_ratio, log1p_neg_u1, cos_phase, link_true, bottleneck,
-                   connected)
-
-
-@njit(cache=True, parallel=True)
+@parallel_kernel
 def _radio_parallel(state, prm, ten_alpha, log10_ratio, log1p_neg_u1, cos_phase, link_true, bottleneck,
                     connected):
-    for b in prange(link_true.shape[0]):
-        _radio_env(np.int64(b), state, prm, ten_alpha, log10_ratio, log1p_neg_u1, cos_phase, link_true,
-                   bottleneck, connected)
+    size = link_true.shape[0]
+    for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
+        first = np.int64(chunk) * PARALLEL_CHUNK
+        _radio_range(first, min(first + PARALLEL_CHUNK, size), state, prm, ten_alpha, log10_ratio,
+                     log1p_neg_u1, cos_phase, link_true, bottleneck, connected)
 
 
 # ------------------------------------------------------------------ observation
@@ -658,7 +676,7 @@ _SIDE_FIELDS = ((O_FRONT_RAW_VALID, O_FRONT_RAW, O_FRONT_FILT_VALID, O_FRONT_FIL
                  O_BACK_TAKEOFF, O_BACK_LOST_MARGIN, O_BACK_LOST, O_BACK_SLOW))
 
 
-@njit(cache=True)
+@kernel
 def _observe(status, received, raw, init, est, var, est_slow, flow, neigh_speed, neighbours, unheard_s,
              relay_cmd, prm, obs):
     """ChainSim.observations: every field computed in float64, stored as float32, clipped."""
@@ -745,8 +763,11 @@ class FastPath:
             numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
         ratio, ten_alpha, neg_u1, phase = self._scratch
         joined = np.empty((b, n - 2), dtype=bool)
-        (_advance_parallel if parallel else _advance_serial)(
-            action, state, geometry, self.prm, self.config, ratio, ten_alpha, neg_u1, phase, joined)
+        args = (action, state, geometry, self.prm, self.config, ratio, ten_alpha, neg_u1, phase, joined)
+        if parallel:
+            _advance_parallel(*args)
+        else:
+            _advance_range(0, b, *args)
         # the transcendental functions run in numpy, as in the reference (numpy's SIMD
         # log10 and log1p round differently from the C library's on some inputs)
         np.log10(ratio, out=ratio)
@@ -755,8 +776,11 @@ class FastPath:
         link_true = np.empty((b, n - 1))
         bottleneck = np.empty(b)
         connected = np.empty(b, dtype=bool)
-        (_radio_parallel if parallel else _radio_serial)(
-            state, self.prm, ten_alpha, ratio, neg_u1, phase, link_true, bottleneck, connected)
+        args = (state, self.prm, ten_alpha, ratio, neg_u1, phase, link_true, bottleneck, connected)
+        if parallel:
+            _radio_parallel(*args)
+        else:
+            _radio_range(0, b, *args)
         sim._link_true = link_true
         return StepResult(link_true, bottleneck, connected, joined)
 
