@@ -16,16 +16,27 @@ from uchain_marl.sim import fastpath
 from uchain_marl.sim.core import ChainSim
 from uchain_marl.sim.scenario import load_scenario
 
-#: scenario, overrides, batch size, steps, reset mask every this many steps (0: never)
+#: drones that neither centre nor turn: the 2-D head runs into the wall after the bend and slides
+NO_CENTERING = {"centering_cr_radps_per_m": 0.0, "centering_ct_mps_per_m": 0.0, "wall_push_speed_mps": 0.0}
+
+#: scenario, overrides, batch size, steps, reset mask every this many steps (0: never); the
+#: dynamics are the scenario's own (2-D for the paper maps) unless an override says centerline
 CASES = {
     # one shared L-shaped map, random starts, head static
-    "paper-a": ("paper-a", {}, 3, 300, 0),
+    "paper-a": ("paper-a", {"dynamics": "centerline"}, 3, 300, 0),
+    "paper-a-2d": ("paper-a", {}, 3, 200, 0),
     # take-offs from the base while the head explores; the base's raw take-off signal
-    "paper-explore": ("paper-explore", {}, 2, 500, 0),
+    "paper-explore": ("paper-explore", {"dynamics": "centerline"}, 2, 500, 0),
     # a procedural tunnel per environment, re-drawn by masked resets
-    "random-masked-resets": ("random", {}, 4, 400, 90),
+    "random-masked-resets": ("random", {"dynamics": "centerline"}, 4, 400, 90),
+    "random-masked-resets-2d": ("random", {"dynamics": "2d"}, 4, 200, 70),
+    # 2-D walls: slides along them after the bend
+    "wall-slide-2d": ("paper-explore", {"radio": NO_CENTERING,
+                                        "head": {"mode": "explore", "speed_mps": 0.3, "travel_s": 45.0}},
+                      2, 250, 0),
     # the firmware preset (10 Hz, 2 sub-steps, other thresholds), walls shadowing, back-and-forth head
-    "firmware": ("paper-explore", {"radio": {"preset": "firmware", "shadowing": "walls"},
+    "firmware": ("paper-explore", {"dynamics": "centerline",
+                                   "radio": {"preset": "firmware", "shadowing": "walls"},
                                    "head": {"mode": "back_and_forth", "speed_mps": 0.4, "travel_s": 35.0}},
                  2, 600, 0),
     # faults: a relay blacked out, a packet-loss burst, a fast head, a relay lost
@@ -33,14 +44,16 @@ CASES = {
         {"kind": "link_blackout", "relay": 1, "at_s": 20, "duration_s": 5},
         {"kind": "packet_loss_burst", "at_s": 40, "duration_s": 10, "probability": 0.7},
         {"kind": "relay_loss", "relay": 2, "at_s": 70},
-        {"kind": "head_too_fast", "at_s": 55, "duration_s": 10, "speed_mps": 0.6}]}, 2, 400, 0),
+        {"kind": "head_too_fast", "at_s": 55, "duration_s": 10, "speed_mps": 0.6}],
+        "dynamics": "centerline"}, 2, 400, 0),
+    # 2-D sensor faults: a ToF deck and an optic-flow sensor fail
+    "faults-2d": ("faults-link_blackout", {"faults": [
+        {"kind": "tof_failure", "relay": 1, "at_s": 30, "duration_s": 10},
+        {"kind": "optic_flow_failure", "relay": 2, "at_s": 35}]}, 2, 300, 0),
 }
-#: ChainSim arrays that only the 2-D dynamics change
-TWO_D_ONLY = ("tof", "tof_ok")
-
 
 def _assert_same_state(ref: ChainSim, fast: ChainSim, where: str) -> None:
-    for name in fastpath.STATE_ARRAYS + TWO_D_ONLY:
+    for name in fastpath.STATE_ARRAYS:
         a, b = getattr(ref, name), getattr(fast, name)
         assert a.dtype == b.dtype and a.shape == b.shape, f"{where}: {name} dtype/shape"
         assert np.array_equal(a, b, equal_nan=True), f"{where}: {name} differs"
@@ -49,7 +62,7 @@ def _assert_same_state(ref: ChainSim, fast: ChainSim, where: str) -> None:
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_numba_backend_steps_bit_identical_to_numpy(case):
     name, overrides, batch, steps, reset_every = CASES[case]
-    scenario = load_scenario(name).with_overrides(dynamics="centerline", **overrides)
+    scenario = load_scenario(name).with_overrides(**overrides)
     base_signal = "raw" if case == "paper-explore" else "filtered"
     ref = ChainSim(scenario, batch, base_signal=base_signal, backend="numpy")
     fast = ChainSim(scenario, batch, base_signal=base_signal, backend="numba")
@@ -78,6 +91,8 @@ def test_numba_backend_steps_bit_identical_to_numpy(case):
     assert np.array_equal(ref.observations(), fast.observations())
     if case in ("paper-explore", "firmware"):
         assert launched > 0, "the case should exercise take-offs"
+    if case == "wall-slide-2d":
+        assert ref.s[:, 0].max() > 10.0 and (ref.xy[:, 0, 1] > 1.0).all(), "the head should pass the bend"
 
 
 def test_env_k_of_a_numba_batch_equals_a_single_numba_env():
@@ -100,10 +115,9 @@ def test_env_k_of_a_numba_batch_equals_a_single_numba_env():
 def test_backend_choice():
     scenario = load_scenario("paper-a")
     assert ChainSim(scenario, 1, dynamics="centerline").backend == "numba"
+    assert ChainSim(scenario, 1, dynamics="2d").backend == "numba"
+    assert ChainSim(scenario, 1, backend="numpy").backend == "numpy"
     # what the kernels do not implement falls back to numpy under "auto", and is an error under "numba"
-    assert ChainSim(scenario, 1, dynamics="2d").backend == "numpy"
-    with pytest.raises(ValueError, match="dynamics '2d'"):
-        ChainSim(scenario, 1, dynamics="2d", backend="numba")
     corner = scenario.with_overrides(radio={"corner_loss_db": 3.0})
     assert ChainSim(corner, 1, dynamics="centerline").backend == "numpy"
     with pytest.raises(ValueError, match="corner_loss_db"):

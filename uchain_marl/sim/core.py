@@ -57,6 +57,10 @@ _S_MEAS_NOISE, _S_MEAS_LOSS, _S_FLOW, _S_TOF = 1, 2, 3, 4
 _MAX_SUBSTEPS = 1024
 #: an arming timer within this of zero has run out (it sums control periods), seconds
 ARM_TIMER_SLACK_S = 1e-9
+#: floor of a wall's squared length in the wall slide (padding edges are never degenerate), m^2
+MIN_WALL_LENGTH2_M2 = 1e-12
+#: floor of the larger ToF reading when a wall's two readings are compared, metres
+MIN_TOF_READING_M = 1e-6
 #: ``backend`` choices: numba's compiled step where eligible ("auto"), or one of them
 BACKENDS = ("auto", "numpy", "numba")
 
@@ -130,7 +134,7 @@ class ChainSim:
             if backend == "numba":
                 raise ValueError(f"backend: 'numba' needs the numba package ({exc})") from None
             return None
-        reason = fastpath.ineligible_reason(self.params, self.dynamics)
+        reason = fastpath.ineligible_reason(self.params)
         if reason is not None:
             if backend == "numba":
                 raise ValueError(f"backend: 'numba' does not implement {reason}")
@@ -426,7 +430,7 @@ class ChainSim:
         edges = self.tunnels.edges[env if self.tunnels.size > 1 else np.zeros_like(env)]
         a, b = edges[:, :, 0], edges[:, :, 1]
         ab = b - a
-        length2 = np.maximum(np.einsum("kei,kei->ke", ab, ab), 1e-12)
+        length2 = np.maximum(np.einsum("kei,kei->ke", ab, ab), MIN_WALL_LENGTH2_M2)
         along = np.clip(np.einsum("kei,kei->ke", start[:, None] - a, ab) / length2, 0.0, 1.0)
         foot = a + along[..., None] * ab
         nearest = np.argmin(np.einsum("kei,kei->ke", start[:, None] - foot, start[:, None] - foot), 1)
@@ -656,7 +660,7 @@ class ChainSim:
 
 def _side_valid(front: np.ndarray, back: np.ndarray, ratio: float) -> np.ndarray:
     """A wall is valid when its two readings differ by at most ``ratio``."""
-    return np.abs(front - back) <= ratio * np.maximum(np.maximum(front, back), 1e-6)
+    return np.abs(front - back) <= ratio * np.maximum(np.maximum(front, back), MIN_TOF_READING_M)
 
 
 def _ordered_random(rng: np.random.Generator, n: int, head_m: float) -> np.ndarray:

@@ -1,32 +1,32 @@
-"""Numba fast path of :class:`~uchain_marl.sim.core.ChainSim`: one compiled call per control step.
+"""Numba fast path of :class:`~uchain_marl.sim.core.ChainSim`: a few compiled calls per control step.
 
 ``ChainSim(..., backend="auto" | "numpy" | "numba")`` picks it. The numpy code in
-core.py stays the reference (and the fallback when numba is missing or the
-scenario uses something the kernels do not implement, see :func:`ineligible_reason`);
-these kernels redo, per environment and per slot, exactly the arithmetic of the
-reference in the same order:
+core.py stays the reference (and the fallback when numba is missing or the radio
+uses an extension the kernels do not implement, see :func:`ineligible_reason`);
+these kernels redo, per environment and per slot, the arithmetic of the reference
+in the same order, for both dynamics modes:
 
 * the head command (script, external speed, fault override, end clearances), the
-  onboard rules (rules.py), the static-head hold, the physics sub-steps along the
-  centerline, the centerline point of every slot;
+  onboard rules (rules.py), the static-head hold;
+* the physics sub-steps: along the centerline, or in 2-D with the ToF centering,
+  the wall slide, the projection on the centerline and the four ToF ray casts;
 * take-off (arming timers, joining, the base's launch rule);
 * optic flow, and the radio pass: chain neighbours, true link RSSI (the
-  crossing-parity obstruction of tunnel.py with the rock length summed like numpy's
-  pairwise ``sum``), noise and packet loss from the counter-based streams of rng.py
-  (the same splitmix64 words, bit for bit), the Kalman filters;
+  crossing-parity obstruction of tunnel.py with the rock length summed in numpy's
+  pairwise order), noise and packet loss from the counter-based streams of rng.py
+  (the same splitmix64 words), the two Kalman filter banks;
 * the relay observation (observation.py's layout).
 
 The fault injector keeps running in Python before each step: it only writes
 arrays the kernels read (status, blackouts, sensor flags, loss, speed limits).
 
-Floating point: every operation is the reference's IEEE operation, except that
-numpy evaluates ``log10`` and ``log1p`` with its own SIMD routines (SVML on
-AVX-512 machines) while the kernels call the C library, and the two differ in
-the last bit on some inputs. State then agrees to about 1e-13 (not bit for bit)
-on such machines and bit for bit where numpy uses the C library too; the integer
-random words are identical everywhere. A last-bit difference could only change a
-discrete decision (packet lost, rule fired) for a value within one ulp of its
-threshold.
+Floating point: the result is bit-identical to the reference. numpy's ``log10``
+and ``log1p`` are its own SIMD routines (SVML on AVX-512), which round differently
+from the C library's on some inputs, so a step is three kernel calls with those
+numpy calls (and ``cos`` of the Box-Muller phases) in between, on scratch arrays;
+everything else is the same IEEE operation in the same order. The 2-D flight
+calls the C library's ``sin``/``cos`` for headings, as numpy's float64 sin/cos do
+on x86-64 (tests/sim/test_fastpath.py would show a machine where they do not).
 """
 
 from __future__ import annotations
@@ -41,22 +41,31 @@ from numba import njit, prange
 
 from . import rng as crng
 from .core import (
+    _MAX_SUBSTEPS,
     _S_FLOW,
     _S_MEAS_LOSS,
     _S_MEAS_NOISE,
+    _S_TOF,
     ARM_TIMER_SLACK_S,
     ARMING,
     BACK,
     FLYING,
     FRONT,
     GROUND,
+    MIN_TOF_READING_M,
+    MIN_WALL_LENGTH2_M2,
+    NE,
+    NW,
+    SE,
+    SW,
+    TOF_ANGLES_RAD,
     StepResult,
 )
 from .observation import OBS_HIGH, OBS_INDEX, OBS_LOW, OBS_SIZE, RSSI_CENTER_DB, RSSI_SCALE_DB, VAR_SCALE_DB2
 from .radio import RadioParams
 from .rules import TIMER_SLACK_S
 from .scenario import END_CLEARANCE_M
-from .tunnel import INSIDE_RAY_DIRECTION, INSIDE_RAY_LENGTH_M
+from .tunnel import INSIDE_RAY_DIRECTION, INSIDE_RAY_LENGTH_M, RAY_PARALLEL_EPS
 
 #: batches at least this large step their environments on numba's thread pool, when
 #: more than one thread is asked for
@@ -80,7 +89,10 @@ parallel_kernel = njit(cache=True, parallel=True, error_model="numpy")
 (P_DT, P_SUB_DT, P_MAX_DV, P_MAX_SPEED, P_LOST, P_TOO_CLOSE, P_TAKEOFF, P_TIMEOUT, P_HEAD_STOP,
  P_PUSH, P_ROLLBACK, P_JOIN_M, P_COOLDOWN, P_DELAY, P_FLOW_NOISE, P_D0, P_ALPHA_LOS, P_ALPHA_MAX,
  P_ALPHA_PER_WALL, P_ALPHA_PER_ROCK, P_KALMAN_A, P_KALMAN_Q, P_KALMAN_SLOW_Q, P_KALMAN_R, P_KALMAN_P0,
- P_HEAD_SPEED, P_HEAD_TRAVEL, P_SIZE) = range(28)
+ P_HEAD_SPEED, P_HEAD_TRAVEL,
+ # 2-D dynamics
+ P_MAX_LATERAL, P_CT, P_CR, P_WALL_FOLLOW, P_WALL_RATIO, P_WALL_PUSH_M, P_WALL_PUSH_SPEED, P_MAX_YAW_RATE,
+ P_TOF_RANGE, P_TOF_NOISE, P_SIZE) = range(38)
 HEAD_STATIC, HEAD_EXPLORE, HEAD_BACK_AND_FORTH = 0, 1, 2
 _HEAD_MODES = {"static": HEAD_STATIC, "explore": HEAD_EXPLORE, "back_and_forth": HEAD_BACK_AND_FORTH}
 
@@ -93,15 +105,16 @@ _STREAM_MUL = crng._STREAM_MUL
 _INV_2_53 = crng._INV_2_53
 _NORMAL_BASE = crng._NORMAL_STREAM_BASE
 _TWO_PI = 2.0 * np.pi  # rng.normal's factor, rounded once the same way
+#: the ToF rays' body-frame directions, as ChainSim._centering computes them
+_TOF_COS = np.cos(TOF_ANGLES_RAD)
+_TOF_SIN = np.sin(TOF_ANGLES_RAD)
 #: the far end of TunnelBatch.inside's parity ray, relative to the point, metres
 _INSIDE_RAY_X_M = INSIDE_RAY_DIRECTION[0] * INSIDE_RAY_LENGTH_M
 _INSIDE_RAY_Y_M = INSIDE_RAY_DIRECTION[1] * INSIDE_RAY_LENGTH_M
 
 
-def ineligible_reason(params: RadioParams, dynamics: str) -> str | None:
-    """Why the kernels cannot step this configuration, or None when they can."""
-    if dynamics != "centerline":
-        return f"dynamics {dynamics!r} (the fast path implements 'centerline')"
+def ineligible_reason(params: RadioParams) -> str | None:
+    """Why the kernels cannot step this radio configuration, or None when they can."""
     for name in ("breakpoint_m", "corner_loss_db", "antenna_loss_db"):
         if getattr(params, name) > 0:
             return f"radio.{name} > 0 (an extension the fast path does not implement)"
@@ -140,6 +153,16 @@ def param_vector(params: RadioParams, head) -> np.ndarray:
     vec[P_KALMAN_P0] = prm.kalman_p0_db2
     vec[P_HEAD_SPEED] = head.speed_mps
     vec[P_HEAD_TRAVEL] = head.travel_s
+    vec[P_MAX_LATERAL] = prm.max_lateral_mps
+    vec[P_CT] = prm.centering_ct_mps_per_m
+    vec[P_CR] = prm.centering_cr_radps_per_m
+    vec[P_WALL_FOLLOW] = prm.wall_follow_m
+    vec[P_WALL_RATIO] = prm.wall_invalid_ratio
+    vec[P_WALL_PUSH_M] = prm.wall_push_m
+    vec[P_WALL_PUSH_SPEED] = prm.wall_push_speed_mps
+    vec[P_MAX_YAW_RATE] = prm.max_yaw_rate_radps
+    vec[P_TOF_RANGE] = prm.tof_range_m
+    vec[P_TOF_NOISE] = prm.tof_noise_m
     return vec
 
 
@@ -208,10 +231,26 @@ def _crossings(edges, g, ox, oy, qx, qy, t_out):
 
 
 @inline_kernel
-def _inside(edges, g, x, y, scratch):
+def _crossing_count(edges, g, ox, oy, qx, qy):
+    """How many walls the segment o -> q crosses (TunnelBatch._crossing_params' hits)."""
+    dx, dy = qx - ox, qy - oy
+    count = 0
+    for e in range(edges.shape[1]):
+        e0x, e0y = edges[g, e, 0, 0], edges[g, e, 0, 1]
+        e1x, e1y = edges[g, e, 1, 0], edges[g, e, 1, 1]
+        edx, edy = e1x - e0x, e1y - e0y
+        diffx, diffy = e0x - ox, e0y - oy
+        if (dx * diffy - dy * diffx > 0) != (dx * (e1y - oy) - dy * (e1x - ox) > 0):
+            t = (diffx * edy - diffy * edx) / (dx * edy - dy * edx)
+            if t > 0 and t < 1:
+                count += 1
+    return count
+
+
+@inline_kernel
+def _inside(edges, g, x, y):
     """TunnelBatch.inside for one point (crossing parity along a fixed long ray)."""
-    hits = _crossings(edges, g, x, y, x + _INSIDE_RAY_X_M, y + _INSIDE_RAY_Y_M, scratch)
-    return hits % 2 == 1
+    return _crossing_count(edges, g, x, y, x + _INSIDE_RAY_X_M, y + _INSIDE_RAY_Y_M) % 2 == 1
 
 
 #: numpy's pairwise summation: blocks up to this size are summed with 8 accumulators
@@ -315,11 +354,11 @@ def _link_factors(edges, g, px, py, qx, qy, prm, walls_mode, t_hits, widths):
     elif count == 0:
         # no crossing: the one interval is free space or rock, and numpy's sum of
         # [1, 0, ...] or [0, ...] is exact
-        extra = prm[P_ALPHA_PER_ROCK] * ((0.0 if _inside(edges, g, px, py, widths) else 1.0) * length)
+        extra = prm[P_ALPHA_PER_ROCK] * ((0.0 if _inside(edges, g, px, py) else 1.0) * length)
     else:
         # the reference sorts every edge's parameter (misses read 1.0) and sums the rock
         # intervals' widths (E + 1 of them) with numpy's pairwise order
-        start_inside = _inside(edges, g, px, py, widths)  # widths: scratch until filled below
+        start_inside = _inside(edges, g, px, py)  # widths: scratch until filled below
         _insertion_sort(t_hits, count)  # a few hits: cheaper than np.sort's allocation
         prev = 0.0
         for i in range(n_edges + 1):
@@ -338,6 +377,153 @@ def _link_factors(edges, g, px, py, qx, qy, prm, walls_mode, t_hits, widths):
 @inline_kernel
 def _clip(x, low, high):
     return min(max(x, low), high)
+
+
+# ------------------------------------------------------------------- 2-D flight
+@inline_kernel
+def _centering(nw, ne, sw, se, tof_on, prm):
+    """ChainSim._centering (paper Eq. 20-21) for one drone: (forward push, lateral speed, yaw rate)."""
+    ct, cr, ratio, follow = prm[P_CT], prm[P_CR], prm[P_WALL_RATIO], prm[P_WALL_FOLLOW]
+    left_ok = abs(nw - sw) <= ratio * max(max(nw, sw), MIN_TOF_READING_M)
+    right_ok = abs(ne - se) <= ratio * max(max(ne, se), MIN_TOF_READING_M)
+    if left_ok and right_ok:
+        lateral, yaw_rate = ct * (nw - ne), cr * (nw - sw) + cr * (se - ne)
+    elif left_ok:
+        lateral, yaw_rate = ct * (nw - follow), 2 * cr * (nw - sw)
+    elif right_ok:
+        lateral, yaw_rate = -ct * (ne - follow), 2 * cr * (se - ne)
+    else:
+        lateral, yaw_rate = 0.0, cr * (nw - ne)
+    # the near-wall push: the reference sums over the four rays in order
+    push_x, push_y = 0.0, 0.0
+    for k, reading in enumerate((nw, ne, sw, se)):
+        near = 1.0 if reading < prm[P_WALL_PUSH_M] else 0.0
+        push_x += near * _TOF_COS[k]
+        push_y += near * _TOF_SIN[k]
+    push_x = -push_x * prm[P_WALL_PUSH_SPEED]
+    push_y = -push_y * prm[P_WALL_PUSH_SPEED]
+    if tof_on:
+        lateral = lateral + push_y
+    else:
+        lateral, push_x, yaw_rate = 0.0, 0.0, 0.0
+    return (push_x, _clip(lateral, -prm[P_MAX_LATERAL], prm[P_MAX_LATERAL]),
+            _clip(yaw_rate, -prm[P_MAX_YAW_RATE], prm[P_MAX_YAW_RATE]))
+
+
+@inline_kernel
+def _ray_cast(edges, g, ox, oy, dx, dy, max_range_m):
+    """TunnelBatch.ray_cast for one ray: distance to the first wall, capped."""
+    best = np.inf
+    for e in range(edges.shape[1]):
+        e0x, e0y = edges[g, e, 0, 0], edges[g, e, 0, 1]
+        edx, edy = edges[g, e, 1, 0] - e0x, edges[g, e, 1, 1] - e0y
+        denom = dx * edy - dy * edx
+        diffx, diffy = e0x - ox, e0y - oy
+        t = (diffx * edy - diffy * edx) / denom
+        u = (diffx * dy - diffy * dx) / denom
+        if abs(denom) > RAY_PARALLEL_EPS and t >= 0 and u >= 0 and u <= 1 and t < best:
+            best = t
+    return min(best, max_range_m)
+
+
+@inline_kernel
+def _slide(edges, g, x, y, tx, ty):
+    """ChainSim._slide_along_walls for one blocked move x, y -> tx, ty."""
+    best, wall_x, wall_y, wall_length2 = np.inf, 0.0, 0.0, 1.0
+    for e in range(edges.shape[1]):
+        ax, ay = edges[g, e, 0, 0], edges[g, e, 0, 1]
+        abx, aby = edges[g, e, 1, 0] - ax, edges[g, e, 1, 1] - ay
+        length2 = max(abx * abx + aby * aby, MIN_WALL_LENGTH2_M2)
+        along = _clip(((x - ax) * abx + (y - ay) * aby) / length2, 0.0, 1.0)
+        fx, fy = x - (ax + along * abx), y - (ay + along * aby)
+        dist2 = fx * fx + fy * fy
+        if dist2 < best:  # the first nearest wall, as argmin
+            best, wall_x, wall_y, wall_length2 = dist2, abx, aby, length2
+    norm = math.sqrt(wall_length2)
+    tan_x, tan_y = wall_x / norm, wall_y / norm
+    along_wall = (tx - x) * tan_x + (ty - y) * tan_y
+    slid_x, slid_y = x + along_wall * tan_x, y + along_wall * tan_y
+    if _inside(edges, g, slid_x, slid_y):
+        return slid_x, slid_y
+    return x, y
+
+
+@inline_kernel
+def _project(seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, g, x, y):
+    """TunnelBatch.project for one point: (segment, abscissa), the end segments extended."""
+    best, seg, best_along, best_clipped = np.inf, 0, 0.0, 0.0
+    for m in range(seg_length.shape[1]):
+        rel_x, rel_y = x - seg_start[g, m, 0], y - seg_start[g, m, 1]
+        tan_x, tan_y = seg_tangent[g, m, 0], seg_tangent[g, m, 1]
+        along = rel_x * tan_x + rel_y * tan_y
+        clipped = _clip(along, 0.0, seg_length[g, m])
+        fx, fy = rel_x - clipped * tan_x, rel_y - clipped * tan_y
+        dist2 = fx * fx + fy * fy if seg_mask[g, m] else np.inf
+        if dist2 < best:  # the first nearest segment, as argmin
+            best, seg, best_along, best_clipped = dist2, m, along, clipped
+    s = cum_s[g, seg] + best_clipped
+    if seg == 0 and best_along < 0:
+        s = best_along
+    if seg == nseg[g] - 1 and best_along > seg_length[g, seg]:
+        s = s + (best_along - seg_length[g, seg])
+    return seg, s
+
+
+@inline_kernel
+def _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, tof_on, limit, tof_noise,
+            seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, seg_heading, edges, prm):
+    """ChainSim._physics' 2-D branch for slot j, every sub-step (a slot's flight only
+    reads its own state), with the wall slide, the projection and the ToF readings."""
+    sub_dt, max_dv, max_lateral = prm[P_SUB_DT], prm[P_MAX_DV], prm[P_MAX_LATERAL]
+    x, y, heading = xy[b, j, 0], xy[b, j, 1], yaw[b, j]
+    vx, vy = v_body[b, j, 0], v_body[b, j, 1]
+    along_speed, pos = v_along[b, j], s[b, j]
+    for sub in range(substeps):
+        push_x, lateral, yaw_rate = _centering(tof[b, j, NW], tof[b, j, NE], tof[b, j, SW], tof[b, j, SE],
+                                               tof_on, prm)
+        vx = vx + _clip(cmd + push_x - vx, -max_dv, max_dv)
+        vy = vy + _clip(lateral - vy, -max_dv, max_dv)
+        vx = _clip(vx, -limit, limit)
+        vy = _clip(vy, -max_lateral, max_lateral)
+        if not moving:
+            vx, vy = 0.0, 0.0
+        heading = heading + (yaw_rate if moving else 0.0) * sub_dt
+        c, sn = math.cos(heading), math.sin(heading)
+        tx = x + (c * vx - sn * vy) * sub_dt
+        ty = y + (sn * vx + c * vy) * sub_dt
+        if moving and not _inside(edges, g, tx, ty):
+            tx, ty = _slide(edges, g, x, y, tx, ty)
+        moved_x, moved_y = (tx - x) / sub_dt, (ty - y) / sub_dt
+        # the real ground velocity (what the optic flow sees) in the body frame
+        vx, vy = c * moved_x + sn * moved_y, -sn * moved_x + c * moved_y
+        x, y = tx, ty
+        seg, pos = _project(seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, g, x, y)
+        tangent = seg_heading[g, seg]
+        along_speed = moved_x * math.cos(tangent) + moved_y * math.sin(tangent)
+        for k in range(4):
+            angle = heading + TOF_ANGLES_RAD[k]
+            dist = _ray_cast(edges, g, x, y, math.cos(angle), math.sin(angle), prm[P_TOF_RANGE])
+            noise = _box_muller(tof_noise[0, b, sub, 4 * j + k], tof_noise[1, b, sub, 4 * j + k])
+            dist = _clip(dist + noise * prm[P_TOF_NOISE], 0.0, prm[P_TOF_RANGE])
+            # a failed sensor deck reads its maximum range on every ray
+            tof[b, j, k] = dist if tof_on else prm[P_TOF_RANGE]
+    xy[b, j, 0], xy[b, j, 1], yaw[b, j] = x, y, heading
+    v_body[b, j, 0], v_body[b, j, 1] = vx, vy
+    v_along[b, j], s[b, j] = along_speed, pos
+
+
+@kernel
+def _tof_draws(keys, step_count, substeps, n_slots, out):
+    """The uniforms of this step's ToF noise (rng.normal, stream _S_TOF, counted per
+    sub-step): out[0] = -u1, out[1] = 2 pi u2, (B, sub-steps, 4 slots) each."""
+    for b in range(keys.shape[0]):
+        for sub in range(substeps):
+            counter = step_count[b] * _MAX_SUBSTEPS + sub + 1
+            base1 = stream_base(keys[b], counter, _NORMAL_BASE + 2 * _S_TOF)
+            base2 = stream_base(keys[b], counter, _NORMAL_BASE + 2 * _S_TOF + 1)
+            for e in range(4 * n_slots):
+                out[0, b, sub, e] = -uniform_at(base1, e)
+                out[1, b, sub, e] = _TWO_PI * uniform_at(base2, e)
 
 
 @inline_kernel
@@ -369,14 +555,15 @@ STATE_ARRAYS = ("keys", "step_count", "t", "s", "xy", "yaw", "v_body", "v_along"
                 "since_launch", "est", "var", "est_slow", "var_slow", "init", "unheard_s", "neigh_speed",
                 "neighbours", "raw", "received", "flow", "relay_cmd", "head_cmd", "flow_ok", "blackout",
                 "speed_limit_mps", "head_speed_override_mps", "external_head_speed_mps", "launches",
-                "noise_var_db2", "packet_loss")
+                "noise_var_db2", "packet_loss", "tof", "tof_ok")
 #: the TunnelBatch arrays of the ``geometry`` tuple (nseg: segments per tunnel)
-GEOMETRY_ARRAYS = ("seg_start", "seg_tangent", "cum_s", "nseg", "seg_heading", "edges", "length")
+GEOMETRY_ARRAYS = ("seg_start", "seg_tangent", "cum_s", "nseg", "seg_heading", "edges", "length",
+                   "seg_length", "seg_mask")
 
 
 @kernel
 def _advance_range(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
-                   joined):
+                   tof_noise, joined):
     """ChainSim.step up to the radio's RSSI for environments first..stop-1 (one slot at a time).
 
     One call per range, not per environment: unpacking the state tuple costs a
@@ -390,9 +577,9 @@ def _advance_range(first, stop, action, state, geometry, prm, config, ratio, ten
     (keys, step_count, t, s, xy, yaw, v_body, v_along, status, arm_timer, since_launch, est, var,
      est_slow, var_slow, init, unheard_s, neigh_speed, neighbours, raw, received, flow, relay_cmd,
      head_cmd, flow_ok, blackout, speed_limit, head_override, external_head, launches, noise_var,
-     packet_loss) = state
-    seg_start, seg_tangent, cum_s, nseg, seg_heading, edges, length = geometry
-    substeps, head_mode, base_raw, walls_mode = config
+     packet_loss, tof, tof_ok) = state
+    seg_start, seg_tangent, cum_s, nseg, seg_heading, edges, length, seg_length, seg_mask = geometry
+    substeps, head_mode, base_raw, walls_mode, two_d = config
     n = s.shape[1]
     r = n - 2
     for b in range(first, stop):
@@ -435,6 +622,12 @@ def _advance_range(first, stop, action, state, geometry, prm, config, ratio, ten
                 head_cmd[b] = cmd
             elif j < n - 1:
                 relay_cmd[b, j - 1] = cmd
+            if two_d:
+                # 3. physics sub-steps in the plane, with the ToF centering
+                _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, tof_ok[b, j],
+                        speed_limit[b, j], tof_noise, seg_start, seg_tangent, seg_length, seg_mask, cum_s,
+                        nseg, seg_heading, edges, prm)
+                continue
             # 3. physics sub-steps along the centerline (the base never moves)
             v, pos, limit = v_along[b, j], s[b, j], speed_limit[b, j]
             for _ in range(substeps):
@@ -538,7 +731,7 @@ def _radio_range(first, stop, state, prm, ten_alpha, log10_ratio, log1p_neg_u1, 
     (keys, step_count, t, s, xy, yaw, v_body, v_along, status, arm_timer, since_launch, est, var,
      est_slow, var_slow, init, unheard_s, neigh_speed, neighbours, raw, received, flow, relay_cmd,
      head_cmd, flow_ok, blackout, speed_limit, head_override, external_head, launches, noise_var,
-     packet_loss) = state
+     packet_loss, tof, tof_ok) = state
     n = s.shape[1]
     for b in range(first, stop):
         for j in range(n - 1):
@@ -640,12 +833,13 @@ def _kalman(estimate, variance, initialised, ok, measurement, separation, kalman
 
 
 @parallel_kernel
-def _advance_parallel(action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase, joined):
+def _advance_parallel(action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase, tof_noise,
+                      joined):
     size = action.shape[0]
     for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
         first = np.int64(chunk) * PARALLEL_CHUNK  # prange's index is unsigned
         _advance_range(first, min(first + PARALLEL_CHUNK, size), action, state, geometry, prm, config,
-                       ratio, ten_alpha, neg_u1, phase, joined)
+                       ratio, ten_alpha, neg_u1, phase, tof_noise, joined)
 
 
 @parallel_kernel
@@ -733,8 +927,10 @@ class FastPath:
     def __init__(self, sim) -> None:
         self.prm = param_vector(sim.params, sim.head)
         #: physics sub-steps, head script, base take-off signal, shadowing mode
-        self.config = (int(sim.params.physics_substeps), _HEAD_MODES[sim.head.mode],
-                       sim.base_signal == "raw", sim.params.shadowing == "walls")
+        substeps = int(sim.params.physics_substeps)
+        two_d = sim.dynamics == "2d"
+        self.config = (substeps, _HEAD_MODES[sim.head.mode], sim.base_signal == "raw",
+                       sim.params.shadowing == "walls", two_d)
         self._tunnels = None
         self._nseg = np.zeros(1, dtype=np.int64)
         self._state = operator.attrgetter(*STATE_ARRAYS)
@@ -742,6 +938,8 @@ class FastPath:
         #: what the kernels hand to numpy's log10, log1p and cos (see step)
         self._scratch = (np.empty((b, n - 1)), np.empty((b, n - 1)), np.empty((b, 3 * n)),
                          np.empty((b, 3 * n)))
+        #: the ToF noise's two Box-Muller factors per sub-step (2-D only)
+        self._tof_noise = np.empty((2, b, substeps, 4 * n) if two_d else (2, 1, 1, 1))
         #: threads that step a batch of at least PARALLEL_MIN_BATCH environments
         self.threads = _threads_from_env()
 
@@ -757,13 +955,19 @@ class FastPath:
         tb = sim.tunnels
         state = self._state(sim)
         geometry = (tb.seg_start, tb.seg_tangent, tb.cum_s, self._segments(tb), tb.seg_heading, tb.edges,
-                    tb.length)
+                    tb.length, tb.seg_length, tb.seg_mask)
         parallel = self.threads > 1 and b >= PARALLEL_MIN_BATCH
         if parallel:
             numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
         ratio, ten_alpha, neg_u1, phase = self._scratch
         joined = np.empty((b, n - 2), dtype=bool)
-        args = (action, state, geometry, self.prm, self.config, ratio, ten_alpha, neg_u1, phase, joined)
+        tof_noise = self._tof_noise
+        if self.config[-1]:
+            _tof_draws(sim.keys, sim.step_count, self.config[0], n, tof_noise)
+            np.log1p(tof_noise[0], out=tof_noise[0])
+            np.cos(tof_noise[1], out=tof_noise[1])
+        args = (action, state, geometry, self.prm, self.config, ratio, ten_alpha, neg_u1, phase, tof_noise,
+                joined)
         if parallel:
             _advance_parallel(*args)
         else:

@@ -38,6 +38,8 @@ PAD_COORD_M = 1e7
 #: hits; long enough to leave any map, metres.
 INSIDE_RAY_DIRECTION = (0.6, 0.8)
 INSIDE_RAY_LENGTH_M = 1e6
+#: A ray whose direction's cross product with a wall is below this is parallel to it.
+RAY_PARALLEL_EPS = 1e-12
 
 
 class TunnelError(UChainError):
@@ -355,7 +357,7 @@ class TunnelBatch:
         with np.errstate(divide="ignore", invalid="ignore"):
             t = _cross(diff, ed) / denom  # along the ray
             u = _cross(diff, d) / denom  # along the edge
-        hit = (np.abs(denom) > 1e-12) & (t >= 0) & (u >= 0) & (u <= 1)
+        hit = (np.abs(denom) > RAY_PARALLEL_EPS) & (t >= 0) & (u >= 0) & (u <= 1)
         t = np.where(hit, t, np.inf)
         return np.minimum(t.min(axis=-1), max_range_m)
 
