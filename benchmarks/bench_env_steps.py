@@ -2,9 +2,8 @@
 
     python benchmarks/bench_env_steps.py --scenario paper-a --relays 5 --seconds 5
 
-Zero actions, trace recording off (as in training); both dynamics modes, and for
-the centerline mode both backends of the core (numba steps the centerline only,
-so the 2-D row is numpy).
+Zero actions, trace recording off (as in training); both dynamics modes on both
+backends of the core.
 """
 
 from __future__ import annotations
@@ -17,8 +16,8 @@ import numpy as np
 
 from uchain_marl.envs import uchain_v0
 
-#: (dynamics, backend) rows, slowest first
-ROWS = (("2d", "numpy"), ("centerline", "numpy"), ("centerline", "numba"))
+#: (dynamics, backend) rows
+ROWS = (("2d", "numpy"), ("2d", "numba"), ("centerline", "numpy"), ("centerline", "numba"))
 
 
 def steps_per_second(scenario: str, relays: int, dynamics: str, backend: str, seconds: float) -> float:

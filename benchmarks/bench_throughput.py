@@ -4,11 +4,10 @@ side by side with VMAS's and MPE2's simple_spread when they are installed
 
 One agent-step is one relay (or one simple_spread agent) advancing one control
 step, observations included. Actions are drawn before the timed loop, the same
-way for every simulator. The uchain core runs on both backends (numpy; numba,
-which steps the centerline dynamics only, so 2-D rows are numpy), single-threaded
-and, for batches of at least fastpath.PARALLEL_MIN_BATCH, on ``--threads``
-threads; VMAS runs at torch threads 1 and ``--threads``, and each ratio compares
-the same thread count. Run::
+way for every simulator. The uchain core runs on both backends (numpy; numba)
+and both dynamics, single-threaded and, for batches of at least
+fastpath.PARALLEL_MIN_BATCH, numba on ``--threads`` threads; VMAS runs at torch
+threads 1 and ``--threads``, and the ratios print against both. Run::
 
     .venv/bin/python benchmarks/bench_throughput.py [--seconds 3] [--scenario paper-explore]
 
@@ -148,18 +147,15 @@ def main() -> None:
     t = args.threads
     print(f"{'batched core':18s} {'envs':>5s} {'backend':>7s} {'threads':>7s} {'uchain':>11s} "
           f"{'VMAS t1':>11s} {'ratio':>7s} {f'VMAS t{t}':>11s} {'ratio':>7s}")
-    vmas_missing = False
+    vmas_by_batch = {batch: (bench_vmas(batch, args.seconds, 1), bench_vmas(batch, args.seconds, t))
+                     for batch in batches}
+    vmas_missing = any(v[0] is None for v in vmas_by_batch.values())
     for dynamics in ("centerline", "2d"):
         for batch in batches:
-            rows = [("numpy", 1)]
-            if dynamics == "centerline":
-                rows.append(("numba", 1))
-                if t > 1 and batch >= PARALLEL_MIN_BATCH:
-                    rows.append(("numba", t))
-                vmas = (bench_vmas(batch, args.seconds, 1), bench_vmas(batch, args.seconds, t))
-                vmas_missing |= vmas[0] is None
-            else:
-                vmas = (None, None)
+            rows = [("numpy", 1), ("numba", 1)]
+            if t > 1 and batch >= PARALLEL_MIN_BATCH:
+                rows.append(("numba", t))
+            vmas = vmas_by_batch[batch]
             for backend, threads in rows:
                 ours = bench_core(args.scenario, batch, args.seconds, dynamics, backend, threads)
                 print(f"{'core ' + dynamics:18s} {batch:5d} {backend:>7s} {threads:7d} {_fmt(ours):>11s} "
@@ -168,7 +164,8 @@ def main() -> None:
     print(f"{'PettingZoo env':18s} {'':5s} {'backend':>7s} {'threads':>7s} {'uchain_v0':>11s} "
           f"{'MPE2':>11s} {'ratio':>7s}")
     mpe = bench_mpe2(args.seconds)
-    for dynamics, backend in (("centerline", "numpy"), ("centerline", "numba"), ("2d", "numpy")):
+    for dynamics, backend in (("centerline", "numpy"), ("centerline", "numba"), ("2d", "numpy"),
+                              ("2d", "numba")):
         ours = bench_pettingzoo(args.scenario, args.seconds, dynamics, backend)
         print(f"{'uchain_v0 ' + dynamics:18s} {1:5d} {backend:>7s} {1:7d} {_fmt(ours):>11s} "
               f"{_fmt(mpe):>11s} {_ratio(ours, mpe):>7s}")

@@ -181,7 +181,7 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
         if self._recorder is not None:
             self._recorder.record(result, float(self.sim.head_cmd[0]), self.sim.relay_cmd[0])
         bottleneck_db = float(result.bottleneck_db[0])
-        reward = self._team_reward(action, bottleneck_db, bool(result.connected[0]))
+        reward = self._team_reward(action, result.bottleneck_db, result.connected)
         obs = self._obs_dict(self.sim.observations()[0])
         truncated = self.steps >= self.max_cycles
         if self.reward_weights.per_relay:  # optional per-relay terms (reward.py)
@@ -224,11 +224,11 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
                 action[i] = value[0]
         return action
 
-    def _team_reward(self, action: np.ndarray, bottleneck_db: float, connected: bool) -> float:
+    def _team_reward(self, action: np.ndarray, bottleneck_db: np.ndarray, connected: np.ndarray) -> float:
+        """The team reward of the step; ``bottleneck_db`` and ``connected`` are the StepResult's (1,)."""
         flying = self.sim.status[:1] == FLYING
         reward, prev = team_reward(self.reward_weights, self.sim.params, flying, action[None, :],
-                                   self._prev_action[None, :], np.array([bottleneck_db]),
-                                   np.array([connected]))
+                                   self._prev_action[None, :], bottleneck_db, connected)
         self._prev_action = prev[0]
         return float(reward[0])
 

@@ -328,7 +328,7 @@ class ChainSim:
         action = np.asarray(relay_action, dtype=float)
         if action.shape != (b, r):
             raise ValueError(f"relay actions: expected shape {(b, r)}, got {action.shape}")
-        if not np.all(np.isfinite(action)):
+        if not np.isfinite(action).all():
             raise ValueError("relay actions: contain NaN or infinite values")
         if self.faults is not None:
             self.faults.apply(self)

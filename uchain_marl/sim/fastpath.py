@@ -550,12 +550,18 @@ def _onboard_rules(cmd, is_head, init_front, init_back, est_front, est_back, unh
     return out
 
 
-#: the order of the state arrays in the kernels' ``state`` tuple (ChainSim attribute names)
-STATE_ARRAYS = ("keys", "step_count", "t", "s", "xy", "yaw", "v_body", "v_along", "status", "arm_timer",
-                "since_launch", "est", "var", "est_slow", "var_slow", "init", "unheard_s", "neigh_speed",
-                "neighbours", "raw", "received", "flow", "relay_cmd", "head_cmd", "flow_ok", "blackout",
-                "speed_limit_mps", "head_speed_override_mps", "external_head_speed_mps", "launches",
-                "noise_var_db2", "packet_loss", "tof", "tof_ok")
+#: the ChainSim arrays of the advance kernel's ``state`` tuple, in order (fewer arrays make
+#: a cheaper call: numba checks each one's type)
+ADVANCE_ARRAYS = ("keys", "step_count", "t", "s", "xy", "yaw", "v_body", "v_along", "status", "arm_timer",
+                  "since_launch", "est", "init", "unheard_s", "neigh_speed", "neighbours", "raw", "received",
+                  "relay_cmd", "head_cmd", "speed_limit_mps", "head_speed_override_mps",
+                  "external_head_speed_mps", "launches", "tof", "tof_ok")
+#: the ChainSim arrays of the radio kernel's ``state`` tuple, in order
+RADIO_ARRAYS = ("keys", "step_count", "v_body", "status", "est", "var", "est_slow", "var_slow", "init",
+                "unheard_s", "neigh_speed", "neighbours", "raw", "received", "flow", "flow_ok", "blackout",
+                "noise_var_db2", "packet_loss")
+#: every ChainSim array the kernels read or write
+STATE_ARRAYS = tuple(dict.fromkeys(ADVANCE_ARRAYS + RADIO_ARRAYS))
 #: the TunnelBatch arrays of the ``geometry`` tuple (nseg: segments per tunnel)
 GEOMETRY_ARRAYS = ("seg_start", "seg_tangent", "cum_s", "nseg", "seg_heading", "edges", "length",
                    "seg_length", "seg_mask")
@@ -574,10 +580,9 @@ def _advance_range(first, stop, action, state, geometry, prm, config, ratio, ten
     arguments ``-u1`` and ``2 pi u2`` of this step's optic-flow (columns 0..slots-1)
     and measurement noise (slots + 2 slot + side) normals.
     """
-    (keys, step_count, t, s, xy, yaw, v_body, v_along, status, arm_timer, since_launch, est, var,
-     est_slow, var_slow, init, unheard_s, neigh_speed, neighbours, raw, received, flow, relay_cmd,
-     head_cmd, flow_ok, blackout, speed_limit, head_override, external_head, launches, noise_var,
-     packet_loss, tof, tof_ok) = state
+    (keys, step_count, t, s, xy, yaw, v_body, v_along, status, arm_timer, since_launch, est, init,
+     unheard_s, neigh_speed, neighbours, raw, received, relay_cmd, head_cmd, speed_limit, head_override,
+     external_head, launches, tof, tof_ok) = state
     seg_start, seg_tangent, cum_s, nseg, seg_heading, edges, length, seg_length, seg_mask = geometry
     substeps, head_mode, base_raw, walls_mode, two_d = config
     n = s.shape[1]
@@ -728,11 +733,9 @@ def _radio_range(first, stop, state, prm, ten_alpha, log10_ratio, log1p_neg_u1, 
     Takes the numpy pass's log10(d / d0), log1p(-u1) and cos(2 pi u2), and finishes
     the RSSI and the normals with the reference's own operations.
     """
-    (keys, step_count, t, s, xy, yaw, v_body, v_along, status, arm_timer, since_launch, est, var,
-     est_slow, var_slow, init, unheard_s, neigh_speed, neighbours, raw, received, flow, relay_cmd,
-     head_cmd, flow_ok, blackout, speed_limit, head_override, external_head, launches, noise_var,
-     packet_loss, tof, tof_ok) = state
-    n = s.shape[1]
+    (keys, step_count, v_body, status, est, var, est_slow, var_slow, init, unheard_s, neigh_speed,
+     neighbours, raw, received, flow, flow_ok, blackout, noise_var, packet_loss) = state
+    n = flow.shape[1]
     for b in range(first, stop):
         for j in range(n - 1):
             normal = _box_muller(log1p_neg_u1[b, j], cos_phase[b, j])
@@ -933,7 +936,8 @@ class FastPath:
                        sim.params.shadowing == "walls", two_d)
         self._tunnels = None
         self._nseg = np.zeros(1, dtype=np.int64)
-        self._state = operator.attrgetter(*STATE_ARRAYS)
+        self._advance_state = operator.attrgetter(*ADVANCE_ARRAYS)
+        self._radio_state = operator.attrgetter(*RADIO_ARRAYS)
         b, n = sim.batch_size, sim.n_slots
         #: what the kernels hand to numpy's log10, log1p and cos (see step)
         self._scratch = (np.empty((b, n - 1)), np.empty((b, n - 1)), np.empty((b, 3 * n)),
@@ -953,7 +957,6 @@ class FastPath:
         """One control step of every environment, in place on the sim's arrays."""
         b, n = sim.batch_size, sim.n_slots
         tb = sim.tunnels
-        state = self._state(sim)
         geometry = (tb.seg_start, tb.seg_tangent, tb.cum_s, self._segments(tb), tb.seg_heading, tb.edges,
                     tb.length, tb.seg_length, tb.seg_mask)
         parallel = self.threads > 1 and b >= PARALLEL_MIN_BATCH
@@ -966,8 +969,8 @@ class FastPath:
             _tof_draws(sim.keys, sim.step_count, self.config[0], n, tof_noise)
             np.log1p(tof_noise[0], out=tof_noise[0])
             np.cos(tof_noise[1], out=tof_noise[1])
-        args = (action, state, geometry, self.prm, self.config, ratio, ten_alpha, neg_u1, phase, tof_noise,
-                joined)
+        args = (action, self._advance_state(sim), geometry, self.prm, self.config, ratio, ten_alpha, neg_u1,
+                phase, tof_noise, joined)
         if parallel:
             _advance_parallel(*args)
         else:
@@ -980,7 +983,8 @@ class FastPath:
         link_true = np.empty((b, n - 1))
         bottleneck = np.empty(b)
         connected = np.empty(b, dtype=bool)
-        args = (state, self.prm, ten_alpha, ratio, neg_u1, phase, link_true, bottleneck, connected)
+        args = (self._radio_state(sim), self.prm, ten_alpha, ratio, neg_u1, phase, link_true, bottleneck,
+                connected)
         if parallel:
             _radio_parallel(*args)
         else:
