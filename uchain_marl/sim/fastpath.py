@@ -22,11 +22,11 @@ arrays the kernels read (status, blackouts, sensor flags, loss, speed limits).
 
 Floating point: the result is bit-identical to the reference. numpy's ``log10``
 and ``log1p`` are its own SIMD routines (SVML on AVX-512), which round differently
-from the C library's on some inputs, so a step is three kernel calls with those
-numpy calls (and ``cos`` of the Box-Muller phases) in between, on scratch arrays;
-everything else is the same IEEE operation in the same order. The 2-D flight
-calls the C library's ``sin``/``cos`` for headings, as numpy's float64 sin/cos do
-on x86-64 (tests/sim/test_fastpath.py would show a machine where they do not).
+from the C library's on some inputs, so a step is two kernel calls (three in 2-D)
+with those numpy calls in between, on scratch arrays; everything else is the same
+IEEE operation in the same order. ``sin`` and ``cos`` (Box-Muller phases, 2-D
+headings and ToF rays) are the C library's, which is what numpy's float64 sin/cos
+compute on x86-64 (tests/sim/test_fastpath.py would show a machine where they do not).
 """
 
 from __future__ import annotations
@@ -411,19 +411,29 @@ def _centering(nw, ne, sw, se, tof_on, prm):
 
 
 @inline_kernel
-def _ray_cast(edges, g, ox, oy, dx, dy, max_range_m):
-    """TunnelBatch.ray_cast for one ray: distance to the first wall, capped."""
-    best = np.inf
+def _tof_rays(edges, g, ox, oy, heading, max_range_m, out, b, j):
+    """TunnelBatch.ray_cast of a drone's four ToF rays: the distance to the first wall,
+    capped, into out[b, j, :]. Edge by edge, the ray-independent terms computed once."""
+    dir_x = (math.cos(heading + TOF_ANGLES_RAD[0]), math.cos(heading + TOF_ANGLES_RAD[1]),
+             math.cos(heading + TOF_ANGLES_RAD[2]), math.cos(heading + TOF_ANGLES_RAD[3]))
+    dir_y = (math.sin(heading + TOF_ANGLES_RAD[0]), math.sin(heading + TOF_ANGLES_RAD[1]),
+             math.sin(heading + TOF_ANGLES_RAD[2]), math.sin(heading + TOF_ANGLES_RAD[3]))
+    for k in range(4):
+        out[b, j, k] = np.inf
     for e in range(edges.shape[1]):
         e0x, e0y = edges[g, e, 0, 0], edges[g, e, 0, 1]
         edx, edy = edges[g, e, 1, 0] - e0x, edges[g, e, 1, 1] - e0y
-        denom = dx * edy - dy * edx
         diffx, diffy = e0x - ox, e0y - oy
-        t = (diffx * edy - diffy * edx) / denom
-        u = (diffx * dy - diffy * dx) / denom
-        if abs(denom) > RAY_PARALLEL_EPS and t >= 0 and u >= 0 and u <= 1 and t < best:
-            best = t
-    return min(best, max_range_m)
+        along_ray = diffx * edy - diffy * edx
+        for k in range(4):
+            dx, dy = dir_x[k], dir_y[k]
+            denom = dx * edy - dy * edx
+            t = along_ray / denom
+            u = (diffx * dy - diffy * dx) / denom
+            if abs(denom) > RAY_PARALLEL_EPS and t >= 0 and u >= 0 and u <= 1 and t < out[b, j, k]:
+                out[b, j, k] = t
+    for k in range(4):
+        out[b, j, k] = min(out[b, j, k], max_range_m)
 
 
 @inline_kernel
@@ -500,11 +510,10 @@ def _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, to
         seg, pos = _project(seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, g, x, y)
         tangent = seg_heading[g, seg]
         along_speed = moved_x * math.cos(tangent) + moved_y * math.sin(tangent)
+        _tof_rays(edges, g, x, y, heading, prm[P_TOF_RANGE], tof, b, j)
         for k in range(4):
-            angle = heading + TOF_ANGLES_RAD[k]
-            dist = _ray_cast(edges, g, x, y, math.cos(angle), math.sin(angle), prm[P_TOF_RANGE])
             noise = _box_muller(tof_noise[0, b, sub, 4 * j + k], tof_noise[1, b, sub, 4 * j + k])
-            dist = _clip(dist + noise * prm[P_TOF_NOISE], 0.0, prm[P_TOF_RANGE])
+            dist = _clip(tof[b, j, k] + noise * prm[P_TOF_NOISE], 0.0, prm[P_TOF_RANGE])
             # a failed sensor deck reads its maximum range on every ray
             tof[b, j, k] = dist if tof_on else prm[P_TOF_RANGE]
     xy[b, j, 0], xy[b, j, 1], yaw[b, j] = x, y, heading
@@ -726,19 +735,19 @@ def _advance_range(first, stop, action, state, geometry, prm, config, ratio, ten
 
 
 @kernel
-def _radio_range(first, stop, state, prm, ten_alpha, log10_ratio, log1p_neg_u1, cos_phase, link_true,
+def _radio_range(first, stop, state, prm, ten_alpha, log10_ratio, log1p_neg_u1, phase, link_true,
                  bottleneck, connected):
     """The rest of ChainSim.step for environments first..stop-1: optic flow, packets, Kalman filters.
 
-    Takes the numpy pass's log10(d / d0), log1p(-u1) and cos(2 pi u2), and finishes
-    the RSSI and the normals with the reference's own operations.
+    Takes the numpy pass's log10(d / d0) and log1p(-u1) and the phases 2 pi u2, and
+    finishes the RSSI and the normals with the reference's own operations.
     """
     (keys, step_count, v_body, status, est, var, est_slow, var_slow, init, unheard_s, neigh_speed,
      neighbours, raw, received, flow, flow_ok, blackout, noise_var, packet_loss) = state
     n = flow.shape[1]
     for b in range(first, stop):
         for j in range(n - 1):
-            normal = _box_muller(log1p_neg_u1[b, j], cos_phase[b, j])
+            normal = _box_muller(log1p_neg_u1[b, j], phase[b, j])
             flow[b, j] = v_body[b, j, 0] + normal * prm[P_FLOW_NOISE] if flow_ok[b, j] else 0.0
         flow[b, n - 1] = 0.0
         worst = -np.inf
@@ -767,8 +776,8 @@ def _radio_range(first, stop, state, prm, ten_alpha, log10_ratio, log1p_neg_u1, 
             true_front = link_true[b, min(front, n - 2)] if has_front else 0.0
             true_back = link_true[b, j] if has_back else 0.0
             # the reference draws (slots, 2) arrays, flattened in C order: element 2 slot + side
-            noise_front = _box_muller(log1p_neg_u1[b, n + 2 * j], cos_phase[b, n + 2 * j])
-            noise_back = _box_muller(log1p_neg_u1[b, n + 2 * j + 1], cos_phase[b, n + 2 * j + 1])
+            noise_front = _box_muller(log1p_neg_u1[b, n + 2 * j], phase[b, n + 2 * j])
+            noise_back = _box_muller(log1p_neg_u1[b, n + 2 * j + 1], phase[b, n + 2 * j + 1])
             ok_front, meas_front = _packet(has_front, true_front, noise_front * noise_sd,
                                            uniform_at(loss_base, 2 * j), packet_loss[b], lost_db,
                                            blackout[b, j] or blackout[b, front])
@@ -804,9 +813,10 @@ def _radio_range(first, stop, state, prm, ten_alpha, log10_ratio, log1p_neg_u1, 
 
 
 @inline_kernel
-def _box_muller(log1p_neg_u1, cos_phase):
-    """rng.normal's sqrt(-2 log1p(-u1)) cos(2 pi u2) from the numpy pass's two factors."""
-    return math.sqrt(-2.0 * log1p_neg_u1) * cos_phase
+def _box_muller(log1p_neg_u1, phase):
+    """rng.normal's sqrt(-2 log1p(-u1)) cos(2 pi u2) from the numpy pass's log1p(-u1)
+    and the phase 2 pi u2 (cos is the C library's, as numpy's float64 cos)."""
+    return math.sqrt(-2.0 * log1p_neg_u1) * math.cos(phase)
 
 
 @inline_kernel
@@ -846,13 +856,13 @@ def _advance_parallel(action, state, geometry, prm, config, ratio, ten_alpha, ne
 
 
 @parallel_kernel
-def _radio_parallel(state, prm, ten_alpha, log10_ratio, log1p_neg_u1, cos_phase, link_true, bottleneck,
+def _radio_parallel(state, prm, ten_alpha, log10_ratio, log1p_neg_u1, phase, link_true, bottleneck,
                     connected):
     size = link_true.shape[0]
     for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
         first = np.int64(chunk) * PARALLEL_CHUNK
         _radio_range(first, min(first + PARALLEL_CHUNK, size), state, prm, ten_alpha, log10_ratio,
-                     log1p_neg_u1, cos_phase, link_true, bottleneck, connected)
+                     log1p_neg_u1, phase, link_true, bottleneck, connected)
 
 
 # ------------------------------------------------------------------ observation
@@ -968,18 +978,16 @@ class FastPath:
         if self.config[-1]:
             _tof_draws(sim.keys, sim.step_count, self.config[0], n, tof_noise)
             np.log1p(tof_noise[0], out=tof_noise[0])
-            np.cos(tof_noise[1], out=tof_noise[1])
         args = (action, self._advance_state(sim), geometry, self.prm, self.config, ratio, ten_alpha, neg_u1,
                 phase, tof_noise, joined)
         if parallel:
             _advance_parallel(*args)
         else:
             _advance_range(0, b, *args)
-        # the transcendental functions run in numpy, as in the reference (numpy's SIMD
-        # log10 and log1p round differently from the C library's on some inputs)
+        # log10 and log1p run in numpy, as in the reference: numpy's SIMD versions round
+        # differently from the C library's on some inputs (its float64 cos does not)
         np.log10(ratio, out=ratio)
         np.log1p(neg_u1, out=neg_u1)
-        np.cos(phase, out=phase)
         link_true = np.empty((b, n - 1))
         bottleneck = np.empty(b)
         connected = np.empty(b, dtype=bool)
