@@ -249,6 +249,9 @@ class ChainSim:
             self.tof = np.where(mask[:, None, None], self.tof, tof_before)
         self._sense(mask)
         self._radio(mask)
+        if self._fast is not None:
+            # compile (or load) the kernels now, not in the middle of a timed first step
+            self._fast.warm_up(self)
 
     def _reset_tunnels(self, idx: np.ndarray, seeds: np.ndarray) -> None:
         """Fixed maps share one geometry row; procedural maps draw one per environment."""

@@ -31,6 +31,7 @@ compute on x86-64 (tests/sim/test_fastpath.py would show a machine where they do
 
 from __future__ import annotations
 
+import copy
 import math
 import operator
 import os
@@ -946,6 +947,7 @@ class FastPath:
                        sim.params.shadowing == "walls", two_d)
         self._tunnels = None
         self._nseg = np.zeros(1, dtype=np.int64)
+        self._warm = False
         self._advance_state = operator.attrgetter(*ADVANCE_ARRAYS)
         self._radio_state = operator.attrgetter(*RADIO_ARRAYS)
         b, n = sim.batch_size, sim.n_slots
@@ -962,6 +964,18 @@ class FastPath:
             self._nseg = tunnels.seg_mask.sum(axis=1).astype(np.int64)
             self._tunnels = tunnels
         return self._nseg
+
+    def warm_up(self, sim) -> None:
+        """Run every kernel once on a copy of the sim's arrays: numba compiles them (or
+        loads them from its cache) on a first call, which can take seconds."""
+        if self._warm:
+            return
+        twin = copy.copy(sim)
+        for name in STATE_ARRAYS:
+            setattr(twin, name, getattr(sim, name).copy())
+        self.step(twin, np.zeros((sim.batch_size, sim.n_relays)))
+        self.observations(twin)
+        self._warm = True
 
     def step(self, sim, action: np.ndarray) -> StepResult:
         """One control step of every environment, in place on the sim's arrays."""
