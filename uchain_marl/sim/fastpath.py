@@ -482,7 +482,7 @@ def _project(seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, g, x, y)
 
 @inline_kernel
 def _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, tof_on, limit, tof_noise,
-            seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, seg_heading, edges, prm):
+            seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, seg_cos, seg_sin, edges, prm):
     """ChainSim._physics' 2-D branch for slot j, every sub-step (a slot's flight only
     reads its own state), with the wall slide, the projection and the ToF readings."""
     sub_dt, max_dv, max_lateral = prm[P_SUB_DT], prm[P_MAX_DV], prm[P_MAX_LATERAL]
@@ -509,8 +509,7 @@ def _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, to
         vx, vy = c * moved_x + sn * moved_y, -sn * moved_x + c * moved_y
         x, y = tx, ty
         seg, pos = _project(seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, g, x, y)
-        tangent = seg_heading[g, seg]
-        along_speed = moved_x * math.cos(tangent) + moved_y * math.sin(tangent)
+        along_speed = moved_x * seg_cos[g, seg] + moved_y * seg_sin[g, seg]
         _tof_rays(edges, g, x, y, heading, prm[P_TOF_RANGE], tof, b, j)
         for k in range(4):
             noise = _box_muller(tof_noise[0, b, sub, 4 * j + k], tof_noise[1, b, sub, 4 * j + k])
@@ -574,7 +573,7 @@ RADIO_ARRAYS = ("keys", "step_count", "v_body", "status", "est", "var", "est_slo
 STATE_ARRAYS = tuple(dict.fromkeys(ADVANCE_ARRAYS + RADIO_ARRAYS))
 #: the TunnelBatch arrays of the ``geometry`` tuple (nseg: segments per tunnel)
 GEOMETRY_ARRAYS = ("seg_start", "seg_tangent", "cum_s", "nseg", "seg_heading", "edges", "length",
-                   "seg_length", "seg_mask")
+                   "seg_length", "seg_mask", "seg_cos", "seg_sin")
 
 
 @kernel
@@ -593,7 +592,8 @@ def _advance_range(first, stop, action, state, geometry, prm, config, ratio, ten
     (keys, step_count, t, s, xy, yaw, v_body, v_along, status, arm_timer, since_launch, est, init,
      unheard_s, neigh_speed, neighbours, raw, received, relay_cmd, head_cmd, speed_limit, head_override,
      external_head, launches, tof, tof_ok) = state
-    seg_start, seg_tangent, cum_s, nseg, seg_heading, edges, length, seg_length, seg_mask = geometry
+    (seg_start, seg_tangent, cum_s, nseg, seg_heading, edges, length, seg_length, seg_mask, seg_cos,
+     seg_sin) = geometry
     substeps, head_mode, base_raw, walls_mode, two_d = config
     n = s.shape[1]
     r = n - 2
@@ -641,7 +641,7 @@ def _advance_range(first, stop, action, state, geometry, prm, config, ratio, ten
                 # 3. physics sub-steps in the plane, with the ToF centering
                 _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, tof_ok[b, j],
                         speed_limit[b, j], tof_noise, seg_start, seg_tangent, seg_length, seg_mask, cum_s,
-                        nseg, seg_heading, edges, prm)
+                        nseg, seg_cos, seg_sin, edges, prm)
                 continue
             # 3. physics sub-steps along the centerline (the base never moves)
             v, pos, limit = v_along[b, j], s[b, j], speed_limit[b, j]
@@ -946,7 +946,7 @@ class FastPath:
         self.config = (substeps, _HEAD_MODES[sim.head.mode], sim.base_signal == "raw",
                        sim.params.shadowing == "walls", two_d)
         self._tunnels = None
-        self._nseg = np.zeros(1, dtype=np.int64)
+        self._geometry_arrays: tuple = ()
         self._warm = False
         self._advance_state = operator.attrgetter(*ADVANCE_ARRAYS)
         self._radio_state = operator.attrgetter(*RADIO_ARRAYS)
@@ -959,11 +959,17 @@ class FastPath:
         #: threads that step a batch of at least PARALLEL_MIN_BATCH environments
         self.threads = _threads_from_env()
 
-    def _segments(self, tunnels) -> np.ndarray:
+    def _geometry(self, tunnels) -> tuple:
+        """The kernels' ``geometry`` tuple (GEOMETRY_ARRAYS), kept while the tunnels are."""
         if tunnels is not self._tunnels:
-            self._nseg = tunnels.seg_mask.sum(axis=1).astype(np.int64)
+            tb = tunnels
+            # segment counts, and the headings' cos/sin as the reference's numpy calls give them
+            self._geometry_arrays = (
+                tb.seg_start, tb.seg_tangent, tb.cum_s, tb.seg_mask.sum(axis=1).astype(np.int64),
+                tb.seg_heading, tb.edges, tb.length, tb.seg_length, tb.seg_mask, np.cos(tb.seg_heading),
+                np.sin(tb.seg_heading))
             self._tunnels = tunnels
-        return self._nseg
+        return self._geometry_arrays
 
     def warm_up(self, sim) -> None:
         """Run every kernel once on a copy of the sim's arrays: numba compiles them (or
@@ -980,9 +986,7 @@ class FastPath:
     def step(self, sim, action: np.ndarray) -> StepResult:
         """One control step of every environment, in place on the sim's arrays."""
         b, n = sim.batch_size, sim.n_slots
-        tb = sim.tunnels
-        geometry = (tb.seg_start, tb.seg_tangent, tb.cum_s, self._segments(tb), tb.seg_heading, tb.edges,
-                    tb.length, tb.seg_length, tb.seg_mask)
+        geometry = self._geometry(sim.tunnels)
         parallel = self.threads > 1 and b >= PARALLEL_MIN_BATCH
         if parallel:
             numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
