@@ -65,7 +65,7 @@ from .core import (
 from .observation import OBS_HIGH, OBS_INDEX, OBS_LOW, OBS_SIZE, RSSI_CENTER_DB, RSSI_SCALE_DB, VAR_SCALE_DB2
 from .radio import RadioParams
 from .rules import TIMER_SLACK_S
-from .scenario import END_CLEARANCE_M
+from .scenario import END_CLEARANCE_M, HeadScript
 from .tunnel import INSIDE_RAY_DIRECTION, INSIDE_RAY_LENGTH_M, RAY_PARALLEL_EPS
 
 #: batches at least this large step their environments on numba's thread pool, when
@@ -122,7 +122,7 @@ def ineligible_reason(params: RadioParams) -> str | None:
     return None
 
 
-def param_vector(params: RadioParams, head) -> np.ndarray:
+def param_vector(params: RadioParams, head: HeadScript) -> np.ndarray:
     """The float parameters of the kernels, in P_* order."""
     prm = params
     sub_dt = prm.control_dt_s / prm.physics_substeps
@@ -571,9 +571,6 @@ RADIO_ARRAYS = ("keys", "step_count", "v_body", "status", "est", "var", "est_slo
                 "noise_var_db2", "packet_loss")
 #: every ChainSim array the kernels read or write
 STATE_ARRAYS = tuple(dict.fromkeys(ADVANCE_ARRAYS + RADIO_ARRAYS))
-#: the TunnelBatch arrays of the ``geometry`` tuple (nseg: segments per tunnel)
-GEOMETRY_ARRAYS = ("seg_start", "seg_tangent", "cum_s", "nseg", "seg_heading", "edges", "length",
-                   "seg_length", "seg_mask", "seg_cos", "seg_sin")
 
 
 @kernel
@@ -940,27 +937,30 @@ class FastPath:
 
     def __init__(self, sim) -> None:
         self.prm = param_vector(sim.params, sim.head)
-        #: physics sub-steps, head script, base take-off signal, shadowing mode
-        substeps = int(sim.params.physics_substeps)
-        two_d = sim.dynamics == "2d"
-        self.config = (substeps, _HEAD_MODES[sim.head.mode], sim.base_signal == "raw",
-                       sim.params.shadowing == "walls", two_d)
+        self.substeps = int(sim.params.physics_substeps)
+        self.two_d = sim.dynamics == "2d"
+        #: the kernels' switches: physics sub-steps, head script, the base's raw take-off
+        #: signal, walls shadowing, 2-D dynamics
+        self.config = (self.substeps, _HEAD_MODES[sim.head.mode], sim.base_signal == "raw",
+                       sim.params.shadowing == "walls", self.two_d)
         self._tunnels = None
         self._geometry_arrays: tuple = ()
         self._warm = False
         self._advance_state = operator.attrgetter(*ADVANCE_ARRAYS)
         self._radio_state = operator.attrgetter(*RADIO_ARRAYS)
         b, n = sim.batch_size, sim.n_slots
-        #: what the kernels hand to numpy's log10, log1p and cos (see step)
+        #: d / d0 (then its log10), 10 alpha, -u1 (then its log1p) and the Box-Muller phases
         self._scratch = (np.empty((b, n - 1)), np.empty((b, n - 1)), np.empty((b, 3 * n)),
                          np.empty((b, 3 * n)))
-        #: the ToF noise's two Box-Muller factors per sub-step (2-D only)
-        self._tof_noise = np.empty((2, b, substeps, 4 * n) if two_d else (2, 1, 1, 1))
+        #: the ToF noise's -u1 (then its log1p) and phases, per sub-step (2-D only)
+        self._tof_noise = np.empty((2, b, self.substeps, 4 * n) if self.two_d else (2, 1, 1, 1))
         #: threads that step a batch of at least PARALLEL_MIN_BATCH environments
         self.threads = _threads_from_env()
 
     def _geometry(self, tunnels) -> tuple:
-        """The kernels' ``geometry`` tuple (GEOMETRY_ARRAYS), kept while the tunnels are."""
+        """The kernels' ``geometry`` tuple, kept while the tunnels are: TunnelBatch's
+        seg_start, seg_tangent, cum_s, segments per tunnel, seg_heading, edges, length,
+        seg_length, seg_mask, and the headings' cos and sin."""
         if tunnels is not self._tunnels:
             tb = tunnels
             # segment counts, and the headings' cos/sin as the reference's numpy calls give them
@@ -993,8 +993,8 @@ class FastPath:
         ratio, ten_alpha, neg_u1, phase = self._scratch
         joined = np.empty((b, n - 2), dtype=bool)
         tof_noise = self._tof_noise
-        if self.config[-1]:
-            _tof_draws(sim.keys, sim.step_count, self.config[0], n, tof_noise)
+        if self.two_d:
+            _tof_draws(sim.keys, sim.step_count, self.substeps, n, tof_noise)
             np.log1p(tof_noise[0], out=tof_noise[0])
         args = (action, self._advance_state(sim), geometry, self.prm, self.config, ratio, ten_alpha, neg_u1,
                 phase, tof_noise, joined)
@@ -1019,6 +1019,7 @@ class FastPath:
         return StepResult(link_true, bottleneck, connected, joined)
 
     def observations(self, sim) -> np.ndarray:
+        """ChainSim.observations: (B, R, OBS_SIZE) float32."""
         obs = np.empty((sim.batch_size, sim.n_relays, OBS_SIZE), dtype=np.float32)
         _observe(sim.status, sim.received, sim.raw, sim.init, sim.est, sim.var, sim.est_slow, sim.flow,
                  sim.neigh_speed, sim.neighbours, sim.unheard_s, sim.relay_cmd, self.prm, obs)
