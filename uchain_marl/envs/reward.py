@@ -32,6 +32,7 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from ..errors import UChainError
 from ..sim.observation import RSSI_SCALE_DB
@@ -103,19 +104,46 @@ def team_reward(
     the step's worst true link and connectivity.
     """
     w = weights
-    quality = np.clip(
-        (params.rssi_takeoff_db - bottleneck_db) / RSSI_SCALE_DB, -w.quality_clip, w.quality_clip
-    )
-    clipped = np.clip(action, -1.0, 1.0)
-    n_flying = flying.sum(axis=1)
-    change_sum = np.where(flying, np.abs(clipped - prev_action), 0.0).sum(axis=1)
-    change = np.where(n_flying > 0, change_sum / np.maximum(n_flying, 1), 0.0)
-    reward = (w.quality * quality - w.relay_cost * n_flying - w.oscillation * change
-              - w.disconnection * ~np.asarray(connected, dtype=bool))
-    if w.motion > 0:
-        speed_sum = np.where(flying, np.abs(clipped), 0.0).sum(axis=1)
-        reward = reward - w.motion * np.where(n_flying > 0, speed_sum / np.maximum(n_flying, 1), 0.0)
-    return reward, np.where(flying, clipped, 0.0)
+    flying = np.asarray(flying, dtype=np.bool_)
+    action = np.asarray(action, dtype=np.float64)
+    prev_action = np.asarray(prev_action, dtype=np.float64)
+    bottleneck_db = np.asarray(bottleneck_db, dtype=np.float64)
+    connected = np.asarray(connected, dtype=np.bool_)
+    reward = np.empty(len(bottleneck_db))
+    next_prev = np.empty(action.shape)
+    _team_reward_kernel(flying, action, prev_action, bottleneck_db, connected,
+                        params.rssi_takeoff_db, RSSI_SCALE_DB, w.quality, w.quality_clip,
+                        w.relay_cost, w.oscillation, w.disconnection, w.motion, reward, next_prev)
+    return reward, next_prev
+
+
+@njit(cache=True)
+def _team_reward_kernel(flying, action, prev_action, bottleneck_db, connected, takeoff_db, scale_db,
+                        quality_w, quality_clip, relay_cost, oscillation, disconnection, motion,
+                        reward, next_prev):
+    """team_reward's arithmetic, one chain at a time (numba: a dozen numpy calls cost
+    more than the whole compiled core step of one environment)."""
+    for b in range(len(bottleneck_db)):
+        quality = min(max((takeoff_db - bottleneck_db[b]) / scale_db, -quality_clip), quality_clip)
+        n_flying = 0
+        change_sum = 0.0
+        speed_sum = 0.0
+        for i in range(action.shape[1]):
+            clipped = min(max(action[b, i], -1.0), 1.0)
+            if flying[b, i]:
+                n_flying += 1
+                change_sum += abs(clipped - prev_action[b, i])
+                speed_sum += abs(clipped)
+                next_prev[b, i] = clipped
+            else:
+                next_prev[b, i] = 0.0
+        change = change_sum / n_flying if n_flying > 0 else 0.0
+        value = quality_w * quality - relay_cost * n_flying - oscillation * change
+        if not connected[b]:
+            value -= disconnection
+        if motion > 0 and n_flying > 0:
+            value -= motion * (speed_sum / n_flying)
+        reward[b] = value
 
 
 def link_imbalance_db(link_true_db: np.ndarray, neighbours: np.ndarray, flying: np.ndarray) -> np.ndarray:
