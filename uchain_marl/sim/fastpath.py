@@ -210,22 +210,27 @@ def _point_at(seg_start, seg_tangent, cum_s, nseg, seg_heading, g, s, xy_out, ya
 
 
 @inline_kernel
+def _edge_hit(edges, g, e, ox, oy, dx, dy):
+    """TunnelBatch._crossing_params for one edge: the hit parameter in (0, 1) of the
+    segment o -> o + d on edge e, or -1 where it does not cross it."""
+    e0x, e0y = edges[g, e, 0, 0], edges[g, e, 0, 1]
+    e1x, e1y = edges[g, e, 1, 0], edges[g, e, 1, 1]
+    edx, edy = e1x - e0x, e1y - e0y
+    diffx, diffy = e0x - ox, e0y - oy
+    straddles = (dx * diffy - dy * diffx > 0) != (dx * (e1y - oy) - dy * (e1x - ox) > 0)
+    if not straddles:
+        return -1.0
+    t = (diffx * edy - diffy * edx) / (dx * edy - dy * edx)
+    return t if t > 0 and t < 1 else -1.0
+
+
+@inline_kernel
 def _crossings(edges, g, ox, oy, qx, qy, t_out):
-    """TunnelBatch._crossing_params for the segment o -> q: the hit parameters in
-    edge order into t_out, returns how many."""
-    dx, dy = qx - ox, qy - oy
+    """The hit parameters of the segment o -> q in edge order into t_out, returns how many."""
     count = 0
     for e in range(edges.shape[1]):
-        e0x, e0y = edges[g, e, 0, 0], edges[g, e, 0, 1]
-        e1x, e1y = edges[g, e, 1, 0], edges[g, e, 1, 1]
-        edx, edy = e1x - e0x, e1y - e0y
-        diffx, diffy = e0x - ox, e0y - oy
-        straddles = (dx * diffy - dy * diffx > 0) != (dx * (e1y - oy) - dy * (e1x - ox) > 0)
-        if not straddles:
-            continue
-        denom = dx * edy - dy * edx
-        t = (diffx * edy - diffy * edx) / denom
-        if t > 0 and t < 1:
+        t = _edge_hit(edges, g, e, ox, oy, qx - ox, qy - oy)
+        if t > 0:
             t_out[count] = t
             count += 1
     return count
@@ -233,18 +238,10 @@ def _crossings(edges, g, ox, oy, qx, qy, t_out):
 
 @inline_kernel
 def _crossing_count(edges, g, ox, oy, qx, qy):
-    """How many walls the segment o -> q crosses (TunnelBatch._crossing_params' hits)."""
-    dx, dy = qx - ox, qy - oy
+    """How many walls the segment o -> q crosses."""
     count = 0
     for e in range(edges.shape[1]):
-        e0x, e0y = edges[g, e, 0, 0], edges[g, e, 0, 1]
-        e1x, e1y = edges[g, e, 1, 0], edges[g, e, 1, 1]
-        edx, edy = e1x - e0x, e1y - e0y
-        diffx, diffy = e0x - ox, e0y - oy
-        if (dx * diffy - dy * diffx > 0) != (dx * (e1y - oy) - dy * (e1x - ox) > 0):
-            t = (diffx * edy - diffy * edx) / (dx * edy - dy * edx)
-            if t > 0 and t < 1:
-                count += 1
+        count += _edge_hit(edges, g, e, ox, oy, qx - ox, qy - oy) > 0
     return count
 
 
