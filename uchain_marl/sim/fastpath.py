@@ -692,12 +692,21 @@ def _advance_range(first, stop, action, state, geometry, prm, config, ratio, ten
                       stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW + 1))
         noise_bases = (stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE),
                        stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE + 1))
-        for j in range(n):
+        # counter-based draws are independent per element: the ones no packet or flow
+        # reading uses (the base's flow, non-members' and the chain ends' outer sides) are
+        # skipped, and read 0 so that the numpy log1p pass sees a finite value
+        for j in range(n - 1):
             neg_u1[b, j] = -uniform_at(flow_bases[0], j)
             phase[b, j] = _TWO_PI * uniform_at(flow_bases[1], j)
+        neg_u1[b, n - 1], phase[b, n - 1] = 0.0, 0.0
         for k in range(2 * n):
-            neg_u1[b, n + k] = -uniform_at(noise_bases[0], k)
-            phase[b, n + k] = _TWO_PI * uniform_at(noise_bases[1], k)
+            j, side = k // 2, k % 2
+            member = j == 0 or j == n - 1 or status[b, j - 1] == FLYING
+            if member and not (j == 0 and side == FRONT) and not (j == n - 1 and side == BACK):
+                neg_u1[b, n + k] = -uniform_at(noise_bases[0], k)
+                phase[b, n + k] = _TWO_PI * uniform_at(noise_bases[1], k)
+            else:
+                neg_u1[b, n + k], phase[b, n + k] = 0.0, 0.0
         # 6. chain neighbours (a changed neighbour restarts that side's filters)
         front = 0
         for j in range(n):
@@ -742,8 +751,11 @@ def _radio_range(first, stop, state, prm, ten_alpha, log10_ratio, log1p_neg_u1, 
     n = flow.shape[1]
     for b in range(first, stop):
         for j in range(n - 1):
-            normal = _box_muller(log1p_neg_u1[b, j], phase[b, j])
-            flow[b, j] = v_body[b, j, 0] + normal * prm[P_FLOW_NOISE] if flow_ok[b, j] else 0.0
+            if flow_ok[b, j]:
+                normal = _box_muller(log1p_neg_u1[b, j], phase[b, j])
+                flow[b, j] = v_body[b, j, 0] + normal * prm[P_FLOW_NOISE]
+            else:
+                flow[b, j] = 0.0
         flow[b, n - 1] = 0.0
         worst = -np.inf
         connected[b] = True
@@ -770,9 +782,11 @@ def _radio_range(first, stop, state, prm, ten_alpha, log10_ratio, log1p_neg_u1, 
             # packets first (each one updates its sender's reported speed), then the filters
             true_front = link_true[b, min(front, n - 2)] if has_front else 0.0
             true_back = link_true[b, j] if has_back else 0.0
-            # the reference draws (slots, 2) arrays, flattened in C order: element 2 slot + side
-            noise_front = _box_muller(log1p_neg_u1[b, n + 2 * j], phase[b, n + 2 * j])
-            noise_back = _box_muller(log1p_neg_u1[b, n + 2 * j + 1], phase[b, n + 2 * j + 1])
+            # the reference draws (slots, 2) arrays, flattened in C order: element 2 slot + side;
+            # a side without a link never reads its noise
+            noise_front = _box_muller(log1p_neg_u1[b, n + 2 * j], phase[b, n + 2 * j]) if has_front else 0.0
+            noise_back = (_box_muller(log1p_neg_u1[b, n + 2 * j + 1], phase[b, n + 2 * j + 1])
+                          if has_back else 0.0)
             ok_front, meas_front = _packet(has_front, true_front, noise_front * noise_sd,
                                            uniform_at(loss_base, 2 * j), packet_loss[b], lost_db,
                                            blackout[b, j] or blackout[b, front])
