@@ -409,29 +409,43 @@ def _centering(nw, ne, sw, se, tof_on, prm):
 
 
 @inline_kernel
-def _tof_rays(edges, g, ox, oy, heading, max_range_m, out, b, j):
-    """TunnelBatch.ray_cast of a drone's four ToF rays: the distance to the first wall,
-    capped, into out[b, j, :]. Edge by edge, the ray-independent terms computed once."""
+def _tof_rays(edges, g, ox, oy, heading, max_range_m):
+    """TunnelBatch.ray_cast of a drone's four ToF rays: the distances to the first wall,
+    capped. Edge by edge, the ray-independent terms computed once."""
     dir_x = (math.cos(heading + TOF_ANGLES_RAD[0]), math.cos(heading + TOF_ANGLES_RAD[1]),
              math.cos(heading + TOF_ANGLES_RAD[2]), math.cos(heading + TOF_ANGLES_RAD[3]))
     dir_y = (math.sin(heading + TOF_ANGLES_RAD[0]), math.sin(heading + TOF_ANGLES_RAD[1]),
              math.sin(heading + TOF_ANGLES_RAD[2]), math.sin(heading + TOF_ANGLES_RAD[3]))
-    for k in range(4):
-        out[b, j, k] = np.inf
+    # four scalars, not a list (which numba would allocate)
+    near_nw, near_ne, near_sw, near_se = np.inf, np.inf, np.inf, np.inf
     for e in range(edges.shape[1]):
         e0x, e0y = edges[g, e, 0, 0], edges[g, e, 0, 1]
         edx, edy = edges[g, e, 1, 0] - e0x, edges[g, e, 1, 1] - e0y
         diffx, diffy = e0x - ox, e0y - oy
         along_ray = diffx * edy - diffy * edx
-        for k in range(4):
-            dx, dy = dir_x[k], dir_y[k]
-            denom = dx * edy - dy * edx
-            t = along_ray / denom
-            u = (diffx * dy - diffy * dx) / denom
-            if abs(denom) > RAY_PARALLEL_EPS and t >= 0 and u >= 0 and u <= 1 and t < out[b, j, k]:
-                out[b, j, k] = t
-    for k in range(4):
-        out[b, j, k] = min(out[b, j, k], max_range_m)
+        near_nw = _ray_nearer(near_nw, dir_x[0], dir_y[0], edx, edy, diffx, diffy, along_ray)
+        near_ne = _ray_nearer(near_ne, dir_x[1], dir_y[1], edx, edy, diffx, diffy, along_ray)
+        near_sw = _ray_nearer(near_sw, dir_x[2], dir_y[2], edx, edy, diffx, diffy, along_ray)
+        near_se = _ray_nearer(near_se, dir_x[3], dir_y[3], edx, edy, diffx, diffy, along_ray)
+    return (min(near_nw, max_range_m), min(near_ne, max_range_m), min(near_sw, max_range_m),
+            min(near_se, max_range_m))
+
+
+@inline_kernel
+def _ray_nearer(nearest, dx, dy, edx, edy, diffx, diffy, along_ray):
+    """One ray against one edge: the smaller of ``nearest`` and the edge's hit distance."""
+    denom = dx * edy - dy * edx
+    t = along_ray / denom
+    u = (diffx * dy - diffy * dx) / denom
+    if abs(denom) > RAY_PARALLEL_EPS and t >= 0 and u >= 0 and u <= 1 and t < nearest:
+        return t
+    return nearest
+
+
+@inline_kernel
+def _same_bits(a, b):
+    """Whether two floats are the same value bit for bit (== but telling -0.0 from 0.0; NaN never)."""
+    return a == b and math.copysign(1.0, a) == math.copysign(1.0, b)
 
 
 @inline_kernel
@@ -486,9 +500,20 @@ def _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, to
     x, y, heading = xy[b, j, 0], xy[b, j, 1], yaw[b, j]
     vx, vy = v_body[b, j, 0], v_body[b, j, 1]
     along_speed, pos = v_along[b, j], s[b, j]
+    # the projection and the noiseless ray casts are functions of the position and heading
+    # alone: a drone that has not moved since the last sub-step (one on the ground, the
+    # base) reuses them (NaN: nothing cached yet)
+    cached_x, cached_y, cached_heading = np.nan, np.nan, np.nan
+    seg, ray_nw, ray_ne, ray_sw, ray_se = 0, 0.0, 0.0, 0.0, 0.0
+    trig_heading, c, sn = np.nan, 0.0, 0.0
     for sub in range(substeps):
-        push_x, lateral, yaw_rate = _centering(tof[b, j, NW], tof[b, j, NE], tof[b, j, SW], tof[b, j, SE],
-                                               tof_on, prm)
+        # a drone that does not move ignores its centering (its speeds are zeroed, its
+        # yaw rate unused), so neither that nor its sub-step ToF readings are computed
+        if moving:
+            push_x, lateral, yaw_rate = _centering(tof[b, j, NW], tof[b, j, NE], tof[b, j, SW],
+                                                   tof[b, j, SE], tof_on, prm)
+        else:
+            push_x, lateral, yaw_rate = 0.0, 0.0, 0.0
         vx = vx + _clip(cmd + push_x - vx, -max_dv, max_dv)
         vy = vy + _clip(lateral - vy, -max_dv, max_dv)
         vx = _clip(vx, -limit, limit)
@@ -496,7 +521,9 @@ def _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, to
         if not moving:
             vx, vy = 0.0, 0.0
         heading = heading + (yaw_rate if moving else 0.0) * sub_dt
-        c, sn = math.cos(heading), math.sin(heading)
+        if not _same_bits(heading, trig_heading):
+            c, sn = math.cos(heading), math.sin(heading)
+            trig_heading = heading
         tx = x + (c * vx - sn * vy) * sub_dt
         ty = y + (sn * vx + c * vy) * sub_dt
         if moving and not _inside(edges, g, tx, ty):
@@ -505,12 +532,17 @@ def _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, to
         # the real ground velocity (what the optic flow sees) in the body frame
         vx, vy = c * moved_x + sn * moved_y, -sn * moved_x + c * moved_y
         x, y = tx, ty
-        seg, pos = _project(seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, g, x, y)
+        if not (_same_bits(x, cached_x) and _same_bits(y, cached_y) and _same_bits(heading, cached_heading)):
+            seg, pos = _project(seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, g, x, y)
+            ray_nw, ray_ne, ray_sw, ray_se = _tof_rays(edges, g, x, y, heading, prm[P_TOF_RANGE])
+            cached_x, cached_y, cached_heading = x, y, heading
         along_speed = moved_x * seg_cos[g, seg] + moved_y * seg_sin[g, seg]
-        _tof_rays(edges, g, x, y, heading, prm[P_TOF_RANGE], tof, b, j)
+        if not moving and sub < substeps - 1:
+            continue  # only the last sub-step's readings outlive the step
+        rays = (ray_nw, ray_ne, ray_sw, ray_se)
         for k in range(4):
             noise = _box_muller(tof_noise[0, b, sub, 4 * j + k], tof_noise[1, b, sub, 4 * j + k])
-            dist = _clip(tof[b, j, k] + noise * prm[P_TOF_NOISE], 0.0, prm[P_TOF_RANGE])
+            dist = _clip(rays[k] + noise * prm[P_TOF_NOISE], 0.0, prm[P_TOF_RANGE])
             # a failed sensor deck reads its maximum range on every ray
             tof[b, j, k] = dist if tof_on else prm[P_TOF_RANGE]
     xy[b, j, 0], xy[b, j, 1], yaw[b, j] = x, y, heading
