@@ -431,13 +431,34 @@ def _tof_rays(edges, g, ox, oy, heading, max_range_m):
             min(near_se, max_range_m))
 
 
+#: a quotient a / b with |a| above this times |b| (>= RAY_PARALLEL_EPS) is a normal number
+_QUOTIENT_NORMAL = 1e-290
+#: a quotient a / b with |a| above (1 + this) |b| rounds above 1, whatever the rounding of the bound
+_QUOTIENT_MARGIN = 1e-9
+
+
 @inline_kernel
 def _ray_nearer(nearest, dx, dy, edx, edy, diffx, diffy, along_ray):
     """One ray against one edge: the smaller of ``nearest`` and the edge's hit distance."""
     denom = dx * edy - dy * edx
+    if not abs(denom) > RAY_PARALLEL_EPS:  # parallel (or NaN): never a hit
+        return nearest
+    across = diffx * dy - diffy * dx
+    # the divisions' verdicts read off the signs first where they are certain: an IEEE
+    # quotient has the sign of a / b, and a numerator above _QUOTIENT_NORMAL |denom| keeps it
+    # clear of underflow to -0.0 (which would pass ``>= 0``); past (1 + _QUOTIENT_MARGIN) |denom|
+    # it rounds above 1
+    negative = denom < 0
+    normal_floor = abs(denom) * _QUOTIENT_NORMAL
+    if (along_ray < 0) != negative and abs(along_ray) > normal_floor:
+        return nearest  # behind the ray: t < 0
+    if (across < 0) != negative and abs(across) > normal_floor:
+        return nearest  # before the edge's start: u < 0
+    if (across < 0) == negative and abs(across) > abs(denom) * (1.0 + _QUOTIENT_MARGIN):
+        return nearest  # past the edge's end: u > 1
     t = along_ray / denom
-    u = (diffx * dy - diffy * dx) / denom
-    if abs(denom) > RAY_PARALLEL_EPS and t >= 0 and u >= 0 and u <= 1 and t < nearest:
+    u = across / denom
+    if t >= 0 and u >= 0 and u <= 1 and t < nearest:
         return t
     return nearest
 
