@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from uchain_marl.policies.registry import make_policy
-from uchain_marl.sim import fastpath
+from uchain_marl.sim import core, fastpath
 from uchain_marl.sim.core import ChainSim
 from uchain_marl.sim.scenario import load_scenario
 
@@ -132,3 +132,33 @@ def test_pairwise_sum_adds_in_numpys_order(length):
     rng = np.random.default_rng(length)
     values = rng.standard_normal(length) * 10.0 ** rng.integers(-8, 9, length)
     assert fastpath.pairwise_sum(values, 0, length) == values.sum()
+
+
+@pytest.mark.parametrize("name", ["paper-explore", "random"])
+def test_tof_rays_match_ray_cast_on_vertices_and_grazing_rays(name):
+    """The kernels' four-ray cast (with its division-free rejections) agrees bit for bit with
+    TunnelBatch.ray_cast where the verdicts are closest: origins on vertices and walls, rays
+    aimed at vertices (an edge parameter of exactly 0 or 1) and rays parallel to walls."""
+    sim = ChainSim(load_scenario(name), 1, dynamics="2d", backend="numpy")
+    sim.reset(5)
+    tunnels, range_m = sim.tunnels, sim.params.tof_range_m
+    corners = tunnels.edges[0].reshape(-1, 2)
+    rng = np.random.default_rng(7)
+    along = rng.uniform(0.0, 1.0, (len(tunnels.edges[0]), 1))
+    on_walls = tunnels.edges[0, :, 0] + along * (tunnels.edges[0, :, 1] - tunnels.edges[0, :, 0])
+    origins = np.concatenate([corners, on_walls, sim.xy[0], corners + rng.normal(0.0, 0.3, corners.shape)])
+    wall_headings = np.arctan2(*(tunnels.edges[0, :, 1] - tunnels.edges[0, :, 0]).T[::-1])
+    cases = []
+    for origin in origins:
+        to_corners = np.arctan2(corners[:, 1] - origin[1], corners[:, 0] - origin[0])
+        aimed = (to_corners[:, None] - core.TOF_ANGLES_RAD).ravel()
+        parallel = (wall_headings[:, None] - core.TOF_ANGLES_RAD).ravel()
+        for heading in np.concatenate([aimed, parallel, rng.uniform(-np.pi, np.pi, 8)]):
+            cases.append((origin, heading))
+    xy = np.array([c[0] for c in cases])[None]
+    yaw = np.array([c[1] for c in cases])[None]
+    angles = yaw[..., None] + core.TOF_ANGLES_RAD
+    expected = tunnels.ray_cast(xy, np.stack([np.cos(angles), np.sin(angles)], axis=-1), range_m)[0]
+    got = np.array([fastpath._tof_rays(tunnels.edges, 0, x, y, h, range_m) for (x, y), h in cases])
+    assert np.array_equal(got, expected)
+    assert (expected < range_m).any() and (expected == range_m).any()
