@@ -174,7 +174,9 @@ def relay_rewards(
     out = np.broadcast_to(team[:, None], shape)
     if weights.balance > 0 and imbalance_db is not None:
         out = out - weights.balance * imbalance_db / RSSI_SCALE_DB
-    if weights.hold > 0 and imbalance_db is not None and action is not None and flying is not None:
+    if weights.hold > 0 and imbalance_db is not None:
+        if action is None or flying is None:
+            raise ValueError("relay_rewards: the hold term needs the actions and the flying mask")
         at_equality = flying & (imbalance_db < weights.hold_band_db)
         out = out - weights.hold * np.where(at_equality, np.abs(np.clip(action, -1.0, 1.0)), 0.0)
     return np.array(out)

@@ -101,17 +101,19 @@ class MapOracle:
             hi = np.where(ok, hi, mid)
         return np.where(whole, head_m, lo)
 
-    def _greedy(self, head_m: np.ndarray, n_relays: np.ndarray, level_db: np.ndarray):
-        """Greedy placement at a level: (feasible (K,), positions (K, max n) NaN-padded)."""
+    def _greedy(self, head_m: np.ndarray, n_relays: np.ndarray, level_db: np.ndarray,
+                table: bool = False):
+        """Greedy placement at a level: (feasible (K,), positions (K, max n) NaN-padded),
+        on the exact radio model or (``table``) on the map's RSSI table."""
+        reach, link = (self._reach_table, self._approx_link) if table else (self._reach, self.link_db)
         n_max = int(n_relays.max(initial=0))
         positions = np.full((len(head_m), n_max), np.nan)
         last = np.zeros(len(head_m))
         for j in range(n_max):
             active = j < n_relays
-            nxt = self._reach(last, head_m, level_db)
-            last = np.where(active, nxt, last)
+            last = np.where(active, reach(last, head_m, level_db), last)
             positions[:, j] = np.where(active, last, np.nan)
-        feasible = self.link_db(last, head_m) <= level_db
+        feasible = link(last, head_m) <= level_db
         return feasible, positions
 
     # --------------------------------------------------------------- exact
@@ -200,17 +202,6 @@ class MapOracle:
         before_head = last_s + frac_h * (head_m - last_s)
         return np.where(has_bad, crossing, np.where(to_head, head_m, before_head))
 
-    def _greedy_table(self, head_m: np.ndarray, n_relays: np.ndarray, level_db: np.ndarray):
-        n_max = int(n_relays.max(initial=0))
-        positions = np.full((len(head_m), n_max), np.nan)
-        last = np.zeros(len(head_m))
-        for j in range(n_max):
-            active = j < n_relays
-            last = np.where(active, self._reach_table(last, head_m, level_db), last)
-            positions[:, j] = np.where(active, last, np.nan)
-        feasible = self._approx_link(last, head_m) <= level_db
-        return feasible, positions
-
     def solve(self, head_m, n_relays) -> tuple[np.ndarray, np.ndarray]:
         """Oracle bottleneck (K,) in dB and relay positions (K, max n), base first.
 
@@ -234,8 +225,8 @@ class MapOracle:
         while np.any(hi - lo > LEVEL_TOL_DB):
             levels = lo[:, None] + (hi - lo)[:, None] * frac[None, :]
             k = len(head)
-            ok, _ = self._greedy_table(np.repeat(head, TABLE_LEVELS), np.repeat(count, TABLE_LEVELS),
-                                       levels.reshape(-1))
+            ok, _ = self._greedy(np.repeat(head, TABLE_LEVELS), np.repeat(count, TABLE_LEVELS),
+                                 levels.reshape(-1), table=True)
             ok = ok.reshape(k, TABLE_LEVELS)
             ok = np.cumprod(ok[:, ::-1], axis=1)[:, ::-1].astype(bool)  # feasible above the first ok
             first_ok = np.where(ok.any(axis=1), np.argmax(ok, axis=1), TABLE_LEVELS)
@@ -244,7 +235,7 @@ class MapOracle:
             new_hi = np.where(first_ok < TABLE_LEVELS, best, hi)
             new_lo = np.where(first_ok > 0, levels[rows, np.maximum(first_ok - 1, 0)], lo)
             lo, hi = new_lo, new_hi
-        _, positions = self._greedy_table(head, count, hi)
+        _, positions = self._greedy(head, count, hi, table=True)
         return self.chain_bottleneck_db(head, positions), positions
 
     def chain_bottleneck_db(self, head_m: np.ndarray, positions_m: np.ndarray) -> np.ndarray:
