@@ -76,8 +76,10 @@ def test_reference_step_reproduces_the_core_under_the_firmware_preset() -> None:
 
 
 def test_recorded_cases_exercise_every_rule() -> None:
-    """The comparison above means something only if the episodes hit the rules and the joins."""
-    seen = {"push": 0, "rollback": 0, "front_lost_hover": 0, "joins": 0, "packets_lost": 0}
+    """The comparison above means something only if the episodes hit the rules, the joins and
+    the settled timer's long stretches and restarts."""
+    seen = {"push": 0, "rollback": 0, "front_lost_hover": 0, "joins": 0, "packets_lost": 0,
+            "settled_long": 0, "settled_restart": 0}
     for case in CASES.values():
         scenario = _scenario("paper", *case)
         prm = scenario.radio
@@ -90,6 +92,9 @@ def test_recorded_cases_exercise_every_rule() -> None:
         seen["front_lost_hover"] += (front_lost & ~back_lost & active & (ep.commands_mps == 0)).sum()
         seen["joins"] += (np.diff(active.astype(int), axis=0) > 0).sum()
         seen["packets_lost"] += (active & (ep.inputs[..., INPUT_INDEX["front_received"]] == 0)).sum()
+        settled = ep.observations[..., OBS_INDEX["settled"]]
+        seen["settled_long"] += (settled > 0.5).sum()
+        seen["settled_restart"] += ((settled[1:] == 0) & (settled[:-1] > 0)).sum()
     assert all(count > 0 for count in seen.values()), seen
 
 

@@ -9,6 +9,7 @@ import pytest
 
 from uchain_marl.policies.registry import make_policy
 from uchain_marl.sim.core import ARMING, BACK, FLYING, FRONT, GROUND, ChainSim
+from uchain_marl.sim.observation import OBS_INDEX
 from uchain_marl.sim.scenario import load_scenario, parse_scenario
 
 #: a radio without randomness: exact measurements, every packet, exact optic flow
@@ -311,3 +312,28 @@ def test_bad_seeds_raise_value_error():
         sim.reset(seed=[1, 2, 3])
     with pytest.raises(ValueError, match="seed"):
         sim.reset(seed=-1)
+
+
+# ------------------------------------------------------------- settled timer
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_settled_counts_the_time_within_the_band_and_restarts_outside(backend):
+    """``settled`` is t / (t + scale), t growing by one control period while the slow
+    estimates differ by less than settle_band_db and restarting from 0 otherwise."""
+    spec = _straight(head={"mode": "static", "position_m": 24.0}, relays=2, noise_var_db2=4.0)
+    sim = ChainSim(parse_scenario(spec), 1, backend=backend)
+    sim.reset(3)
+    prm, i = sim.params, OBS_INDEX
+    policy = make_policy("uchain-k").bind(prm)
+    expected_s = np.zeros(2)
+    restarts = 0
+    for _ in range(300):
+        obs = sim.observations()
+        scale = prm.settle_time_scale_s
+        np.testing.assert_allclose(obs[0, :, i["settled"]], expected_s / (expected_s + scale), rtol=1e-6)
+        sim.step(policy.act(obs))
+        slow = sim.est_slow[0, 1:3]
+        near = sim.init[0, 1:3].all(-1) & (np.abs(slow[:, FRONT] - slow[:, BACK]) < prm.settle_band_db)
+        restarts += int(np.sum(~near & (expected_s > 0)))
+        expected_s = np.where(near, expected_s + prm.control_dt_s, 0.0)
+    # the run must show both: long settled stretches and restarts
+    assert expected_s.max() > scale and restarts > 0

@@ -122,7 +122,8 @@ def test_corrupt_and_mismatched_policy_files_raise_policy_error_naming_the_probl
     layout = dict(description["observation_layout"], fields=description["observation_layout"]["fields"][:-1])
     mismatched.write_text(json.dumps(dict(description, observation_layout=layout,
                                           weights=str(weights))))
-    with pytest.raises(PolicyError, match="observation layout does not match.*last_command"):
+    missing = description["observation_layout"]["fields"][-1]
+    with pytest.raises(PolicyError, match=f"observation layout does not match.*{missing}"):
         load_policy(mismatched)
     corrupt = tmp_path / "corrupt.json"
     corrupt.write_text('{"format": "uchain-mlp", ')

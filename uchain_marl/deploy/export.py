@@ -67,6 +67,7 @@ ONNX_OPSET = 17
 ONBOARD_PARAMS = (
     "control_dt_s", "rssi_lost_db", "rssi_takeoff_db", "rssi_too_close_db", "link_timeout_s",
     "kalman_a_db_per_m", "kalman_q_db2", "kalman_slow_q_db2", "kalman_r_db2", "kalman_p0_db2",
+    "settle_band_db", "settle_time_scale_s",
     "max_speed_mps",
     "rollback_speed_mps", "push_speed_mps", "lipschitz_k_db_per_m",
 )

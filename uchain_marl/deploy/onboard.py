@@ -10,6 +10,8 @@ then ``observations`` and ``apply_onboard_rules`` at the start of step k + 1):
    Each side's Kalman filter predicts with the separation speed (neighbour's
    last reported speed minus own, front side; own minus neighbour's, back
    side) and updates where a packet arrived; the unheard timer counts up;
+   the settled timer counts up while both slow estimates are within
+   ``settle_band_db`` of each other, and restarts from 0 otherwise;
 2. the observation vector (``uchain_marl.sim.observation``);
 3. the policy: an action in [-1, 1] (fraction of the top speed);
 4. the safety rules (``uchain_marl.sim.rules``): the forward-speed command, m/s.
@@ -77,6 +79,8 @@ class RelayState:
     raw_db: np.ndarray = field(default_factory=lambda: np.zeros(2))
     #: the command this relay sent last period, after the rules, m/s
     last_command_mps: float = 0.0
+    #: seconds the slow estimates have differed by less than ``settle_band_db``
+    settled_s: float = 0.0
 
 
 @dataclass
@@ -146,6 +150,9 @@ class OnboardStep:
         )
         unheard_s = np.where(received, 0.0, unheard_s + prm.control_dt_s)
         st.unheard_s = unheard_s if active else np.zeros(2)
+        near = st.initialised.all() and abs(st.estimate_slow_db[FRONT] - st.estimate_slow_db[BACK]) < (
+            prm.settle_band_db)
+        st.settled_s = st.settled_s + prm.control_dt_s if near else 0.0
         st.neighbour_speed_mps = speed
         st.received = received
         st.raw_db = raw
@@ -178,6 +185,7 @@ class OnboardStep:
                 (st.estimate_slow_db[side] - RSSI_CENTER_DB) / RSSI_SCALE_DB if init[side] else 0.0
             )
         obs[i["last_command"]] = st.last_command_mps / prm.max_speed_mps
+        obs[i["settled"]] = st.settled_s / (st.settled_s + prm.settle_time_scale_s)
         obs[i["own_speed"]] = self._own_speed_mps / prm.max_speed_mps
         obs[i["front_is_head"]] = x[INPUT_INDEX["front_is_head"]] > 0
         obs[i["back_is_base"]] = x[INPUT_INDEX["back_is_base"]] > 0

@@ -162,6 +162,9 @@ class ChainSim:
         self.est_slow = np.zeros((b, n, 2))
         self.var_slow = np.full((b, n, 2), self.params.kalman_p0_db2)
         self.init = np.zeros((b, n, 2), dtype=bool)
+        #: seconds each member's slow link estimates have differed by less than
+        #: settle_band_db (0 without both estimates)
+        self.settled_s = np.zeros((b, n))
         self.unheard_s = np.zeros((b, n, 2))
         self.neigh_speed = np.zeros((b, n, 2))
         self.neighbours = np.zeros((b, n, 2), dtype=np.int64)
@@ -227,8 +230,8 @@ class ChainSim:
         self.v_along[idx] = 0.0
         self.relay_cmd[idx] = 0.0
         self.head_cmd[idx] = 0.0
-        for arr, value in ((self.est, 0.0), (self.est_slow, 0.0), (self.unheard_s, 0.0),
-                           (self.neigh_speed, 0.0), (self.raw, 0.0), (self.flow, 0.0),
+        for arr, value in ((self.est, 0.0), (self.est_slow, 0.0), (self.settled_s, 0.0),
+                           (self.unheard_s, 0.0), (self.neigh_speed, 0.0), (self.raw, 0.0), (self.flow, 0.0),
                            (self.tof, self.params.tof_range_m)):
             arr[idx] = value
         self.var[idx] = self.params.kalman_p0_db2
@@ -604,6 +607,9 @@ class ChainSim:
             received = np.where(keep, self.received, received)
         self.est, self.var, self.init = est, var, init
         self.est_slow, self.var_slow = est_slow, var_slow
+        near = init.all(-1) & (np.abs(est_slow[..., FRONT] - est_slow[..., BACK]) < prm.settle_band_db)
+        settled = np.where(near, self.settled_s + self.dt, 0.0)
+        self.settled_s = settled if mask is None else np.where(mask[:, None], settled, self.settled_s)
         self.unheard_s = np.where(has_side, unheard, 0.0)
         self.neigh_speed = neigh_speed
         self.raw = np.where(received, raw, 0.0)
@@ -656,6 +662,8 @@ class ChainSim:
                 init[..., side], (self.est_slow[:, sl, side] - RSSI_CENTER_DB) / RSSI_SCALE_DB, 0.0
             )
         obs[..., i["last_command"]] = self.relay_cmd / prm.max_speed_mps
+        settled = self.settled_s[:, sl]
+        obs[..., i["settled"]] = settled / (settled + prm.settle_time_scale_s)
         obs *= active[..., None]
         obs[..., i["active"]] = active
         return np.clip(obs, -30.0, 30.0)

@@ -90,10 +90,10 @@ parallel_kernel = njit(cache=True, parallel=True, error_model="numpy")
 (P_DT, P_SUB_DT, P_MAX_DV, P_MAX_SPEED, P_LOST, P_TOO_CLOSE, P_TAKEOFF, P_TIMEOUT, P_HEAD_STOP,
  P_PUSH, P_ROLLBACK, P_JOIN_M, P_COOLDOWN, P_DELAY, P_FLOW_NOISE, P_D0, P_ALPHA_LOS, P_ALPHA_MAX,
  P_ALPHA_PER_WALL, P_ALPHA_PER_ROCK, P_KALMAN_A, P_KALMAN_Q, P_KALMAN_SLOW_Q, P_KALMAN_R, P_KALMAN_P0,
- P_HEAD_SPEED, P_HEAD_TRAVEL,
+ P_HEAD_SPEED, P_HEAD_TRAVEL, P_SETTLE_BAND, P_SETTLE_SCALE,
  # 2-D dynamics
  P_MAX_LATERAL, P_CT, P_CR, P_WALL_FOLLOW, P_WALL_RATIO, P_WALL_PUSH_M, P_WALL_PUSH_SPEED, P_MAX_YAW_RATE,
- P_TOF_RANGE, P_TOF_NOISE, P_SIZE) = range(38)
+ P_TOF_RANGE, P_TOF_NOISE, P_SIZE) = range(40)
 HEAD_STATIC, HEAD_EXPLORE, HEAD_BACK_AND_FORTH = 0, 1, 2
 _HEAD_MODES = {"static": HEAD_STATIC, "explore": HEAD_EXPLORE, "back_and_forth": HEAD_BACK_AND_FORTH}
 
@@ -152,6 +152,8 @@ def param_vector(params: RadioParams, head: HeadScript) -> np.ndarray:
     vec[P_KALMAN_SLOW_Q] = prm.kalman_slow_q_db2
     vec[P_KALMAN_R] = prm.kalman_r_db2
     vec[P_KALMAN_P0] = prm.kalman_p0_db2
+    vec[P_SETTLE_BAND] = prm.settle_band_db
+    vec[P_SETTLE_SCALE] = prm.settle_time_scale_s
     vec[P_HEAD_SPEED] = head.speed_mps
     vec[P_HEAD_TRAVEL] = head.travel_s
     vec[P_MAX_LATERAL] = prm.max_lateral_mps
@@ -619,8 +621,12 @@ ADVANCE_ARRAYS = ("keys", "step_count", "t", "s", "xy", "yaw", "v_body", "v_alon
 RADIO_ARRAYS = ("keys", "step_count", "v_body", "status", "est", "var", "est_slow", "var_slow", "init",
                 "unheard_s", "neigh_speed", "neighbours", "raw", "received", "flow", "flow_ok", "blackout",
                 "noise_var_db2", "packet_loss")
+#: the radio kernel's arrays passed on their own, not in its tuple: with settled_s inside,
+#: traced memory grew by about 200 bytes a call (tests/robust/test_long_flight.py caught
+#: it), the symptom of numba issue 9733 (arguments its dispatcher cannot fingerprint)
+RADIO_EXTRA_ARRAYS = ("settled_s",)
 #: every ChainSim array the kernels read or write
-STATE_ARRAYS = tuple(dict.fromkeys(ADVANCE_ARRAYS + RADIO_ARRAYS))
+STATE_ARRAYS = tuple(dict.fromkeys(ADVANCE_ARRAYS + RADIO_ARRAYS + RADIO_EXTRA_ARRAYS))
 
 
 @kernel
@@ -792,8 +798,8 @@ def _advance_range(first, stop, action, state, geometry, prm, config, ratio, ten
 
 
 @kernel
-def _radio_range(first, stop, state, prm, ten_alpha, log10_ratio, log1p_neg_u1, phase, link_true,
-                 bottleneck, connected):
+def _radio_range(first, stop, state, settled_s, prm, ten_alpha, log10_ratio, log1p_neg_u1, phase,
+                 link_true, bottleneck, connected):
     """The rest of ChainSim.step for environments first..stop-1: optic flow, packets, Kalman filters.
 
     Takes the numpy pass's log10(d / d0) and log1p(-u1) and the phases 2 pi u2, and
@@ -872,6 +878,9 @@ def _radio_range(first, stop, state, prm, ten_alpha, log10_ratio, log1p_neg_u1, 
                 unheard_s[b, j, side] = unheard if has_side else 0.0
                 raw[b, j, side] = measurement if ok else 0.0
                 received[b, j, side] = ok
+            near = (init[b, j, FRONT] and init[b, j, BACK]
+                    and abs(est_slow[b, j, FRONT] - est_slow[b, j, BACK]) < prm[P_SETTLE_BAND])
+            settled_s[b, j] = settled_s[b, j] + dt if near else 0.0
 
 
 @inline_kernel
@@ -918,13 +927,13 @@ def _advance_parallel(action, state, geometry, prm, config, ratio, ten_alpha, ne
 
 
 @parallel_kernel
-def _radio_parallel(state, prm, ten_alpha, log10_ratio, log1p_neg_u1, phase, link_true, bottleneck,
-                    connected):
+def _radio_parallel(state, settled_s, prm, ten_alpha, log10_ratio, log1p_neg_u1, phase, link_true,
+                    bottleneck, connected):
     size = link_true.shape[0]
     for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
         first = np.int64(chunk) * PARALLEL_CHUNK
-        _radio_range(first, min(first + PARALLEL_CHUNK, size), state, prm, ten_alpha, log10_ratio,
-                     log1p_neg_u1, phase, link_true, bottleneck, connected)
+        _radio_range(first, min(first + PARALLEL_CHUNK, size), state, settled_s, prm, ten_alpha,
+                     log10_ratio, log1p_neg_u1, phase, link_true, bottleneck, connected)
 
 
 # ------------------------------------------------------------------ observation
@@ -932,13 +941,13 @@ _I = OBS_INDEX
 (O_ACTIVE, O_FRONT_RAW_VALID, O_FRONT_RAW, O_BACK_RAW_VALID, O_BACK_RAW, O_FRONT_FILT_VALID,
  O_BACK_FILT_VALID, O_FRONT_FILT, O_BACK_FILT, O_FRONT_VAR, O_BACK_VAR, O_OWN_SPEED, O_FRONT_SPEED,
  O_BACK_SPEED, O_FRONT_IS_HEAD, O_BACK_IS_BASE, O_FRONT_TAKEOFF, O_BACK_TAKEOFF, O_FRONT_LOST_MARGIN,
- O_BACK_LOST_MARGIN, O_FRONT_LOST, O_BACK_LOST, O_FRONT_SLOW, O_BACK_SLOW, O_LAST_COMMAND) = (
+ O_BACK_LOST_MARGIN, O_FRONT_LOST, O_BACK_LOST, O_FRONT_SLOW, O_BACK_SLOW, O_LAST_COMMAND, O_SETTLED) = (
     _I["active"], _I["front_raw_valid"], _I["front_raw"], _I["back_raw_valid"], _I["back_raw"],
     _I["front_filtered_valid"], _I["back_filtered_valid"], _I["front_filtered"], _I["back_filtered"],
     _I["front_variance"], _I["back_variance"], _I["own_speed"], _I["front_speed"], _I["back_speed"],
     _I["front_is_head"], _I["back_is_base"], _I["front_margin_takeoff"], _I["back_margin_takeoff"],
     _I["front_margin_lost"], _I["back_margin_lost"], _I["front_lost"], _I["back_lost"], _I["front_slow"],
-    _I["back_slow"], _I["last_command"])
+    _I["back_slow"], _I["last_command"], _I["settled"])
 _SIDE_FIELDS = ((O_FRONT_RAW_VALID, O_FRONT_RAW, O_FRONT_FILT_VALID, O_FRONT_FILT, O_FRONT_VAR, O_FRONT_SPEED,
                  O_FRONT_TAKEOFF, O_FRONT_LOST_MARGIN, O_FRONT_LOST, O_FRONT_SLOW),
                 (O_BACK_RAW_VALID, O_BACK_RAW, O_BACK_FILT_VALID, O_BACK_FILT, O_BACK_VAR, O_BACK_SPEED,
@@ -946,8 +955,8 @@ _SIDE_FIELDS = ((O_FRONT_RAW_VALID, O_FRONT_RAW, O_FRONT_FILT_VALID, O_FRONT_FIL
 
 
 @kernel
-def _observe(status, received, raw, init, est, var, est_slow, flow, neigh_speed, neighbours, unheard_s,
-             relay_cmd, prm, obs):
+def _observe(status, received, raw, init, est, var, est_slow, settled_s, flow, neigh_speed, neighbours,
+             unheard_s, relay_cmd, prm, obs):
     """ChainSim.observations: every field computed in float64, stored as float32, clipped."""
     bsz, r = status.shape
     n = r + 2
@@ -963,6 +972,7 @@ def _observe(status, received, raw, init, est, var, est_slow, flow, neigh_speed,
             obs[b, i, O_FRONT_IS_HEAD] = 1.0 if neighbours[b, j, FRONT] == 0 else 0.0
             obs[b, i, O_BACK_IS_BASE] = 1.0 if neighbours[b, j, BACK] == n - 1 else 0.0
             obs[b, i, O_LAST_COMMAND] = relay_cmd[b, i] / prm[P_MAX_SPEED]
+            obs[b, i, O_SETTLED] = settled_s[b, j] / (settled_s[b, j] + prm[P_SETTLE_SCALE])
             for side in range(2):
                 (f_raw_valid, f_raw, f_filt_valid, f_filt, f_var, f_speed, f_takeoff, f_lost_margin,
                  f_lost, f_slow) = _SIDE_FIELDS[side]
@@ -1073,8 +1083,8 @@ class FastPath:
         link_true = np.empty((b, n - 1))
         bottleneck = np.empty(b)
         connected = np.empty(b, dtype=bool)
-        args = (self._radio_state(sim), self.prm, ten_alpha, ratio, neg_u1, phase, link_true, bottleneck,
-                connected)
+        args = (self._radio_state(sim), sim.settled_s, self.prm, ten_alpha, ratio, neg_u1, phase, link_true,
+                bottleneck, connected)
         if parallel:
             _radio_parallel(*args)
         else:
@@ -1085,6 +1095,6 @@ class FastPath:
     def observations(self, sim) -> np.ndarray:
         """ChainSim.observations: (B, R, OBS_SIZE) float32."""
         obs = np.empty((sim.batch_size, sim.n_relays, OBS_SIZE), dtype=np.float32)
-        _observe(sim.status, sim.received, sim.raw, sim.init, sim.est, sim.var, sim.est_slow, sim.flow,
-                 sim.neigh_speed, sim.neighbours, sim.unheard_s, sim.relay_cmd, self.prm, obs)
+        _observe(sim.status, sim.received, sim.raw, sim.init, sim.est, sim.var, sim.est_slow, sim.settled_s,
+                 sim.flow, sim.neigh_speed, sim.neighbours, sim.unheard_s, sim.relay_cmd, self.prm, obs)
         return obs

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-OBS_LAYOUT_VERSION = 2
+OBS_LAYOUT_VERSION = 3
 RSSI_CENTER_DB = 60.0
 RSSI_SCALE_DB = 10.0
 VAR_SCALE_DB2 = 10.0
@@ -45,6 +45,9 @@ OBS_FIELDS: tuple[tuple[str, str], ...] = (
     ("front_slow", "slow Kalman estimate of the front link (kalman_slow_q_db2, scaled), 0 if not valid"),
     ("back_slow", "slow Kalman estimate of the back link (scaled), 0 if not valid"),
     ("last_command", "own forward-speed command of the last step, after the safety rules (/ top speed)"),
+    # layout 3: what lets a policy lower its gain once the chain has converged
+    ("settled", "t / (t + settle_time_scale_s), t the seconds the slow link estimates have differed by "
+                "less than settle_band_db"),
 )
 OBS_INDEX: dict[str, int] = {name: i for i, (name, _) in enumerate(OBS_FIELDS)}
 OBS_SIZE = len(OBS_FIELDS)

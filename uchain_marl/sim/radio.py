@@ -99,6 +99,14 @@ class RadioParams:
     #: window (steady-state std 0.48 dB against 0.83 dB at Q = 0.2); the learned
     #: policies read it (observation fields ``*_slow``), the U-Chain laws do not
     kalman_slow_q_db2: float = 0.02
+    #: a relay counts as settled while its two slow estimates differ by less than this,
+    #: dB (observation field ``settled``). Not in the paper: after convergence the links
+    #: only differ by noise, and a relay that knows how long that has lasted can lower
+    #: its gain (a decreasing step size averages the noise out, as in stochastic
+    #: approximation); 2 dB is about three steady-state std of the slow difference
+    settle_band_db: float = 2.0
+    #: time scale of ``settled``: settled_s / (settled_s + this), seconds
+    settle_time_scale_s: float = 10.0
     # --- drones ---
     #: top forward speed along the tunnel, m/s
     max_speed_mps: float = 0.3
@@ -163,7 +171,7 @@ class RadioParams:
         if self.shadowing not in SHADOWING_MODES:
             raise ValueError(f"radio.shadowing: must be one of {SHADOWING_MODES}, got {self.shadowing!r}")
         positive = ("control_dt_s", "d0_m", "alpha_los", "kalman_r_db2", "max_speed_mps",
-                    "lipschitz_k_db_per_m", "max_accel_mps2", "shadowing_corr_m")
+                    "lipschitz_k_db_per_m", "max_accel_mps2", "shadowing_corr_m", "settle_time_scale_s")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"radio.{name}: must be > 0, got {getattr(self, name)!r}")

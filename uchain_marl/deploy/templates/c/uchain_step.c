@@ -5,6 +5,7 @@
 #include "uchain_step.h"
 
 #define UCHAIN_UNHEARD_MAX 0xFFFFu
+#define UCHAIN_SETTLED_MAX 0xFFFFFFFFu
 
 static float clampf(float x, float lo, float hi)
 {
@@ -30,6 +31,7 @@ void uchain_reset(uchain_state_t *state)
   }
   state->own_speed_mps = 0.0f;
   state->last_command_mps = 0.0f;
+  state->settled_periods = 0;
 }
 
 uint8_t uchain_side_lost(const uchain_state_t *state, int side)
@@ -105,6 +107,17 @@ static void radio_update(uchain_state_t *state, const uchain_input_t *input)
       state->unheard_periods[side]++;
     }
   }
+  /* the settled timer: periods with both slow estimates within the band */
+  {
+    float difference = state->estimate_slow_db[UCHAIN_FRONT] - state->estimate_slow_db[UCHAIN_BACK];
+    uint8_t near = (uint8_t)(state->initialised[UCHAIN_FRONT] && state->initialised[UCHAIN_BACK]
+                             && difference < UCHAIN_SETTLE_BAND_DB && -difference < UCHAIN_SETTLE_BAND_DB);
+    if (!near) {
+      state->settled_periods = 0;
+    } else if (state->settled_periods < UCHAIN_SETTLED_MAX) {
+      state->settled_periods++;
+    }
+  }
 }
 
 static float scaled_rssi(float rssi_db)
@@ -148,6 +161,10 @@ static void observe(const uchain_state_t *state, const uchain_input_t *input, fl
     obs[slow[side]] = init ? scaled_rssi(state->estimate_slow_db[side]) : 0.0f;
   }
   obs[UCHAIN_OBS_LAST_COMMAND] = state->last_command_mps / UCHAIN_MAX_SPEED_MPS;
+  {
+    float settled_s = (float)state->settled_periods * UCHAIN_CONTROL_DT_S;
+    obs[UCHAIN_OBS_SETTLED] = settled_s / (settled_s + UCHAIN_SETTLE_TIME_SCALE_S);
+  }
   obs[UCHAIN_OBS_OWN_SPEED] = state->own_speed_mps / UCHAIN_MAX_SPEED_MPS;
   obs[UCHAIN_OBS_FRONT_IS_HEAD] = input->front_is_head ? 1.0f : 0.0f;
   obs[UCHAIN_OBS_BACK_IS_BASE] = input->back_is_base ? 1.0f : 0.0f;

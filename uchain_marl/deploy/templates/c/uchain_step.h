@@ -58,6 +58,7 @@ typedef struct {
   float raw_db[2];
   float own_speed_mps;
   float last_command_mps;     /* the command sent last period, after the rules, m/s */
+  uint32_t settled_periods;   /* periods the slow estimates have stayed within UCHAIN_SETTLE_BAND_DB */
   /* policy memory: the last raw RSSI heard per side (raw-signal U-Chain) */
   float policy_last_raw[2];
   uint8_t policy_last_valid[2];
