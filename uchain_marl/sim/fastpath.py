@@ -83,6 +83,11 @@ kernel = njit(cache=True, error_model="numpy")
 #: small helpers, inlined into the kernels by numba
 inline_kernel = njit(cache=True, inline="always", error_model="numpy")
 parallel_kernel = njit(cache=True, parallel=True, error_model="numpy")
+#: kernels that allocate nothing, compiled without numba's runtime (``_nrt=False``, numba's
+#: own switch for it): with the runtime, every array handed to an inlined helper is
+#: reference-counted by an atomic call, about 280 calls in the advance kernel alone
+#: (their callees inherit the switch, so their scratch comes from the caller)
+nrt_free_kernel = njit(cache=True, error_model="numpy", _nrt=False)
 
 # ------------------------------------------------------------------ parameters
 #: indices into the parameter vector the kernels read (derived values computed in
@@ -288,7 +293,15 @@ def _block_sum(a, start, n):
 
 @kernel
 def pairwise_sum(a, start, n):
-    """numpy's pairwise summation of a[start:start + n] (the order ``np.sum`` adds in).
+    """numpy's pairwise summation of a[start:start + n] (the order ``np.sum`` adds in)."""
+    return pairwise_sum_into(a, start, n, np.empty((_PAIRWISE_DEPTH, 3), dtype=np.int64),
+                             np.empty(_PAIRWISE_DEPTH))
+
+
+@kernel
+def pairwise_sum_into(a, start, n, frames, left):
+    """pairwise_sum with its stack in scratch arrays: ``frames`` (_PAIRWISE_DEPTH, 3) int64
+    and ``left`` (_PAIRWISE_DEPTH,) float64 (kernels without numba's runtime cannot allocate).
 
     Longer runs are halved (the first half a multiple of 8) and the halves' sums
     added; written with an explicit stack because numba's cache mishandles recursion.
@@ -297,8 +310,6 @@ def pairwise_sum(a, start, n):
         return _block_sum(a, start, n)
     # post-order walk: each frame is (start, n, stage); stage 0 = not split yet,
     # 1 = left half summed, 2 = both halves summed
-    frames = np.empty((_PAIRWISE_DEPTH, 3), dtype=np.int64)
-    left = np.empty(_PAIRWISE_DEPTH)
     depth = 0
     frames[0, 0], frames[0, 1], frames[0, 2] = start, n, 0
     result = 0.0
@@ -340,7 +351,7 @@ def _insertion_sort(a, n):
 
 
 @inline_kernel
-def _link_factors(edges, g, px, py, qx, qy, prm, walls_mode, t_hits, widths):
+def _link_factors(edges, g, px, py, qx, qy, prm, walls_mode, t_hits, widths, frames, left):
     """RadioModel.true_rssi's ``d / d0`` and ``10 alpha`` of one link (no extensions), with
     tunnel.obstruction's rock length."""
     n_edges = edges.shape[1]
@@ -365,7 +376,11 @@ def _link_factors(edges, g, px, py, qx, qy, prm, walls_mode, t_hits, widths):
             prev = bound
             interval_inside = (i % 2 == 0) == start_inside
             widths[i] = 0.0 if interval_inside else width
-        extra = prm[P_ALPHA_PER_ROCK] * (pairwise_sum(widths, 0, n_edges + 1) * length)
+        if n_edges + 1 <= _PAIRWISE_BLOCK:
+            rock_m = _block_sum(widths, 0, n_edges + 1)
+        else:
+            rock_m = pairwise_sum_into(widths, 0, n_edges + 1, frames, left)
+        extra = prm[P_ALPHA_PER_ROCK] * (rock_m * length)
     d = max(length, prm[P_D0])
     alpha = min(prm[P_ALPHA_LOS] + extra, prm[P_ALPHA_MAX])
     return d / prm[P_D0], 10 * alpha
@@ -624,8 +639,16 @@ STATE_ARRAYS = tuple(dict.fromkeys(ADVANCE_ARRAYS + RADIO_ARRAYS))
 
 
 @kernel
+def link_scratch(n_edges):
+    """The scratch of _advance_range's link pass for E polygon edges: crossing parameters (E,),
+    interval widths (E + 1,) and pairwise_sum_into's stack (one per parallel task)."""
+    return (np.empty(n_edges), np.empty(n_edges + 1), np.empty((_PAIRWISE_DEPTH, 3), dtype=np.int64),
+            np.empty(_PAIRWISE_DEPTH))
+
+
+@nrt_free_kernel
 def _advance_range(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
-                   tof_noise, joined):
+                   tof_noise, joined, link_scratch):
     """ChainSim.step up to the radio's RSSI for environments first..stop-1 (one slot at a time).
 
     One call per range, not per environment: unpacking the state tuple costs a
@@ -644,6 +667,7 @@ def _advance_range(first, stop, action, state, geometry, prm, config, ratio, ten
     substeps, head_mode, base_raw, walls_mode, two_d = config
     n = s.shape[1]
     r = n - 2
+    t_hits, widths, frames, left = link_scratch
     for b in range(first, stop):
         g = b if length.shape[0] > 1 else 0
         # 1. the head's script speed, the bridge's and the fault's overrides, the end clearances
@@ -780,18 +804,16 @@ def _advance_range(first, stop, action, state, geometry, prm, config, ratio, ten
                     neigh_speed[b, j, side] = 0.0
                     neighbours[b, j, side] = new
         # 7. each member's back link: distance and attenuation factor
-        n_edges = edges.shape[1]
-        t_hits = np.empty(n_edges)
-        widths = np.empty(n_edges + 1)
         for j in range(n - 1):
             ratio[b, j], ten_alpha[b, j] = 1.0, 0.0
             if j == 0 or status[b, j - 1] == FLYING:
                 q = neighbours[b, j, BACK]
                 ratio[b, j], ten_alpha[b, j] = _link_factors(edges, g, xy[b, j, 0], xy[b, j, 1], xy[b, q, 0],
-                                                             xy[b, q, 1], prm, walls_mode, t_hits, widths)
+                                                             xy[b, q, 1], prm, walls_mode, t_hits, widths,
+                                                             frames, left)
 
 
-@kernel
+@nrt_free_kernel
 def _radio_range(first, stop, state, prm, ten_alpha, log10_ratio, log1p_neg_u1, phase, link_true,
                  bottleneck, connected):
     """The rest of ChainSim.step for environments first..stop-1: optic flow, packets, Kalman filters.
@@ -911,10 +933,11 @@ def _kalman(estimate, variance, initialised, ok, measurement, separation, kalman
 def _advance_parallel(action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase, tof_noise,
                       joined):
     size = action.shape[0]
+    n_edges = geometry[5].shape[1]
     for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
         first = np.int64(chunk) * PARALLEL_CHUNK  # prange's index is unsigned
         _advance_range(first, min(first + PARALLEL_CHUNK, size), action, state, geometry, prm, config,
-                       ratio, ten_alpha, neg_u1, phase, tof_noise, joined)
+                       ratio, ten_alpha, neg_u1, phase, tof_noise, joined, link_scratch(n_edges))
 
 
 @parallel_kernel
@@ -945,7 +968,7 @@ _SIDE_FIELDS = ((O_FRONT_RAW_VALID, O_FRONT_RAW, O_FRONT_FILT_VALID, O_FRONT_FIL
                  O_BACK_TAKEOFF, O_BACK_LOST_MARGIN, O_BACK_LOST, O_BACK_SLOW))
 
 
-@kernel
+@nrt_free_kernel
 def _observe(status, received, raw, init, est, var, est_slow, flow, neigh_speed, neighbours, unheard_s,
              relay_cmd, prm, obs):
     """ChainSim.observations: every field computed in float64, stored as float32, clipped."""
@@ -1009,6 +1032,7 @@ class FastPath:
                        sim.params.shadowing == "walls", self.two_d)
         self._tunnels = None
         self._geometry_arrays: tuple = ()
+        self._link_scratch: tuple = ()
         self._warm = False
         self._advance_state = operator.attrgetter(*ADVANCE_ARRAYS)
         self._radio_state = operator.attrgetter(*RADIO_ARRAYS)
@@ -1032,6 +1056,7 @@ class FastPath:
                 tb.seg_start, tb.seg_tangent, tb.cum_s, tb.seg_mask.sum(axis=1).astype(np.int64),
                 tb.seg_heading, tb.edges, tb.length, tb.seg_length, tb.seg_mask, np.cos(tb.seg_heading),
                 np.sin(tb.seg_heading))
+            self._link_scratch = link_scratch(tb.edges.shape[1])
             self._tunnels = tunnels
         return self._geometry_arrays
 
@@ -1065,7 +1090,7 @@ class FastPath:
         if parallel:
             _advance_parallel(*args)
         else:
-            _advance_range(0, b, *args)
+            _advance_range(0, b, *args, self._link_scratch)
         # log10 and log1p run in numpy, as in the reference: numpy's SIMD versions round
         # differently from the C library's on some inputs (its float64 cos does not)
         np.log10(ratio, out=ratio)
