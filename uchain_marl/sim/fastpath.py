@@ -640,19 +640,19 @@ STATE_ARRAYS = tuple(dict.fromkeys(ADVANCE_ARRAYS + RADIO_ARRAYS))
 
 @kernel
 def link_scratch(n_edges):
-    """The scratch of _advance_range's link pass for E polygon edges: crossing parameters (E,),
+    """The scratch of the advance kernels' link pass for E polygon edges: crossing parameters (E,),
     interval widths (E + 1,) and pairwise_sum_into's stack (one per parallel task)."""
     return (np.empty(n_edges), np.empty(n_edges + 1), np.empty((_PAIRWISE_DEPTH, 3), dtype=np.int64),
             np.empty(_PAIRWISE_DEPTH))
 
 
-@nrt_free_kernel
-def _advance_range(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
-                   tof_noise, joined, link_scratch):
+@inline_kernel
+def _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
+                  tof_noise, joined, scratch, two_d):
     """ChainSim.step up to the radio's RSSI for environments first..stop-1 (one slot at a time).
 
-    One call per range, not per environment: unpacking the state tuple costs a
-    reference count update per array.
+    One call per range, not per environment. ``two_d`` is a constant in each of the
+    kernels below, so each compiles only its own dynamics.
 
     Leaves, for the numpy pass between the kernels (see FastPath.step), each link's
     ``d / d0`` and ``10 alpha`` (RSSI = 10 alpha log10(d / d0)) and the Box-Muller
@@ -664,10 +664,10 @@ def _advance_range(first, stop, action, state, geometry, prm, config, ratio, ten
      external_head, launches, tof, tof_ok) = state
     (seg_start, seg_tangent, cum_s, nseg, seg_heading, edges, length, seg_length, seg_mask, seg_cos,
      seg_sin) = geometry
-    substeps, head_mode, base_raw, walls_mode, two_d = config
+    substeps, head_mode, base_raw, walls_mode = config[0], config[1], config[2], config[3]
     n = s.shape[1]
     r = n - 2
-    t_hits, widths, frames, left = link_scratch
+    t_hits, widths, frames, left = scratch
     for b in range(first, stop):
         g = b if length.shape[0] > 1 else 0
         # 1. the head's script speed, the bridge's and the fault's overrides, the end clearances
@@ -814,6 +814,22 @@ def _advance_range(first, stop, action, state, geometry, prm, config, ratio, ten
 
 
 @nrt_free_kernel
+def _advance_range_centerline(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1,
+                              phase, tof_noise, joined, scratch):
+    """_advance_envs along the centerline."""
+    _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
+                  tof_noise, joined, scratch, False)
+
+
+@nrt_free_kernel
+def _advance_range_2d(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
+                      tof_noise, joined, scratch):
+    """_advance_envs in the plane."""
+    _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
+                  tof_noise, joined, scratch, True)
+
+
+@nrt_free_kernel
 def _radio_range(first, stop, state, prm, ten_alpha, log10_ratio, log1p_neg_u1, phase, link_true,
                  bottleneck, connected):
     """The rest of ChainSim.step for environments first..stop-1: optic flow, packets, Kalman filters.
@@ -936,8 +952,14 @@ def _advance_parallel(action, state, geometry, prm, config, ratio, ten_alpha, ne
     n_edges = geometry[5].shape[1]
     for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
         first = np.int64(chunk) * PARALLEL_CHUNK  # prange's index is unsigned
-        _advance_range(first, min(first + PARALLEL_CHUNK, size), action, state, geometry, prm, config,
-                       ratio, ten_alpha, neg_u1, phase, tof_noise, joined, link_scratch(n_edges))
+        stop = min(first + PARALLEL_CHUNK, size)
+        scratch = link_scratch(n_edges)
+        if config[4]:  # two_d
+            _advance_range_2d(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1,
+                              phase, tof_noise, joined, scratch)
+        else:
+            _advance_range_centerline(first, stop, action, state, geometry, prm, config, ratio, ten_alpha,
+                                      neg_u1, phase, tof_noise, joined, scratch)
 
 
 @parallel_kernel
@@ -1089,8 +1111,10 @@ class FastPath:
                 phase, tof_noise, joined)
         if parallel:
             _advance_parallel(*args)
+        elif self.two_d:
+            _advance_range_2d(0, b, *args, self._link_scratch)
         else:
-            _advance_range(0, b, *args, self._link_scratch)
+            _advance_range_centerline(0, b, *args, self._link_scratch)
         # log10 and log1p run in numpy, as in the reference: numpy's SIMD versions round
         # differently from the C library's on some inputs (its float64 cos does not)
         np.log10(ratio, out=ratio)
