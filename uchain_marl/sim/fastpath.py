@@ -869,6 +869,14 @@ def _radio_range(first, stop, state, prm, ten_alpha, log10_ratio, log1p_neg_u1, 
             member = j == 0 or j == n - 1 or status[b, j - 1] == FLYING
             has_front = member and j != 0
             has_back = member and j != n - 1
+            if not member and not init[b, j, FRONT] and not init[b, j, BACK]:
+                # a drone outside the chain with empty filters (one never flown) hears nothing
+                # and its filters stay empty: the loop below's outcome, without its draws
+                for side in range(2):
+                    est[b, j, side], var[b, j, side] = 0.0, p0_db2
+                    est_slow[b, j, side], var_slow[b, j, side] = 0.0, p0_db2
+                    unheard_s[b, j, side], raw[b, j, side], received[b, j, side] = 0.0, 0.0, False
+                continue
             front, back = neighbours[b, j, FRONT], neighbours[b, j, BACK]
             # packets first (each one updates its sender's reported speed), then the filters
             true_front = link_true[b, min(front, n - 2)] if has_front else 0.0
@@ -878,12 +886,13 @@ def _radio_range(first, stop, state, prm, ten_alpha, log10_ratio, log1p_neg_u1, 
             noise_front = _box_muller(log1p_neg_u1[b, n + 2 * j], phase[b, n + 2 * j]) if has_front else 0.0
             noise_back = (_box_muller(log1p_neg_u1[b, n + 2 * j + 1], phase[b, n + 2 * j + 1])
                           if has_back else 0.0)
-            ok_front, meas_front = _packet(has_front, true_front, noise_front * noise_sd,
-                                           uniform_at(loss_base, 2 * j), packet_loss[b], lost_db,
-                                           blackout[b, j] or blackout[b, front])
-            ok_back, meas_back = _packet(has_back, true_back, noise_back * noise_sd,
-                                         uniform_at(loss_base, 2 * j + 1), packet_loss[b], lost_db,
-                                         blackout[b, j] or blackout[b, back])
+            # (nor its loss draw)
+            loss_front = uniform_at(loss_base, 2 * j) if has_front else 1.0
+            loss_back = uniform_at(loss_base, 2 * j + 1) if has_back else 1.0
+            ok_front, meas_front = _packet(has_front, true_front, noise_front * noise_sd, loss_front,
+                                           packet_loss[b], lost_db, blackout[b, j] or blackout[b, front])
+            ok_back, meas_back = _packet(has_back, true_back, noise_back * noise_sd, loss_back,
+                                         packet_loss[b], lost_db, blackout[b, j] or blackout[b, back])
             if ok_front:
                 neigh_speed[b, j, FRONT] = flow[b, front]
             if ok_back:
@@ -932,12 +941,13 @@ def _packet(has_side, true_db, noise_db, loss_u, packet_loss, lost_db, blacked_o
 def _kalman(estimate, variance, initialised, ok, measurement, separation, kalman_a, dt, q_db2, r_db2,
             p0_db2):
     """kalman.kalman_step of one filter: (estimate, variance)."""
-    predicted = estimate + kalman_a * separation * dt
-    predicted_var = variance + q_db2
-    gain = predicted_var / (predicted_var + r_db2)
     if ok and not initialised:
         return measurement, p0_db2
+    predicted = estimate + kalman_a * separation * dt
+    predicted_var = variance + q_db2
     if ok:
+        # the gain's division only where a measurement uses it
+        gain = predicted_var / (predicted_var + r_db2)
         return predicted + gain * (measurement - predicted), (1.0 - gain) * predicted_var
     if not initialised:
         # filters never initialised stay empty
