@@ -230,18 +230,6 @@ def _edge_hit(edges, g, e, ox, oy, dx, dy):
 
 
 @inline_kernel
-def _crossings(edges, g, ox, oy, qx, qy, t_out):
-    """The hit parameters of the segment o -> q in edge order into t_out, returns how many."""
-    count = 0
-    for e in range(edges.shape[1]):
-        t = _edge_hit(edges, g, e, ox, oy, qx - ox, qy - oy)
-        if t > 0:
-            t_out[count] = t
-            count += 1
-    return count
-
-
-@inline_kernel
 def _crossing_count(edges, g, ox, oy, qx, qy):
     """How many walls the segment o -> q crosses."""
     count = 0
@@ -254,6 +242,21 @@ def _crossing_count(edges, g, ox, oy, qx, qy):
 def _inside(edges, g, x, y):
     """TunnelBatch.inside for one point (crossing parity along a fixed long ray)."""
     return _crossing_count(edges, g, x, y, x + _INSIDE_RAY_X_M, y + _INSIDE_RAY_Y_M) % 2 == 1
+
+
+@inline_kernel
+def _crossings_and_inside(edges, g, ox, oy, qx, qy, t_out):
+    """The hit parameters of the segment o -> q in edge order into t_out, and _inside of o,
+    in one pass over the edges: (how many hits, inside)."""
+    count, parity = 0, 0
+    rx, ry = ox + _INSIDE_RAY_X_M, oy + _INSIDE_RAY_Y_M
+    for e in range(edges.shape[1]):
+        t = _edge_hit(edges, g, e, ox, oy, qx - ox, qy - oy)
+        if t > 0:
+            t_out[count] = t
+            count += 1
+        parity += _edge_hit(edges, g, e, ox, oy, rx - ox, ry - oy) > 0
+    return count, parity % 2 == 1
 
 
 #: numpy's pairwise summation: blocks up to this size are summed with 8 accumulators
@@ -355,7 +358,7 @@ def _link_factors(edges, g, px, py, qx, qy, prm, walls_mode, t_hits, widths, fra
     """RadioModel.true_rssi's ``d / d0`` and ``10 alpha`` of one link (no extensions), with
     tunnel.obstruction's rock length."""
     n_edges = edges.shape[1]
-    count = _crossings(edges, g, px, py, qx, qy, t_hits)
+    count, start_inside = _crossings_and_inside(edges, g, px, py, qx, qy, t_hits)
     dx, dy = qx - px, qy - py
     length = math.sqrt(dx * dx + dy * dy)
     if walls_mode:
@@ -363,11 +366,11 @@ def _link_factors(edges, g, px, py, qx, qy, prm, walls_mode, t_hits, widths, fra
     elif count == 0:
         # no crossing: the one interval is free space or rock, and numpy's sum of
         # [1, 0, ...] or [0, ...] is exact
-        extra = prm[P_ALPHA_PER_ROCK] * ((0.0 if _inside(edges, g, px, py) else 1.0) * length)
+        extra = prm[P_ALPHA_PER_ROCK] * ((0.0 if start_inside else 1.0) * length)
     else:
         # the reference sorts every edge's parameter (misses read 1.0) and sums the rock
         # intervals' widths (E + 1 of them) with numpy's pairwise order
-        start_inside = _inside(edges, g, px, py)  # widths: scratch until filled below
+        # widths: scratch until filled below
         _insertion_sort(t_hits, count)  # a few hits: cheaper than np.sort's allocation
         prev = 0.0
         for i in range(n_edges + 1):
