@@ -695,18 +695,16 @@ def _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_
         # every slot on its own: command, onboard rules, physics sub-steps, centerline point
         # (slots do not interact within a step's motion, so this is the reference's order per slot)
         for j in range(n):
-            if j == 0:
-                cmd = head_speed
-            elif j < n - 1:
-                cmd = _clip(action[b, j - 1], -1.0, 1.0) * prm[P_MAX_SPEED]
-            else:
-                cmd = 0.0
-            # 2. the onboard rules (rules.onboard_rules)
-            cmd = _onboard_rules(cmd, j == 0, init[b, j, FRONT], init[b, j, BACK], est[b, j, FRONT],
-                                 est[b, j, BACK], unheard_s[b, j, FRONT], unheard_s[b, j, BACK], prm)
             moving = j == 0 or (j < n - 1 and status[b, j - 1] == FLYING)
-            if (j == 0 and head_held) or not moving:
-                cmd = 0.0
+            if not moving:
+                cmd = 0.0  # whatever the rules say (a pure function, so not evaluated)
+            else:
+                cmd = head_speed if j == 0 else _clip(action[b, j - 1], -1.0, 1.0) * prm[P_MAX_SPEED]
+                # 2. the onboard rules (rules.onboard_rules)
+                cmd = _onboard_rules(cmd, j == 0, init[b, j, FRONT], init[b, j, BACK], est[b, j, FRONT],
+                                     est[b, j, BACK], unheard_s[b, j, FRONT], unheard_s[b, j, BACK], prm)
+                if j == 0 and head_held:
+                    cmd = 0.0
             if j == 0:
                 head_cmd[b] = cmd
             elif j < n - 1:
@@ -719,14 +717,15 @@ def _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_
                 continue
             # 3. physics sub-steps along the centerline (the base never moves)
             v, pos, limit = v_along[b, j], s[b, j], speed_limit[b, j]
-            for _ in range(substeps):
-                v = v + _clip(cmd - v, -max_dv, max_dv)
-                if moving:
+            if not moving and substeps > 0:
+                # every sub-step zeroes the speed and clips the position again (a no-op after the first)
+                v, pos = 0.0, _clip(pos, 0.0, length[g])
+            elif moving:
+                for _ in range(substeps):
+                    v = v + _clip(cmd - v, -max_dv, max_dv)
                     v = _clip(v, -limit, limit)
                     pos = pos + v * sub_dt
-                else:
-                    v = 0.0
-                pos = _clip(pos, 0.0, length[g])
+                    pos = _clip(pos, 0.0, length[g])
             v_along[b, j], s[b, j], v_body[b, j, 0] = v, pos, v
             _point_at(seg_start, seg_tangent, cum_s, nseg, seg_heading, g, pos, xy, yaw, b, j)
         dt = prm[P_DT]
