@@ -884,17 +884,21 @@ def _radio_range(first, stop, state, prm, ten_alpha, log10_ratio, log1p_neg_u1, 
             true_front = link_true[b, min(front, n - 2)] if has_front else 0.0
             true_back = link_true[b, j] if has_back else 0.0
             # the reference draws (slots, 2) arrays, flattened in C order: element 2 slot + side;
-            # a side without a link never reads its noise
-            noise_front = _box_muller(log1p_neg_u1[b, n + 2 * j], phase[b, n + 2 * j]) if has_front else 0.0
-            noise_back = (_box_muller(log1p_neg_u1[b, n + 2 * j + 1], phase[b, n + 2 * j + 1])
-                          if has_back else 0.0)
-            # (nor its loss draw)
+            # a side without a link never reads its loss draw or its noise, and a packet lost at
+            # random or to a blackout never reads its noise (no value of a lost packet is kept)
             loss_front = uniform_at(loss_base, 2 * j) if has_front else 1.0
             loss_back = uniform_at(loss_base, 2 * j + 1) if has_back else 1.0
-            ok_front, meas_front = _packet(has_front, true_front, noise_front * noise_sd, loss_front,
-                                           packet_loss[b], lost_db, blackout[b, j] or blackout[b, front])
-            ok_back, meas_back = _packet(has_back, true_back, noise_back * noise_sd, loss_back,
-                                         packet_loss[b], lost_db, blackout[b, j] or blackout[b, back])
+            blackout_front = blackout[b, j] or blackout[b, front]
+            blackout_back = blackout[b, j] or blackout[b, back]
+            sent_front = has_front and loss_front >= packet_loss[b] and not blackout_front
+            sent_back = has_back and loss_back >= packet_loss[b] and not blackout_back
+            noise_front = _box_muller(log1p_neg_u1[b, n + 2 * j], phase[b, n + 2 * j]) if sent_front else 0.0
+            noise_back = (_box_muller(log1p_neg_u1[b, n + 2 * j + 1], phase[b, n + 2 * j + 1])
+                          if sent_back else 0.0)
+            ok_front, meas_front = _packet(sent_front, true_front, noise_front * noise_sd, loss_front,
+                                           packet_loss[b], lost_db, blackout_front)
+            ok_back, meas_back = _packet(sent_back, true_back, noise_back * noise_sd, loss_back,
+                                         packet_loss[b], lost_db, blackout_back)
             if ok_front:
                 neigh_speed[b, j, FRONT] = flow[b, front]
             if ok_back:
