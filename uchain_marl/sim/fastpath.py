@@ -83,6 +83,11 @@ kernel = njit(cache=True, error_model="numpy")
 #: small helpers, inlined into the kernels by numba
 inline_kernel = njit(cache=True, inline="always", error_model="numpy")
 parallel_kernel = njit(cache=True, parallel=True, error_model="numpy")
+#: kernels that allocate nothing, compiled without numba's runtime (``_nrt=False``, numba's
+#: own switch for it): with the runtime, every array handed to an inlined helper is
+#: reference-counted by an atomic call, about 280 calls in the advance kernel alone
+#: (their callees inherit the switch, so their scratch comes from the caller)
+nrt_free_kernel = njit(cache=True, error_model="numpy", _nrt=False)
 
 # ------------------------------------------------------------------ parameters
 #: indices into the parameter vector the kernels read (derived values computed in
@@ -227,18 +232,6 @@ def _edge_hit(edges, g, e, ox, oy, dx, dy):
 
 
 @inline_kernel
-def _crossings(edges, g, ox, oy, qx, qy, t_out):
-    """The hit parameters of the segment o -> q in edge order into t_out, returns how many."""
-    count = 0
-    for e in range(edges.shape[1]):
-        t = _edge_hit(edges, g, e, ox, oy, qx - ox, qy - oy)
-        if t > 0:
-            t_out[count] = t
-            count += 1
-    return count
-
-
-@inline_kernel
 def _crossing_count(edges, g, ox, oy, qx, qy):
     """How many walls the segment o -> q crosses."""
     count = 0
@@ -251,6 +244,21 @@ def _crossing_count(edges, g, ox, oy, qx, qy):
 def _inside(edges, g, x, y):
     """TunnelBatch.inside for one point (crossing parity along a fixed long ray)."""
     return _crossing_count(edges, g, x, y, x + _INSIDE_RAY_X_M, y + _INSIDE_RAY_Y_M) % 2 == 1
+
+
+@inline_kernel
+def _crossings_and_inside(edges, g, ox, oy, qx, qy, t_out):
+    """The hit parameters of the segment o -> q in edge order into t_out, and _inside of o,
+    in one pass over the edges: (how many hits, inside)."""
+    count, parity = 0, 0
+    rx, ry = ox + _INSIDE_RAY_X_M, oy + _INSIDE_RAY_Y_M
+    for e in range(edges.shape[1]):
+        t = _edge_hit(edges, g, e, ox, oy, qx - ox, qy - oy)
+        if t > 0:
+            t_out[count] = t
+            count += 1
+        parity += _edge_hit(edges, g, e, ox, oy, rx - ox, ry - oy) > 0
+    return count, parity % 2 == 1
 
 
 #: numpy's pairwise summation: blocks up to this size are summed with 8 accumulators
@@ -290,7 +298,15 @@ def _block_sum(a, start, n):
 
 @kernel
 def pairwise_sum(a, start, n):
-    """numpy's pairwise summation of a[start:start + n] (the order ``np.sum`` adds in).
+    """numpy's pairwise summation of a[start:start + n] (the order ``np.sum`` adds in)."""
+    return pairwise_sum_into(a, start, n, np.empty((_PAIRWISE_DEPTH, 3), dtype=np.int64),
+                             np.empty(_PAIRWISE_DEPTH))
+
+
+@kernel
+def pairwise_sum_into(a, start, n, frames, left):
+    """pairwise_sum with its stack in scratch arrays: ``frames`` (_PAIRWISE_DEPTH, 3) int64
+    and ``left`` (_PAIRWISE_DEPTH,) float64 (kernels without numba's runtime cannot allocate).
 
     Longer runs are halved (the first half a multiple of 8) and the halves' sums
     added; written with an explicit stack because numba's cache mishandles recursion.
@@ -299,8 +315,6 @@ def pairwise_sum(a, start, n):
         return _block_sum(a, start, n)
     # post-order walk: each frame is (start, n, stage); stage 0 = not split yet,
     # 1 = left half summed, 2 = both halves summed
-    frames = np.empty((_PAIRWISE_DEPTH, 3), dtype=np.int64)
-    left = np.empty(_PAIRWISE_DEPTH)
     depth = 0
     frames[0, 0], frames[0, 1], frames[0, 2] = start, n, 0
     result = 0.0
@@ -342,11 +356,11 @@ def _insertion_sort(a, n):
 
 
 @inline_kernel
-def _link_factors(edges, g, px, py, qx, qy, prm, walls_mode, t_hits, widths):
+def _link_factors(edges, g, px, py, qx, qy, prm, walls_mode, t_hits, widths, frames, left):
     """RadioModel.true_rssi's ``d / d0`` and ``10 alpha`` of one link (no extensions), with
     tunnel.obstruction's rock length."""
     n_edges = edges.shape[1]
-    count = _crossings(edges, g, px, py, qx, qy, t_hits)
+    count, start_inside = _crossings_and_inside(edges, g, px, py, qx, qy, t_hits)
     dx, dy = qx - px, qy - py
     length = math.sqrt(dx * dx + dy * dy)
     if walls_mode:
@@ -354,11 +368,11 @@ def _link_factors(edges, g, px, py, qx, qy, prm, walls_mode, t_hits, widths):
     elif count == 0:
         # no crossing: the one interval is free space or rock, and numpy's sum of
         # [1, 0, ...] or [0, ...] is exact
-        extra = prm[P_ALPHA_PER_ROCK] * ((0.0 if _inside(edges, g, px, py) else 1.0) * length)
+        extra = prm[P_ALPHA_PER_ROCK] * ((0.0 if start_inside else 1.0) * length)
     else:
         # the reference sorts every edge's parameter (misses read 1.0) and sums the rock
         # intervals' widths (E + 1 of them) with numpy's pairwise order
-        start_inside = _inside(edges, g, px, py)  # widths: scratch until filled below
+        # widths: scratch until filled below
         _insertion_sort(t_hits, count)  # a few hits: cheaper than np.sort's allocation
         prev = 0.0
         for i in range(n_edges + 1):
@@ -367,7 +381,11 @@ def _link_factors(edges, g, px, py, qx, qy, prm, walls_mode, t_hits, widths):
             prev = bound
             interval_inside = (i % 2 == 0) == start_inside
             widths[i] = 0.0 if interval_inside else width
-        extra = prm[P_ALPHA_PER_ROCK] * (pairwise_sum(widths, 0, n_edges + 1) * length)
+        if n_edges + 1 <= _PAIRWISE_BLOCK:
+            rock_m = _block_sum(widths, 0, n_edges + 1)
+        else:
+            rock_m = pairwise_sum_into(widths, 0, n_edges + 1, frames, left)
+        extra = prm[P_ALPHA_PER_ROCK] * (rock_m * length)
     d = max(length, prm[P_D0])
     alpha = min(prm[P_ALPHA_LOS] + extra, prm[P_ALPHA_MAX])
     return d / prm[P_D0], 10 * alpha
@@ -630,12 +648,20 @@ STATE_ARRAYS = tuple(dict.fromkeys(ADVANCE_ARRAYS + RADIO_ARRAYS + RADIO_EXTRA_A
 
 
 @kernel
-def _advance_range(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
-                   tof_noise, joined):
+def link_scratch(n_edges):
+    """The scratch of the advance kernels' link pass for E polygon edges: crossing parameters (E,),
+    interval widths (E + 1,) and pairwise_sum_into's stack (one per parallel task)."""
+    return (np.empty(n_edges), np.empty(n_edges + 1), np.empty((_PAIRWISE_DEPTH, 3), dtype=np.int64),
+            np.empty(_PAIRWISE_DEPTH))
+
+
+@inline_kernel
+def _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
+                  tof_noise, joined, scratch, two_d):
     """ChainSim.step up to the radio's RSSI for environments first..stop-1 (one slot at a time).
 
-    One call per range, not per environment: unpacking the state tuple costs a
-    reference count update per array.
+    One call per range, not per environment. ``two_d`` is a constant in each of the
+    kernels below, so each compiles only its own dynamics.
 
     Leaves, for the numpy pass between the kernels (see FastPath.step), each link's
     ``d / d0`` and ``10 alpha`` (RSSI = 10 alpha log10(d / d0)) and the Box-Muller
@@ -647,9 +673,10 @@ def _advance_range(first, stop, action, state, geometry, prm, config, ratio, ten
      external_head, launches, tof, tof_ok) = state
     (seg_start, seg_tangent, cum_s, nseg, seg_heading, edges, length, seg_length, seg_mask, seg_cos,
      seg_sin) = geometry
-    substeps, head_mode, base_raw, walls_mode, two_d = config
+    substeps, head_mode, base_raw, walls_mode = config[0], config[1], config[2], config[3]
     n = s.shape[1]
     r = n - 2
+    t_hits, widths, frames, left = scratch
     for b in range(first, stop):
         g = b if length.shape[0] > 1 else 0
         # 1. the head's script speed, the bridge's and the fault's overrides, the end clearances
@@ -674,18 +701,16 @@ def _advance_range(first, stop, action, state, geometry, prm, config, ratio, ten
         # every slot on its own: command, onboard rules, physics sub-steps, centerline point
         # (slots do not interact within a step's motion, so this is the reference's order per slot)
         for j in range(n):
-            if j == 0:
-                cmd = head_speed
-            elif j < n - 1:
-                cmd = _clip(action[b, j - 1], -1.0, 1.0) * prm[P_MAX_SPEED]
-            else:
-                cmd = 0.0
-            # 2. the onboard rules (rules.onboard_rules)
-            cmd = _onboard_rules(cmd, j == 0, init[b, j, FRONT], init[b, j, BACK], est[b, j, FRONT],
-                                 est[b, j, BACK], unheard_s[b, j, FRONT], unheard_s[b, j, BACK], prm)
             moving = j == 0 or (j < n - 1 and status[b, j - 1] == FLYING)
-            if (j == 0 and head_held) or not moving:
-                cmd = 0.0
+            if not moving:
+                cmd = 0.0  # whatever the rules say (a pure function, so not evaluated)
+            else:
+                cmd = head_speed if j == 0 else _clip(action[b, j - 1], -1.0, 1.0) * prm[P_MAX_SPEED]
+                # 2. the onboard rules (rules.onboard_rules)
+                cmd = _onboard_rules(cmd, j == 0, init[b, j, FRONT], init[b, j, BACK], est[b, j, FRONT],
+                                     est[b, j, BACK], unheard_s[b, j, FRONT], unheard_s[b, j, BACK], prm)
+                if j == 0 and head_held:
+                    cmd = 0.0
             if j == 0:
                 head_cmd[b] = cmd
             elif j < n - 1:
@@ -698,14 +723,15 @@ def _advance_range(first, stop, action, state, geometry, prm, config, ratio, ten
                 continue
             # 3. physics sub-steps along the centerline (the base never moves)
             v, pos, limit = v_along[b, j], s[b, j], speed_limit[b, j]
-            for _ in range(substeps):
-                v = v + _clip(cmd - v, -max_dv, max_dv)
-                if moving:
+            if not moving and substeps > 0:
+                # every sub-step zeroes the speed and clips the position again (a no-op after the first)
+                v, pos = 0.0, _clip(pos, 0.0, length[g])
+            elif moving:
+                for _ in range(substeps):
+                    v = v + _clip(cmd - v, -max_dv, max_dv)
                     v = _clip(v, -limit, limit)
                     pos = pos + v * sub_dt
-                else:
-                    v = 0.0
-                pos = _clip(pos, 0.0, length[g])
+                    pos = _clip(pos, 0.0, length[g])
             v_along[b, j], s[b, j], v_body[b, j, 0] = v, pos, v
             _point_at(seg_start, seg_tangent, cum_s, nseg, seg_heading, g, pos, xy, yaw, b, j)
         dt = prm[P_DT]
@@ -786,18 +812,32 @@ def _advance_range(first, stop, action, state, geometry, prm, config, ratio, ten
                     neigh_speed[b, j, side] = 0.0
                     neighbours[b, j, side] = new
         # 7. each member's back link: distance and attenuation factor
-        n_edges = edges.shape[1]
-        t_hits = np.empty(n_edges)
-        widths = np.empty(n_edges + 1)
         for j in range(n - 1):
             ratio[b, j], ten_alpha[b, j] = 1.0, 0.0
             if j == 0 or status[b, j - 1] == FLYING:
                 q = neighbours[b, j, BACK]
                 ratio[b, j], ten_alpha[b, j] = _link_factors(edges, g, xy[b, j, 0], xy[b, j, 1], xy[b, q, 0],
-                                                             xy[b, q, 1], prm, walls_mode, t_hits, widths)
+                                                             xy[b, q, 1], prm, walls_mode, t_hits, widths,
+                                                             frames, left)
 
 
-@kernel
+@nrt_free_kernel
+def _advance_range_centerline(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1,
+                              phase, tof_noise, joined, scratch):
+    """_advance_envs along the centerline."""
+    _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
+                  tof_noise, joined, scratch, False)
+
+
+@nrt_free_kernel
+def _advance_range_2d(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
+                      tof_noise, joined, scratch):
+    """_advance_envs in the plane."""
+    _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
+                  tof_noise, joined, scratch, True)
+
+
+@nrt_free_kernel
 def _radio_range(first, stop, state, settled_s, prm, ten_alpha, log10_ratio, log1p_neg_u1, phase,
                  link_true, bottleneck, connected):
     """The rest of ChainSim.step for environments first..stop-1: optic flow, packets, Kalman filters.
@@ -837,21 +877,35 @@ def _radio_range(first, stop, state, settled_s, prm, ten_alpha, log10_ratio, log
             member = j == 0 or j == n - 1 or status[b, j - 1] == FLYING
             has_front = member and j != 0
             has_back = member and j != n - 1
+            if not member and not init[b, j, FRONT] and not init[b, j, BACK]:
+                # a drone outside the chain with empty filters (one never flown) hears nothing
+                # and its filters stay empty: the loop below's outcome, without its draws
+                for side in range(2):
+                    est[b, j, side], var[b, j, side] = 0.0, p0_db2
+                    est_slow[b, j, side], var_slow[b, j, side] = 0.0, p0_db2
+                    unheard_s[b, j, side], raw[b, j, side], received[b, j, side] = 0.0, 0.0, False
+                settled_s[b, j] = 0.0
+                continue
             front, back = neighbours[b, j, FRONT], neighbours[b, j, BACK]
             # packets first (each one updates its sender's reported speed), then the filters
             true_front = link_true[b, min(front, n - 2)] if has_front else 0.0
             true_back = link_true[b, j] if has_back else 0.0
             # the reference draws (slots, 2) arrays, flattened in C order: element 2 slot + side;
-            # a side without a link never reads its noise
-            noise_front = _box_muller(log1p_neg_u1[b, n + 2 * j], phase[b, n + 2 * j]) if has_front else 0.0
+            # a side without a link never reads its loss draw or its noise, and a packet lost at
+            # random or to a blackout never reads its noise (no value of a lost packet is kept)
+            loss_front = uniform_at(loss_base, 2 * j) if has_front else 1.0
+            loss_back = uniform_at(loss_base, 2 * j + 1) if has_back else 1.0
+            blackout_front = blackout[b, j] or blackout[b, front]
+            blackout_back = blackout[b, j] or blackout[b, back]
+            sent_front = has_front and loss_front >= packet_loss[b] and not blackout_front
+            sent_back = has_back and loss_back >= packet_loss[b] and not blackout_back
+            noise_front = _box_muller(log1p_neg_u1[b, n + 2 * j], phase[b, n + 2 * j]) if sent_front else 0.0
             noise_back = (_box_muller(log1p_neg_u1[b, n + 2 * j + 1], phase[b, n + 2 * j + 1])
-                          if has_back else 0.0)
-            ok_front, meas_front = _packet(has_front, true_front, noise_front * noise_sd,
-                                           uniform_at(loss_base, 2 * j), packet_loss[b], lost_db,
-                                           blackout[b, j] or blackout[b, front])
-            ok_back, meas_back = _packet(has_back, true_back, noise_back * noise_sd,
-                                         uniform_at(loss_base, 2 * j + 1), packet_loss[b], lost_db,
-                                         blackout[b, j] or blackout[b, back])
+                          if sent_back else 0.0)
+            ok_front, meas_front = _packet(sent_front, true_front, noise_front * noise_sd, loss_front,
+                                           packet_loss[b], lost_db, blackout_front)
+            ok_back, meas_back = _packet(sent_back, true_back, noise_back * noise_sd, loss_back,
+                                         packet_loss[b], lost_db, blackout_back)
             if ok_front:
                 neigh_speed[b, j, FRONT] = flow[b, front]
             if ok_back:
@@ -903,12 +957,13 @@ def _packet(has_side, true_db, noise_db, loss_u, packet_loss, lost_db, blacked_o
 def _kalman(estimate, variance, initialised, ok, measurement, separation, kalman_a, dt, q_db2, r_db2,
             p0_db2):
     """kalman.kalman_step of one filter: (estimate, variance)."""
-    predicted = estimate + kalman_a * separation * dt
-    predicted_var = variance + q_db2
-    gain = predicted_var / (predicted_var + r_db2)
     if ok and not initialised:
         return measurement, p0_db2
+    predicted = estimate + kalman_a * separation * dt
+    predicted_var = variance + q_db2
     if ok:
+        # the gain's division only where a measurement uses it
+        gain = predicted_var / (predicted_var + r_db2)
         return predicted + gain * (measurement - predicted), (1.0 - gain) * predicted_var
     if not initialised:
         # filters never initialised stay empty
@@ -920,10 +975,17 @@ def _kalman(estimate, variance, initialised, ok, measurement, separation, kalman
 def _advance_parallel(action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase, tof_noise,
                       joined):
     size = action.shape[0]
+    n_edges = geometry[5].shape[1]
     for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
         first = np.int64(chunk) * PARALLEL_CHUNK  # prange's index is unsigned
-        _advance_range(first, min(first + PARALLEL_CHUNK, size), action, state, geometry, prm, config,
-                       ratio, ten_alpha, neg_u1, phase, tof_noise, joined)
+        stop = min(first + PARALLEL_CHUNK, size)
+        scratch = link_scratch(n_edges)
+        if config[4]:  # two_d
+            _advance_range_2d(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1,
+                              phase, tof_noise, joined, scratch)
+        else:
+            _advance_range_centerline(first, stop, action, state, geometry, prm, config, ratio, ten_alpha,
+                                      neg_u1, phase, tof_noise, joined, scratch)
 
 
 @parallel_kernel
@@ -954,7 +1016,7 @@ _SIDE_FIELDS = ((O_FRONT_RAW_VALID, O_FRONT_RAW, O_FRONT_FILT_VALID, O_FRONT_FIL
                  O_BACK_TAKEOFF, O_BACK_LOST_MARGIN, O_BACK_LOST, O_BACK_SLOW))
 
 
-@kernel
+@nrt_free_kernel
 def _observe(status, received, raw, init, est, var, est_slow, settled_s, flow, neigh_speed, neighbours,
              unheard_s, relay_cmd, prm, obs):
     """ChainSim.observations: every field computed in float64, stored as float32, clipped."""
@@ -1019,6 +1081,7 @@ class FastPath:
                        sim.params.shadowing == "walls", self.two_d)
         self._tunnels = None
         self._geometry_arrays: tuple = ()
+        self._link_scratch: tuple = ()
         self._warm = False
         self._advance_state = operator.attrgetter(*ADVANCE_ARRAYS)
         self._radio_state = operator.attrgetter(*RADIO_ARRAYS)
@@ -1042,6 +1105,7 @@ class FastPath:
                 tb.seg_start, tb.seg_tangent, tb.cum_s, tb.seg_mask.sum(axis=1).astype(np.int64),
                 tb.seg_heading, tb.edges, tb.length, tb.seg_length, tb.seg_mask, np.cos(tb.seg_heading),
                 np.sin(tb.seg_heading))
+            self._link_scratch = link_scratch(tb.edges.shape[1])
             self._tunnels = tunnels
         return self._geometry_arrays
 
@@ -1074,8 +1138,10 @@ class FastPath:
                 phase, tof_noise, joined)
         if parallel:
             _advance_parallel(*args)
+        elif self.two_d:
+            _advance_range_2d(0, b, *args, self._link_scratch)
         else:
-            _advance_range(0, b, *args)
+            _advance_range_centerline(0, b, *args, self._link_scratch)
         # log10 and log1p run in numpy, as in the reference: numpy's SIMD versions round
         # differently from the C library's on some inputs (its float64 cos does not)
         np.log10(ratio, out=ratio)
