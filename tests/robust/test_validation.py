@@ -175,6 +175,8 @@ def test_unknown_preset_name_suggests_the_closest():
     ({"noise_var_db2": -3}, "radio.noise_var_db2: must be >= 0"),
     ({"noise_var_db2": "loud"}, "radio.noise_var_db2: must be a number"),
     ({"control_dt_s": 0}, "radio.control_dt_s: must be > 0"),
+    ({"settle_time_scale_s": 0}, "radio.settle_time_scale_s: must be > 0"),
+    ({"settle_band_db": -1}, "radio.settle_band_db: must be >= 0"),
     ({"kalman_q_db2": math.nan}, "radio.kalman_q_db2: must be finite"),
     ({"rssi_takeoff_db": 80}, "radio.rssi_takeoff_db: thresholds"),
     ({"physics_substeps": 0}, "radio.physics_substeps"),
