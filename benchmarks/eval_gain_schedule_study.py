@@ -50,10 +50,11 @@ def make_law(name: str):
 
         def act(self, obs: np.ndarray) -> np.ndarray:
             i, prm = OBS_INDEX, self.params
-            valid = (obs[..., i["front_filtered_valid"]] > 0) & (obs[..., i["back_filtered_valid"]] > 0)
-            front, back = ("front_slow", "back_slow") if self.slow else ("front_filtered", "back_filtered")
-            diff_db = np.where(valid, (obs[..., i[front]] - obs[..., i[back]]) * RSSI_SCALE_DB, 0.0)
-            speed = diff_db / (3.0 * self.k_db_per_m) / prm.control_dt_s
+            diff_db = self.link_difference_db(obs)  # NaN where a side is unknown
+            if self.slow:  # the slow bank is valid exactly where the fast one is
+                diff_db = np.where(np.isnan(diff_db), np.nan,
+                                   (obs[..., i["front_slow"]] - obs[..., i["back_slow"]]) * RSSI_SCALE_DB)
+            speed = np.nan_to_num(diff_db, nan=0.0) / (3.0 * self.k_db_per_m) / prm.control_dt_s
             if self.anneal_s is not None:
                 settled = obs[..., i["settled"]].astype(float)
                 settled_s = settled / (1.0 - settled) * prm.settle_time_scale_s
