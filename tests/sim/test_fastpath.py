@@ -131,7 +131,8 @@ def test_pairwise_sum_adds_in_numpys_order(length):
     """The rock length sums interval widths like numpy's np.sum (pairwise, 8 accumulators)."""
     rng = np.random.default_rng(length)
     values = rng.standard_normal(length) * 10.0 ** rng.integers(-8, 9, length)
-    assert fastpath.pairwise_sum(values, 0, length) == values.sum()
+    _, _, frames, left = fastpath.link_scratch(1)  # the stack the kernels hand it
+    assert fastpath.pairwise_sum_into(values, 0, length, frames, left) == values.sum()
 
 
 @pytest.mark.parametrize("name", ["paper-explore", "random"])

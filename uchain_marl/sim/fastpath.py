@@ -263,13 +263,13 @@ def _crossings_and_inside(edges, g, ox, oy, qx, qy, t_out):
 
 #: numpy's pairwise summation: blocks up to this size are summed with 8 accumulators
 _PAIRWISE_BLOCK = 128
-#: deepest halving pairwise_sum may need (2^32 terms)
+#: deepest halving pairwise_sum_into may need (2^32 terms)
 _PAIRWISE_DEPTH = 32
 
 
 @inline_kernel
 def _block_sum(a, start, n):
-    """numpy's pairwise_sum of a[start:start + n] for n <= _PAIRWISE_BLOCK."""
+    """numpy's pairwise sum of a[start:start + n] for n <= _PAIRWISE_BLOCK."""
     if n < 8:
         res = 0.0
         for i in range(start, start + n):
@@ -297,16 +297,10 @@ def _block_sum(a, start, n):
 
 
 @kernel
-def pairwise_sum(a, start, n):
-    """numpy's pairwise summation of a[start:start + n] (the order ``np.sum`` adds in)."""
-    return pairwise_sum_into(a, start, n, np.empty((_PAIRWISE_DEPTH, 3), dtype=np.int64),
-                             np.empty(_PAIRWISE_DEPTH))
-
-
-@kernel
 def pairwise_sum_into(a, start, n, frames, left):
-    """pairwise_sum with its stack in scratch arrays: ``frames`` (_PAIRWISE_DEPTH, 3) int64
-    and ``left`` (_PAIRWISE_DEPTH,) float64 (kernels without numba's runtime cannot allocate).
+    """numpy's pairwise summation of a[start:start + n] (the order ``np.sum`` adds in), with
+    its stack in scratch arrays: ``frames`` (_PAIRWISE_DEPTH, 3) int64 and ``left``
+    (_PAIRWISE_DEPTH,) float64 (kernels without numba's runtime cannot allocate).
 
     Longer runs are halved (the first half a multiple of 8) and the halves' sums
     added; written with an explicit stack because numba's cache mishandles recursion.
