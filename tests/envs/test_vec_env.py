@@ -10,6 +10,7 @@ from uchain_marl.envs import uchain_v0
 from uchain_marl.envs.vec_env import ChainGroup, UChainVecEnv
 from uchain_marl.errors import UChainError
 from uchain_marl.sim.core import FLYING
+from uchain_marl.sim.observation import OBS_INDEX
 
 #: short episodes so that the comparison crosses an episode boundary (paper-explore
 #: long enough for the base to launch a relay)
@@ -160,3 +161,34 @@ def test_hold_term_matches_the_pettingzoo_env_and_only_charges_relays_at_equalit
         charged += int(at_equality.sum())
         free += int((~at_equality).sum())
     assert charged > 0 and free > 0  # both cases were exercised
+
+
+def test_settled_motion_term_matches_the_pettingzoo_env_and_grows_with_the_settled_field():
+    weights = {"settled_motion": 1.0}
+    vec = UChainVecEnv([ChainGroup("paper-b", 1)], reward=weights, seed=3)
+    vec.reset()
+    base = UChainVecEnv([ChainGroup("paper-b", 1)], seed=3)
+    base.reset()
+    env = uchain_v0.parallel_env(scenario="paper-b", dynamics="centerline", record_trace=False,
+                                 reward=weights)
+    env.reset(seed=3)
+    settled_index = OBS_INDEX["settled"]
+    rng = np.random.default_rng(1)
+    charged, longest = 0, 0.0
+    for _ in range(300):
+        # small actions so that the chain balances and the timers run
+        action = (0.05 * rng.uniform(-1, 1, 4)).astype(np.float32)
+        obs, rewards, _, _ = vec.step(action.reshape(-1, 1))
+        _, plain, _, _ = base.step(action.reshape(-1, 1))
+        _, pz_rewards, *_ = env.step({f"relay_{i + 1}": action[i:i + 1] for i in range(4)})
+        np.testing.assert_array_equal(rewards, np.float32([pz_rewards[f"relay_{i + 1}"] for i in range(4)]))
+        sim = vec.groups[0].sim
+        settled = sim.settled_s[0, 1:5] / (sim.settled_s[0, 1:5] + sim.params.settle_time_scale_s)
+        # the cost reads the relay's own (unnormalised) observation field
+        np.testing.assert_allclose(obs[:, settled_index], np.where(sim.status[0] == FLYING, settled, 0.0),
+                                   atol=1e-6)
+        want = np.where(sim.status[0] == FLYING, settled * np.abs(action), 0.0)
+        np.testing.assert_allclose(plain - rewards, want, atol=1e-5)
+        charged += int((want > 0).sum())
+        longest = max(longest, float(settled.max()))
+    assert charged > 0 and longest > 0.3  # relays stayed balanced for seconds and paid

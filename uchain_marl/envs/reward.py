@@ -24,6 +24,14 @@ Optional hold term (``hold``, 0 by default): each flying relay pays
 other. Unlike ``motion`` it leaves the approach free (a relay far from
 equality may move at full speed) and only makes motion at equality cost:
 what the position-std metric measures after convergence.
+
+Optional settled-motion term (``settled_motion``, 0 by default): each flying
+relay pays ``settled_motion * settled * |a_t|``, with ``settled`` its
+observation field t / (t + settle_time_scale_s) (t: the seconds its slow link
+estimates have stayed within settle_band_db). Motion costs nothing on the
+approach and more the longer the relay has been balanced: the annealed gain
+that lowers the position std of the hand-made laws (docs/eval-notes.md,
+section e), as a cost the policy can see coming in its own observation.
 """
 
 from __future__ import annotations
@@ -62,11 +70,13 @@ class RewardWeights:
     hold: float = 0.0
     #: the link imbalance under which the hold term applies, dB
     hold_band_db: float = 1.0
+    #: per-relay cost of settled * |action| (settled: the observation field; 0: off)
+    settled_motion: float = 0.0
 
     @property
     def per_relay(self) -> bool:
         """A term that differs between the relays of one chain is on."""
-        return self.balance > 0 or self.hold > 0
+        return self.balance > 0 or self.hold > 0 or self.settled_motion > 0
 
 
 
@@ -159,16 +169,25 @@ def link_imbalance_db(link_true_db: np.ndarray, neighbours: np.ndarray, flying: 
     return np.where(flying, np.abs(np.nan_to_num(front - back)), 0.0)
 
 
+def settled_fraction(settled_s: np.ndarray, params: RadioParams) -> np.ndarray:
+    """The relays' observation field ``settled`` (B, R) from the core's timers (B, R + 2)."""
+    t = settled_s[:, 1:-1]
+    return t / (t + params.settle_time_scale_s)
+
+
 def relay_rewards(
     weights: RewardWeights,
     team: np.ndarray,
     imbalance_db: np.ndarray | None,
     action: np.ndarray | None = None,
     flying: np.ndarray | None = None,
+    settled: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Per-relay rewards (B, R): the team reward, less the optional balance and hold terms.
+    """Per-relay rewards (B, R): the team reward, less the optional per-relay terms.
 
-    The hold term needs ``action`` and ``flying`` (B, R) besides the imbalance.
+    The hold term needs ``action`` and ``flying`` (B, R) besides the imbalance,
+    the settled-motion term ``action``, ``flying`` and ``settled`` (B, R, see
+    :func:`settled_fraction`).
     """
     shape = (len(team), imbalance_db.shape[1]) if imbalance_db is not None else (len(team), 1)
     out = np.broadcast_to(team[:, None], shape)
@@ -179,4 +198,10 @@ def relay_rewards(
             raise ValueError("relay_rewards: the hold term needs the actions and the flying mask")
         at_equality = flying & (imbalance_db < weights.hold_band_db)
         out = out - weights.hold * np.where(at_equality, np.abs(np.clip(action, -1.0, 1.0)), 0.0)
+    if weights.settled_motion > 0 and imbalance_db is not None:
+        if action is None or flying is None or settled is None:
+            raise ValueError("relay_rewards: the settled-motion term needs the actions, the flying "
+                             "mask and the settled fractions")
+        cost = np.where(flying, settled * np.abs(np.clip(action, -1.0, 1.0)), 0.0)
+        out = out - weights.settled_motion * cost
     return np.array(out)

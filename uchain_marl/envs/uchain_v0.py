@@ -22,7 +22,14 @@ from ..sim.core import FLYING, ChainSim
 from ..sim.observation import OBS_HIGH, OBS_LOW, OBS_SIZE
 from ..sim.scenario import SCENARIO_KEYS, Scenario, load_scenario
 from ..trace import Trace, TraceRecorder, episode_meta
-from .reward import RewardWeights, link_imbalance_db, relay_rewards, reward_weights, team_reward
+from .reward import (
+    RewardWeights,
+    link_imbalance_db,
+    relay_rewards,
+    reward_weights,
+    settled_fraction,
+    team_reward,
+)
 
 
 class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
@@ -187,8 +194,9 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
         if self.reward_weights.per_relay:  # optional per-relay terms (reward.py)
             flying = self.sim.status == FLYING
             imbalance = link_imbalance_db(result.link_true_db, self.sim.neighbours, flying)
+            settled = settled_fraction(self.sim.settled_s, self.sim.params)
             per_relay = relay_rewards(self.reward_weights, np.array([reward]), imbalance,
-                                      action[None, :], flying)[0]
+                                      action[None, :], flying, settled)[0]
             rewards = {a: float(per_relay[i]) for i, a in enumerate(self.possible_agents) if a in self.agents}
         else:
             # without that term every relay earns the team reward (relay_rewards), so the

@@ -46,7 +46,14 @@ from ..errors import UChainError
 from ..sim.core import FLYING, ChainSim
 from ..sim.observation import OBS_HIGH, OBS_LOW, OBS_SIZE
 from ..sim.scenario import Scenario, load_scenario
-from .reward import RewardWeights, link_imbalance_db, relay_rewards, reward_weights, team_reward
+from .reward import (
+    RewardWeights,
+    link_imbalance_db,
+    relay_rewards,
+    reward_weights,
+    settled_fraction,
+    team_reward,
+)
 
 #: random stream (with the episode seed) of the domain randomisation draws
 _DOMAIN_STREAM = 13
@@ -212,7 +219,9 @@ class UChainVecEnv(VecEnv):
         group.ret += reward
         imbalance = (link_imbalance_db(result.link_true_db, sim.neighbours, flying)
                      if self.reward_weights.per_relay else None)
-        per_relay = relay_rewards(self.reward_weights, reward, imbalance, action, flying)
+        settled = (settled_fraction(sim.settled_s, sim.params)
+                   if self.reward_weights.settled_motion > 0 else None)
+        per_relay = relay_rewards(self.reward_weights, reward, imbalance, action, flying, settled)
         group.bottleneck_sum += result.bottleneck_db
         group.connected_sum += result.connected
         obs = sim.observations().reshape(b * r, OBS_SIZE)
