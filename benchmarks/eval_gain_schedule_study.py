@@ -6,18 +6,29 @@ bottleneck gap, the position std after convergence (the harness's metric) and
 its ratio to uchain-k's. The laws:
 
 - ``uchain-k``: Eq. 12 on the Kalman estimates (the baseline);
-- ``k=40``: half the gain (the Lipschitz constant doubled);
+- ``k=K``: Eq. 12 with the Lipschitz constant K dB/m (20 for uchain-k: k=40
+  halves the gain, k=10 doubles it);
 - ``slow``: Eq. 12 on the slow Kalman bank (``kalman_slow_q_db2``);
 - ``anneal-T``: Eq. 12 with its gain divided by ``1 + t / T``, t the seconds the
   relay's slow estimates have stayed within ``settle_band_db`` (the
   ``settled`` observation field, read back as t);
+- ``momentum-B``: Eq. 12 plus B times the last command (heavy ball: the
+  ``last_command`` field);
+- joined with ``+``, e.g. ``momentum-0.5+anneal-5``;
 - ``ppo``: the shipped learned policy.
 
 A lower gain or a smoother signal alone does not lower the std (the drift of
 the convergence tail lasts longer); lowering the gain with the time spent
 balanced does. That is why observation layout 3 carries ``settled``.
 
+``--radio KEY=VALUE`` (repeatable) flies the same laws with radio parameters
+replaced, e.g. ``--radio noise_var_db2=0``: without measurement noise what is
+left of the std is the deterministic tail of the convergence (the relays'
+remaining way after the link spread first stays under 3 dB), which a higher
+gain or momentum shortens; with the noise, both amplify it.
+
     .venv/bin/python benchmarks/eval_gain_schedule_study.py [--seeds 10] [--workers 2]
+        [--laws uchain-k,k=10,ppo] [--radio noise_var_db2=0]
 """
 
 from __future__ import annotations
@@ -33,6 +44,7 @@ MAPS = ("random", "paper-explore", "paper-a", "paper-b", "paper-c")
 FIRST_SEED = 1_000_000_000
 #: anneal time constants T of the gain 1 / (1 + t / T), seconds
 ANNEAL_TIMES_S = (5.0, 10.0, 20.0)
+DEFAULT_LAWS = ("uchain-k", "k=40", "slow", *(f"anneal-{t:g}" for t in ANNEAL_TIMES_S), "ppo")
 
 
 def make_law(name: str):
@@ -44,9 +56,9 @@ def make_law(name: str):
         """Eq. 12 on the fast or slow estimates, its gain divided by 1 + t / anneal_s."""
 
         def __init__(self, label: str, k_db_per_m: float | None = None, slow: bool = False,
-                     anneal_s: float | None = None):
+                     anneal_s: float | None = None, momentum: float = 0.0):
             super().__init__(label, "filtered", k_db_per_m=k_db_per_m)
-            self.slow, self.anneal_s = slow, anneal_s
+            self.slow, self.anneal_s, self.momentum = slow, anneal_s, momentum
 
         def act(self, obs: np.ndarray) -> np.ndarray:
             i, prm = OBS_INDEX, self.params
@@ -59,41 +71,84 @@ def make_law(name: str):
                 settled = obs[..., i["settled"]].astype(float)
                 settled_s = settled / (1.0 - settled) * prm.settle_time_scale_s
                 speed = speed / (1.0 + settled_s / self.anneal_s)
+            if self.momentum:  # heavy ball: keep a share of the last command
+                speed = speed + self.momentum * obs[..., i["last_command"]] * prm.max_speed_mps
             action = np.clip(speed / prm.max_speed_mps, -1.0, 1.0)
             return action * (obs[..., i["active"]] > 0)
 
     if name == "uchain-k" or name == "ppo":
         return make_policy(name)
-    if name == "k=40":
-        return ScheduledLaw(name, k_db_per_m=40.0)
     if name == "slow":
         return ScheduledLaw(name, slow=True)
-    if name.startswith("anneal-"):
-        return ScheduledLaw(name, anneal_s=float(name.removeprefix("anneal-")))
-    raise ValueError(f"unknown law {name!r}")
+    # k=K, momentum-B and anneal-T, alone or joined with "+" (e.g. momentum-0.5+anneal-10)
+    options: dict = {}
+    for part in name.split("+"):
+        key, value = next(((key, part.removeprefix(prefix)) for prefix, key in
+                           (("k=", "k_db_per_m"), ("momentum-", "momentum"), ("anneal-", "anneal_s"))
+                           if part.startswith(prefix)), (None, None))
+        if key is None or key in options:
+            raise ValueError(f"unknown law {name!r}")
+        try:
+            options[key] = float(value)
+        except ValueError:
+            raise ValueError(f"law {name!r}: {value!r} is not a number") from None
+    return ScheduledLaw(name, **options)
 
 
-def one(job: tuple[str, str, int]) -> tuple[str, str, float, float | None]:
+def one(job: tuple[str, str, int, dict]) -> tuple[str, str, float, float | None]:
     from uchain_marl.eval.metrics import compute_metrics
     from uchain_marl.runner import run_episode
+    from uchain_marl.sim.scenario import load_scenario
 
-    law, scenario, seed = job
+    law, name, seed, radio = job
+    scenario = load_scenario(name)
+    if radio:
+        scenario = scenario.with_overrides(radio=radio)
     metrics = compute_metrics(run_episode(scenario, make_law(law), seed=seed, dynamics="centerline"))
-    return law, scenario, metrics["bottleneck_gap_db"], metrics["position_std_m"]
+    return law, name, metrics["bottleneck_gap_db"], metrics["position_std_m"]
+
+
+def radio_override(text: str) -> tuple[str, float]:
+    """``KEY=VALUE`` of --radio (the scenario's validation checks the key and the value)."""
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"--radio {text!r}: expected KEY=VALUE")
+    try:
+        return key, float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--radio {text!r}: {value!r} is not a number") from None
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--laws", default=",".join(DEFAULT_LAWS),
+                        help="comma-separated laws, the first is the ratios' reference")
+    parser.add_argument("--radio", type=radio_override, action="append", default=[],
+                        metavar="KEY=VALUE", help="replace a radio parameter of every map")
     args = parser.parse_args()
-    laws = ["uchain-k", "k=40", "slow", *(f"anneal-{t:g}" for t in ANNEAL_TIMES_S), "ppo"]
-    jobs = [(law, m, FIRST_SEED + k) for law in laws for m in MAPS for k in range(args.seeds)]
+    laws = args.laws.split(",")
+    for law in laws:
+        try:
+            make_law(law)
+        except ValueError as exc:
+            parser.error(str(exc))
+    radio = dict(args.radio)
+    if radio:  # a bad key or value fails here, before the pool starts
+        from uchain_marl.errors import UChainError
+        from uchain_marl.sim.scenario import load_scenario
+        try:
+            load_scenario(MAPS[0]).with_overrides(radio=radio)
+        except UChainError as exc:
+            parser.error(f"--radio: {exc}")
+    jobs = [(law, m, FIRST_SEED + k, radio) for law in laws for m in MAPS for k in range(args.seeds)]
     with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
         results = list(pool.map(one, jobs, chunksize=4))
     std_k = {}
-    print(f"{args.seeds} seeds from {FIRST_SEED}, centerline; per map: gap dB / position std m "
-          "(ratio to uchain-k)")
+    changed = ", radio " + ", ".join(f"{k}={v:g}" for k, v in radio.items()) if radio else ""
+    print(f"{args.seeds} seeds from {FIRST_SEED}, centerline{changed}; per map: gap dB / position std m "
+          f"(ratio to {laws[0]})")
     print("| law | " + " | ".join(MAPS) + " |")
     print("|---" * (len(MAPS) + 1) + "|")
     for law in laws:
