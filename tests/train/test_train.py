@@ -115,6 +115,20 @@ def test_cli_exits_2_on_a_config_with_unknown_keys(tmp_path, capsys):
     assert "groups[0].n_env" in err and "n_envs" in err
 
 
+@pytest.mark.parametrize("bad, named", [
+    ({"reward": {"settled_motion": -0.3}}, "reward.settled_motion"),
+    ({"ppo": {"gamma": 1.5}}, "ppo.gamma"),
+    ({"ppo": {"learning_rate": 0}}, "ppo.learning_rate"),
+])
+def test_cli_exits_2_on_bad_values_before_writing_anything(tmp_path, capsys, bad, named):
+    config = tmp_path / "bad.json"
+    config.write_text(json.dumps(bad))
+    out = tmp_path / "out"
+    assert main(["train", "--config", str(config), "--out", str(out)]) == 2
+    assert named in capsys.readouterr().err
+    assert not out.exists()
+
+
 def test_corrupt_and_mismatched_policy_files_raise_policy_error_naming_the_problem(trained, tmp_path):
     description = json.loads((trained / "final" / "policy.json").read_text())
     weights = trained / "final" / "policy.npz"

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..envs.reward import RewardWeights
+from ..envs.reward import RewardWeights, reward_weights
 from ..errors import UChainError
 
 
@@ -185,6 +185,23 @@ def _check(config: TrainConfig) -> TrainConfig:
         raise ConfigError(f"dynamics: must be '2d' or 'centerline', got {config.dynamics!r}")
     if config.eval.episodes < 0 or config.eval.every_timesteps < 0:
         raise ConfigError("eval.episodes and eval.every_timesteps: must be >= 0")
+    ppo = config.ppo
+    for name, value, ok, rule in (
+        ("learning_rate", ppo.learning_rate, lambda v: v > 0, "> 0"),
+        ("gamma", ppo.gamma, lambda v: 0 < v <= 1, "in (0, 1]"),
+        ("gae_lambda", ppo.gae_lambda, lambda v: 0 <= v <= 1, "in [0, 1]"),
+        ("clip_range", ppo.clip_range, lambda v: v > 0, "> 0"),
+        ("ent_coef", ppo.ent_coef, lambda v: v >= 0, ">= 0"),
+        ("vf_coef", ppo.vf_coef, lambda v: v >= 0, ">= 0"),
+        ("max_grad_norm", ppo.max_grad_norm, lambda v: v > 0, "> 0"),
+    ):
+        if isinstance(value, bool) or not isinstance(value, int | float) or not ok(value):
+            raise ConfigError(f"ppo.{name}: must be a number {rule}, got {value!r}")
+    # the reward weights are checked here, before ``uchain train`` writes anything
+    try:
+        reward_weights(config.reward)
+    except UChainError as exc:
+        raise ConfigError(str(exc)) from None
     return config
 
 
