@@ -117,6 +117,7 @@ def test_cli_exits_2_on_a_config_with_unknown_keys(tmp_path, capsys):
 
 @pytest.mark.parametrize("bad, named", [
     ({"reward": {"settled_motion": -0.3}}, "reward.settled_motion"),
+    ({"reward": {"balance": "x"}}, "reward.balance"),
     ({"ppo": {"gamma": 1.5}}, "ppo.gamma"),
     ({"ppo": {"learning_rate": 0}}, "ppo.learning_rate"),
 ])

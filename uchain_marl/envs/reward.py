@@ -31,7 +31,9 @@ observation field t / (t + settle_time_scale_s) (t: the seconds its slow link
 estimates have stayed within settle_band_db). Motion costs nothing on the
 approach and more the longer the relay has been balanced: the annealed gain
 that lowers the position std of the hand-made laws (docs/eval-notes.md,
-section e), as a cost the policy can see coming in its own observation.
+section e), as a cost the policy can see coming in its own observation. In our
+runs it did not lower the std (section f: the std is made in the convergence
+tail, before the relays have been balanced for long).
 """
 
 from __future__ import annotations
@@ -92,7 +94,10 @@ def reward_weights(spec: RewardWeights | dict | None) -> RewardWeights:
     if not isinstance(spec, RewardWeights):
         raise UChainError(f"reward: expected RewardWeights or a dict, got {type(spec).__name__}")
     for f in dataclasses.fields(spec):
-        if getattr(spec, f.name) < 0:
+        value = getattr(spec, f.name)
+        if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
+            raise UChainError(f"reward.{f.name}: must be a finite number, got {value!r}")
+        if value < 0:
             raise UChainError(f"reward.{f.name}: must be >= 0")
     return spec
 
