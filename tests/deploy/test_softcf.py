@@ -26,7 +26,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from uchain_marl.deploy import crtp
-from uchain_marl.deploy.cflink import LinkTimeoutError, connect_with_timeout, connected
+from uchain_marl.deploy.cflink import LinkTimeoutError, close_link, connect_with_timeout, connected
 from uchain_marl.deploy.softcf import (
     E2BIG,
     EEXIST,
@@ -563,11 +563,32 @@ def test_several_drones_on_consecutive_ports() -> None:
                 )
             )
         finally:
-            list(pool.map(lambda scf: scf.close_link(), links))
+            list(pool.map(close_link, links))
     for backend, (vx, vy) in zip(backends, velocities, strict=True):
         state = backend.state()
         assert state.x_m == pytest.approx(vx * 0.5, abs=0.1)
         assert state.y_m == pytest.approx(vy * 0.5, abs=0.1)
+
+
+def test_close_link_stops_the_latency_pings_before_the_socket_closes() -> None:
+    # cflib closes the socket first and stops its ping thread from the disconnected
+    # callback: a ping in between fails and that thread then tries to join itself
+    with serve([StaticBackend()]) as server:
+        scf = connect_with_timeout(server.uris[0], CONNECT_TIMEOUT_S)
+        latency = scf.cf.link_statistics.latency
+        pinger = latency._ping_thread_instance
+        assert pinger is not None and pinger.is_alive()  # cflib pings while connected
+        seen: list[bool] = []
+        cflib_close = scf.close_link
+
+        def close_and_record() -> None:
+            seen.append(pinger.is_alive())
+            cflib_close()
+
+        scf.close_link = close_and_record
+        close_link(scf)
+        assert seen == [False]  # the pings had stopped when cflib closed the socket
+        assert not scf.is_link_open()
 
 
 def test_null_packet_probe_is_answered_like_cflib_scan_expects() -> None:

@@ -39,7 +39,7 @@ from ..policies.registry import make_policy
 from ..sim.core import ARMING, FLYING, GONE, GROUND, ChainSim
 from ..sim.scenario import Scenario, load_scenario
 from ..trace import TRACE_ARRAYS, Trace, episode_meta
-from .cflink import DEFAULT_CONNECT_TIMEOUT_S, connect_with_timeout
+from .cflink import DEFAULT_CONNECT_TIMEOUT_S, close_link, connect_with_timeout
 from .onboard import INPUT_INDEX, INPUT_SIZE, OnboardStep
 from .simchain import (
     FLAG_BACK_RECEIVED,
@@ -497,7 +497,7 @@ class _Bridge:
         if links:
             with ThreadPoolExecutor(len(links)) as pool:
                 for scf in links:
-                    pool.submit(_quietly, scf.close_link)
+                    pool.submit(_quietly, close_link, scf)
 
 
 def _quietly(fn: Callable, *args: object) -> None:

@@ -46,7 +46,7 @@ def connect_with_timeout(
     Waits for the log and param TOCs and, with ``wait_for_params``, for every
     parameter value, all within ``timeout_s`` seconds. ``rw_cache`` is a directory for
     cflib's TOC cache; by default nothing is cached or written. The caller closes the
-    link with ``close_link()`` (or uses :func:`connected`).
+    link with :func:`close_link` (or uses :func:`connected`).
 
     Raises :class:`LinkTimeoutError` when the deadline passes (the link is closed
     then) and :class:`ConnectionError` when cflib reports a failure.
@@ -77,12 +77,12 @@ def connect_with_timeout(
         if opener.is_alive():
             _abort(cf, opener, uri, timeout_s)
             if outcome == [None]:  # connected just as the deadline passed
-                cf.close_link()
+                close_link(scf)
             raise LinkTimeoutError(f"{uri}: no connection within {timeout_s} s")
         if outcome[0] is not None:
             raise ConnectionError(f"{uri}: {outcome[0]}") from outcome[0]
         if wait_for_params and not params_ready.wait(max(0.0, deadline - time.monotonic())):
-            scf.close_link()
+            close_link(scf)
             raise LinkTimeoutError(f"{uri}: parameter values not received within {timeout_s} s")
     finally:
         cf.fully_connected.remove_callback(on_fully_connected)
@@ -102,7 +102,23 @@ def connected(
     try:
         yield scf
     finally:
-        scf.close_link()
+        close_link(scf)
+
+
+def close_link(scf: SyncCrazyflie) -> None:
+    """Close ``scf``'s link, stopping cflib's latency pings first.
+
+    cflib 0.1.34 closes the socket before it stops its ping thread (the stop runs
+    from the disconnected callback), so a ping sent in between fails, and the
+    link-error callback then joins the ping thread from inside it: a
+    RuntimeError in that thread (seen once in a fresh-clone test run). Stopping
+    the statistics first closes that window; cflib's own stop afterwards finds
+    nothing left to stop.
+    """
+    stats = getattr(scf.cf, "link_statistics", None)
+    if stats is not None:
+        stats.stop()
+    scf.close_link()
 
 
 def _abort(cf: Crazyflie, opener: threading.Thread, uri: str, timeout_s: float) -> None:
