@@ -134,8 +134,9 @@ def test_per_relay_balance_and_motion_terms_match_the_pettingzoo_env():
     assert differ  # the balance term makes the relays' rewards their own
 
 
-def test_hold_term_matches_the_pettingzoo_env_and_only_charges_relays_at_equality():
-    weights = {"hold": 1.0, "hold_band_db": 2.0}
+def _paper_b_with_and_without(weights: dict):
+    """One paper-b chain, seed 3: a VecEnv with ``weights``, one with the default reward, and
+    the PettingZoo env with ``weights``, all reset."""
     vec = UChainVecEnv([ChainGroup("paper-b", 1)], reward=weights, seed=3)
     vec.reset()
     base = UChainVecEnv([ChainGroup("paper-b", 1)], seed=3)
@@ -143,6 +144,12 @@ def test_hold_term_matches_the_pettingzoo_env_and_only_charges_relays_at_equalit
     env = uchain_v0.parallel_env(scenario="paper-b", dynamics="centerline", record_trace=False,
                                  reward=weights)
     env.reset(seed=3)
+    return vec, base, env
+
+
+def test_hold_term_matches_the_pettingzoo_env_and_only_charges_relays_at_equality():
+    weights = {"hold": 1.0, "hold_band_db": 2.0}
+    vec, base, env = _paper_b_with_and_without(weights)
     rng = np.random.default_rng(1)
     charged = free = 0
     for _ in range(40):
@@ -165,13 +172,7 @@ def test_hold_term_matches_the_pettingzoo_env_and_only_charges_relays_at_equalit
 
 def test_settled_motion_term_matches_the_pettingzoo_env_and_grows_with_the_settled_field():
     weights = {"settled_motion": 1.0}
-    vec = UChainVecEnv([ChainGroup("paper-b", 1)], reward=weights, seed=3)
-    vec.reset()
-    base = UChainVecEnv([ChainGroup("paper-b", 1)], seed=3)
-    base.reset()
-    env = uchain_v0.parallel_env(scenario="paper-b", dynamics="centerline", record_trace=False,
-                                 reward=weights)
-    env.reset(seed=3)
+    vec, base, env = _paper_b_with_and_without(weights)
     settled_index = OBS_INDEX["settled"]
     rng = np.random.default_rng(1)
     charged, longest = 0, 0.0
