@@ -90,6 +90,14 @@ def test_corrupt_policy_file(which: str, policy_file: Path, tmp_path: Path, caps
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("fmt", ["c", "crazyflie-app"])
+def test_a_scheduled_law_is_refused_not_exported_as_plain_eq12(fmt: str, tmp_path: Path, capsys) -> None:
+    # uchain-ma is a UChainPolicy whose momentum and annealing the C law does not have
+    assert _run(["--policy", "uchain-ma", "--format", fmt, "--out", str(tmp_path / "out")]) == 2
+    assert "without momentum or annealing" in _one_line_error(capsys)
+    assert not (tmp_path / "out").exists()
+
+
 def test_onnx_of_an_analytic_policy(tmp_path: Path, capsys) -> None:
     assert _run(["--policy", "uchain-k", "--format", "onnx", "--out", str(tmp_path / "out")]) == 2
     assert "analytic policy has no network" in _one_line_error(capsys)

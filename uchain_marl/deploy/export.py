@@ -42,7 +42,7 @@ from ..errors import UChainError
 from ..policies.base import Policy
 from ..policies.learned import MLPPolicy
 from ..policies.registry import make_policy
-from ..policies.uchain import FirmwarePolicy, UChainPolicy
+from ..policies.uchain import FirmwarePolicy, ScheduledUChainPolicy, UChainPolicy
 from ..sim.observation import (
     OBS_FIELDS,
     OBS_HIGH,
@@ -114,6 +114,11 @@ def random_mlp(rng: np.random.Generator, hidden: tuple[int, ...] = (64, 64),
 
 
 def _check_exportable(policy: Policy) -> None:
+    if isinstance(policy, ScheduledUChainPolicy):  # a UChainPolicy the C law does not cover
+        raise ExportError(
+            f"{policy.name}: the exported law is Eq. 12 alone, without momentum or annealing; "
+            "export an MLP trained from it instead (uchain train with a teacher)"
+        )
     if isinstance(policy, UChainPolicy | FirmwarePolicy) or mlp_of(policy) is not None:
         return
     raise ExportError(

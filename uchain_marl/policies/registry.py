@@ -7,7 +7,7 @@ from collections.abc import Callable
 
 from ..errors import UChainError
 from .base import Policy
-from .uchain import T5_TOLERANCE_DB, FirmwarePolicy, UChainPolicy
+from .uchain import T5_TOLERANCE_DB, FirmwarePolicy, ScheduledUChainPolicy, UChainPolicy
 
 
 class PolicyError(UChainError):
@@ -23,6 +23,8 @@ _BUILTIN: dict[str, tuple[Callable[[], Policy], str]] = {
                   "Eq. 12 on raw RSSI, moving only beyond a 5 dB difference (paper T5)"),
     "uchain-firmware": (FirmwarePolicy,
                         "the authors' Crazyflie firmware: bang-bang 0.3 m/s, 1.5 dB dead band"),
+    "uchain-ma": (ScheduledUChainPolicy,
+                  "extension: Eq. 12 with momentum 0.7 and a gain annealed by the time balanced (2 s)"),
 }
 #: extra entries registered by other modules (e.g. the shipped learned policy)
 _EXTRA: dict[str, tuple[Callable[[], Policy], str]] = {}

@@ -19,6 +19,14 @@ Variants (paper Fig. 4D-F): ``uchain-k`` Kalman-filtered RSSI (the U-Chain
 algorithm); ``uchain-t0`` raw RSSI; ``uchain-t5`` raw RSSI, moving only when
 the difference exceeds 5 dB; ``uchain-firmware`` the authors' Crazyflie code:
 bang-bang at +-0.3 m/s outside a +-1.5 dB dead band on the filtered RSSI.
+
+Extension: ``uchain-ma`` (:class:`ScheduledUChainPolicy`), Eq. 12 with
+heavy-ball momentum (a share of the relay's last command is kept) and a gain
+annealed by the time the relay has been balanced (the ``settled`` field). The
+momentum shortens the convergence tail that makes most of uchain-k's position
+std, the annealing keeps the noise it would amplify out once balanced
+(docs/eval-notes.md, sections f and g). It is memoryless in the observation,
+so an MLP can be cloned from it (the PPO warm start, ``TrainConfig.teacher``).
 """
 
 from __future__ import annotations
@@ -30,6 +38,9 @@ from .base import Policy
 
 #: T5's tolerance, dB
 T5_TOLERANCE_DB = 5.0
+#: uchain-ma: the share of the last command kept each step, and the anneal time, s
+MA_MOMENTUM = 0.7
+MA_ANNEAL_S = 2.0
 #: the firmware's dead band, dB, and its bang-bang speed, m/s
 FIRMWARE_DEAD_BAND_DB = 1.5
 FIRMWARE_SPEED_MPS = 0.3
@@ -120,3 +131,47 @@ class FirmwarePolicy(Policy):
 
     def describe(self) -> dict:
         return {"name": self.name, "dead_band_db": self.dead_band_db, "speed_mps": self.speed_mps}
+
+
+class ScheduledUChainPolicy(UChainPolicy):
+    """Eq. 12 on the fast or slow Kalman estimates, with an optional gain schedule.
+
+    - ``anneal_s``: the Eq. 12 speed is divided by ``1 + t / anneal_s``, t the
+      seconds the relay's slow estimates have stayed within ``settle_band_db``
+      (the ``settled`` observation field read back as t);
+    - ``momentum``: ``momentum`` times the last command (the ``last_command``
+      field, m/s) is added (heavy ball);
+    - ``slow``: Eq. 12 on the slow bank (``kalman_slow_q_db2``) instead of the
+      fast one.
+
+    Everything it reads is in the observation: it keeps no memory of its own.
+    """
+
+    def __init__(self, name: str = "uchain-ma", k_db_per_m: float | None = None, slow: bool = False,
+                 anneal_s: float | None = MA_ANNEAL_S, momentum: float = MA_MOMENTUM):
+        super().__init__(name, "filtered", k_db_per_m=k_db_per_m)
+        if anneal_s is not None and anneal_s <= 0:
+            raise ValueError(f"anneal_s: must be > 0, got {anneal_s}")
+        if not 0.0 <= momentum < 1.0:
+            raise ValueError(f"momentum: must be in [0, 1), got {momentum}")
+        self.slow, self.anneal_s, self.momentum = slow, anneal_s, momentum
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        i, prm = OBS_INDEX, self.params
+        diff_db = self.link_difference_db(obs)  # NaN where a side is unknown
+        if self.slow:  # the slow bank is valid exactly where the fast one is
+            diff_db = np.where(np.isnan(diff_db), np.nan,
+                               (obs[..., i["front_slow"]] - obs[..., i["back_slow"]]) * RSSI_SCALE_DB)
+        speed = np.nan_to_num(diff_db, nan=0.0) / (3.0 * self.k_db_per_m) / prm.control_dt_s
+        if self.anneal_s is not None:
+            settled = np.clip(obs[..., i["settled"]].astype(float), 0.0, 1.0 - 1e-9)
+            settled_s = settled / (1.0 - settled) * prm.settle_time_scale_s
+            speed = speed / (1.0 + settled_s / self.anneal_s)
+        if self.momentum:
+            speed = speed + self.momentum * obs[..., i["last_command"]] * prm.max_speed_mps
+        action = np.clip(speed / prm.max_speed_mps, -1.0, 1.0)
+        return action * (obs[..., i["active"]] > 0)
+
+    def describe(self) -> dict:
+        return {**super().describe(), "slow": self.slow, "anneal_s": self.anneal_s,
+                "momentum": self.momentum}
