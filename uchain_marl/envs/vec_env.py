@@ -160,12 +160,13 @@ class UChainVecEnv(VecEnv):
             self.groups.append(group)
             offset_env += group.n_envs
         self.n_chains = offset_env
-        self._slot_offsets = np.cumsum([0] + [g.n_envs * g.n_relays for g in self.groups])
+        #: slots of group g: slot_offsets[g] .. slot_offsets[g + 1] - 1
+        self.slot_offsets = np.cumsum([0] + [g.n_envs * g.n_relays for g in self.groups])
         self.base_seed = int(seed)
         self.render_mode = None
         obs_space = spaces.Box(OBS_LOW, OBS_HIGH, (OBS_SIZE,), np.float32)
         act_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
-        super().__init__(int(self._slot_offsets[-1]), obs_space, act_space)
+        super().__init__(int(self.slot_offsets[-1]), obs_space, act_space)
         self._actions: np.ndarray | None = None
 
     # ---------------------------------------------------------------- seeds
@@ -197,7 +198,7 @@ class UChainVecEnv(VecEnv):
         self._actions = None
         obs_parts, rewards, dones, infos = [], [], [], [{} for _ in range(self.num_envs)]
         for g, group in enumerate(self.groups):
-            lo, hi = self._slot_offsets[g], self._slot_offsets[g + 1]
+            lo, hi = self.slot_offsets[g], self.slot_offsets[g + 1]
             obs, reward, done = self._step_group(group, actions[lo:hi], infos, lo)
             obs_parts.append(obs)
             rewards.append(reward)

@@ -1,8 +1,8 @@
 """Training settings: one dataclass, loadable from a JSON file.
 
 ``uchain train --config FILE`` reads a JSON object whose keys are the fields
-of :class:`TrainConfig` (nested ``ppo``, ``reward``, ``groups`` and ``eval``
-objects); missing keys keep their defaults, unknown keys are an error naming
+of :class:`TrainConfig` (nested ``ppo``, ``reward``, ``groups``, ``eval`` and
+``teacher`` objects); missing keys keep their defaults, unknown keys are an error naming
 the closest valid key. ``TrainConfig().to_json()`` is a complete example.
 
 The default scenario distribution (domain randomisation): procedural tunnels
@@ -114,6 +114,35 @@ class EvalConfig:
 
 
 @dataclass
+class TeacherConfig:
+    """Warm start of the actor from a teacher policy before PPO (off with ``policy`` "").
+
+    DAgger: the first round flies the teacher, the later ones the cloned
+    student, and the teacher labels every step; after each round the actor's
+    mean is fitted to all labels so far (mean squared error on the normalised
+    observations the actor sees). PPO then starts with the cloned actor frozen
+    for ``critic_warmup_timesteps``, so that a value function fitted from
+    scratch does not pull the actor away before it can judge it.
+    """
+
+    #: the teacher: a policy name (``uchain policies``) or a policy file; "" = no warm start
+    policy: str = ""
+    #: DAgger rounds (the first flies the teacher)
+    rounds: int = 4
+    #: VecEnv steps (every slot at once) per round
+    steps_per_round: int = 1000
+    #: passes over the labels gathered so far, after each round
+    epochs: int = 6
+    #: Adam step size and minibatch size of the cloning
+    learning_rate: float = 1e-3
+    batch_size: int = 4096
+    #: the first timesteps of PPO during which only the critic learns
+    critic_warmup_timesteps: int = 2_000_000
+    #: the actor's log standard deviation when PPO starts (its exploration)
+    log_std: float = -1.75
+
+
+@dataclass
 class TrainConfig:
     """Everything ``uchain train`` needs (see the module docstring)."""
 
@@ -127,6 +156,8 @@ class TrainConfig:
     reward: RewardWeights = field(
         default_factory=lambda: RewardWeights(oscillation=0.3, motion=0.05, balance=1.0))
     eval: EvalConfig = field(default_factory=EvalConfig)
+    #: the actor's warm start from a teacher policy (off by default)
+    teacher: TeacherConfig = field(default_factory=TeacherConfig)
     #: save a checkpoint every this many timesteps
     checkpoint_every: int = 5_000_000
     #: dynamics of the training chains ("centerline" is the fast mode)
@@ -150,7 +181,8 @@ def _build(cls: type, data: Any, where: str) -> Any:
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise ConfigError(f"{where}{key}: unknown key{hint}")
     kwargs = {}
-    nested = {"groups": GroupConfig, "ppo": PPOConfig, "reward": RewardWeights, "eval": EvalConfig}
+    nested = {"groups": GroupConfig, "ppo": PPOConfig, "reward": RewardWeights, "eval": EvalConfig,
+              "teacher": TeacherConfig}
     for key, value in data.items():
         if cls is TrainConfig and key == "groups":
             if not isinstance(value, list) or not value:
@@ -197,6 +229,26 @@ def _check(config: TrainConfig) -> TrainConfig:
     ):
         if isinstance(value, bool) or not isinstance(value, int | float) or not ok(value):
             raise ConfigError(f"ppo.{name}: must be a number {rule}, got {value!r}")
+    teacher = config.teacher
+    if not isinstance(teacher.policy, str):
+        raise ConfigError(f"teacher.policy: must be a policy name or path, got {teacher.policy!r}")
+    if teacher.policy:
+        for name in ("rounds", "steps_per_round", "epochs", "batch_size"):
+            positive_int(getattr(teacher, name), f"teacher.{name}")
+        if isinstance(teacher.critic_warmup_timesteps, bool) or not isinstance(
+                teacher.critic_warmup_timesteps, int) or teacher.critic_warmup_timesteps < 0:
+            raise ConfigError("teacher.critic_warmup_timesteps: must be an integer >= 0, "
+                              f"got {teacher.critic_warmup_timesteps!r}")
+        for name, ok, rule in (("learning_rate", lambda v: v > 0, "> 0"),
+                               ("log_std", lambda v: -20 < v < 2, "in (-20, 2)")):
+            value = getattr(teacher, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not ok(value):
+                raise ConfigError(f"teacher.{name}: must be a number {rule}, got {value!r}")
+        from ..policies.registry import PolicyError, make_policy
+        try:
+            make_policy(teacher.policy)
+        except PolicyError as exc:
+            raise ConfigError(f"teacher.policy: {exc}") from None
     # the reward weights are checked here, before ``uchain train`` writes anything
     try:
         reward_weights(config.reward)

@@ -6,7 +6,9 @@
    config's scenario groups, wrapped in VecNormalize (observations always,
    rewards optionally);
 2. makes a PPO with an MLP policy (tanh), or resumes the latest checkpoint
-   of ``out/checkpoints``;
+   of ``out/checkpoints``; with a ``teacher``, clones the teacher policy into
+   the new actor first (:func:`clone_teacher`, DAgger) and keeps the actor
+   frozen while the critic warms up;
 3. learns, logging TensorBoard scalars under ``out/tb`` (SB3's own, plus
    ``chain/*``: episode bottleneck, relays launched, connected fraction;
    ``eval/*``: the harness's metrics on held-out seeds; ``time/steps_per_second``),
@@ -49,6 +51,84 @@ def make_vec_env(config: TrainConfig, seed: int | None = None) -> UChainVecEnv:
               for g in config.groups]
     return UChainVecEnv(groups, dynamics=config.dynamics, reward=config.reward,
                         seed=config.seed if seed is None else seed)
+
+
+def clone_teacher(model, venv, base_env: UChainVecEnv, teacher_config, log=print) -> dict:
+    """DAgger from ``teacher_config.policy`` into ``model``'s actor mean, in place.
+
+    ``venv`` is the VecNormalize around ``base_env``: the teacher acts on the raw
+    observations (each scenario group's slots with a copy bound to its radio),
+    the actor is fitted on the normalised ones it will see, and the normaliser's
+    statistics follow the flown states. Returns the per-round losses.
+    """
+    import torch
+
+    from ..policies.registry import make_policy
+
+    tc = teacher_config
+    policy = model.policy
+    offsets = base_env.slot_offsets
+    teachers = [make_policy(tc.policy).bind(group.sim.params) for group in base_env.groups]
+    actor = [*policy.mlp_extractor.policy_net.parameters(), *policy.action_net.parameters()]
+    optimiser = torch.optim.Adam(actor, lr=tc.learning_rate)
+    generator = torch.Generator().manual_seed(int(model.seed or 0))
+
+    def actor_mean(obs: torch.Tensor) -> torch.Tensor:
+        features = policy.extract_features(obs, policy.pi_features_extractor)
+        return policy.action_net(policy.mlp_extractor.forward_actor(features))
+
+    n_slots = base_env.num_envs
+    inputs = np.empty((tc.rounds * tc.steps_per_round, n_slots, venv.observation_space.shape[0]), np.float32)
+    labels = np.empty((tc.rounds * tc.steps_per_round, n_slots, 1), np.float32)
+    obs = venv.reset()
+    for teacher in teachers:
+        teacher.reset()
+    losses = []
+    row = 0
+    for round_ in range(tc.rounds):
+        t0 = time.time()
+        for _ in range(tc.steps_per_round):
+            raw = venv.get_original_obs()
+            label = np.empty((n_slots, 1), np.float32)
+            for g, teacher in enumerate(teachers):
+                lo, hi = offsets[g], offsets[g + 1]
+                label[lo:hi, 0] = teacher.act(raw[lo:hi])
+            inputs[row], labels[row] = obs, label
+            row += 1
+            if round_ == 0:
+                action = label
+            else:
+                with torch.no_grad():
+                    action = np.clip(actor_mean(torch.as_tensor(obs)).numpy(), -1.0, 1.0)
+            obs, _, dones, _ = venv.step(action)
+            for g, teacher in enumerate(teachers):
+                teacher.reset(mask=dones[offsets[g]:offsets[g + 1]])
+        x = torch.as_tensor(inputs[:row].reshape(-1, inputs.shape[-1]))
+        y = torch.as_tensor(labels[:row].reshape(-1, 1))
+        for _ in range(tc.epochs):
+            total = 0.0
+            order = torch.randperm(len(x), generator=generator)
+            for k in range(0, len(x), tc.batch_size):
+                idx = order[k:k + tc.batch_size]
+                loss = torch.mean((actor_mean(x[idx]) - y[idx]) ** 2)
+                optimiser.zero_grad()
+                loss.backward()
+                optimiser.step()
+                total += loss.item() * len(idx)
+        losses.append(total / len(x))
+        log(f"teacher {tc.policy}: round {round_ + 1}/{tc.rounds}, {len(x)} labels, "
+            f"mean squared error {losses[-1]:.2e} ({time.time() - t0:.0f} s)")
+    with torch.no_grad():
+        policy.log_std.fill_(tc.log_std)
+    return {"policy": tc.policy, "rounds": tc.rounds, "labels": int(row * n_slots), "mse": losses}
+
+
+def set_actor_trainable(model, trainable: bool) -> None:
+    """Freeze or free the actor (mean network and log std); the critic always learns."""
+    policy = model.policy
+    for p in [*policy.mlp_extractor.policy_net.parameters(), *policy.action_net.parameters(),
+              policy.log_std]:
+        p.requires_grad_(trainable)
 
 
 def policy_from_model(model, obs_rms, clip_obs: float, epsilon: float, name: str,
@@ -166,6 +246,11 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
             tensorboard_log=str(out / "tb"), verbose=0,
         )
         done_before = 0
+    teacher_summary = None
+    if config.teacher.policy and latest is None:
+        teacher_summary = clone_teacher(model, venv, base_env, config.teacher,
+                                        log=print if verbose else (lambda _msg: None))
+    warmup_end = config.teacher.critic_warmup_timesteps if config.teacher.policy else 0
     remaining = config.total_timesteps - done_before
     if remaining <= 0:
         raise UChainError(f"nothing to do: the checkpoint has {done_before} timesteps, "
@@ -173,7 +258,8 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
 
     def current_policy(name: str) -> MLPPolicy:
         return policy_from_model(model, venv.obs_rms, venv.clip_obs, venv.epsilon, name,
-                                 training={"timesteps": int(model.num_timesteps), "seed": config.seed})
+                                 training={"timesteps": int(model.num_timesteps), "seed": config.seed,
+                                           "teacher": config.teacher.policy or None})
 
     best = {"score": None, "evaluation": None, "timesteps": None}
     history: list[dict] = []
@@ -198,6 +284,8 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
         """TensorBoard chain scalars, steps per second, checkpoints, evaluation, progress bar."""
 
         def _on_training_start(self) -> None:
+            # the cloned actor stays frozen until the critic has warmed up (also on resume)
+            set_actor_trainable(self.model, self.model.num_timesteps >= warmup_end)
             self.t0 = time.time()
             self.steps0 = self.model.num_timesteps
             every_ckpt = config.checkpoint_every
@@ -229,6 +317,8 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
                 self.logger.record(f"chain/{key}", float(np.mean(values)))
             self.chain_stats = {}
             steps = self.model.num_timesteps
+            if steps >= warmup_end:
+                set_actor_trainable(self.model, True)
             if steps >= self.next_ckpt:
                 path = ckpt_dir / f"model_{steps}.zip"
                 self.model.save(path)
@@ -262,6 +352,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
         "steps_per_second": (model.num_timesteps - done_before) / max(wall_s, 1e-9),
         "seed": config.seed,
         "resumed_from": str(latest) if latest is not None else None,
+        "teacher": teacher_summary,
         "best": best,
         "final_evaluation": final_eval,
         "history": history,
