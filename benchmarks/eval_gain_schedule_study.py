@@ -15,6 +15,7 @@ its ratio to uchain-k's. The laws:
 - ``momentum-B``: Eq. 12 plus B times the last command (heavy ball: the
   ``last_command`` field);
 - joined with ``+``, e.g. ``momentum-0.5+anneal-5``;
+- ``uchain-ma``: the package's momentum 0.7 + anneal-2 law;
 - ``ppo``: the shipped learned policy.
 
 A lower gain or a smoother signal alone does not lower the std (the drift of
@@ -49,50 +50,30 @@ DEFAULT_LAWS = ("uchain-k", "k=40", "slow", *(f"anneal-{t:g}" for t in ANNEAL_TI
 
 def make_law(name: str):
     from uchain_marl.policies.registry import make_policy
-    from uchain_marl.policies.uchain import UChainPolicy
-    from uchain_marl.sim.observation import OBS_INDEX, RSSI_SCALE_DB
+    from uchain_marl.policies.uchain import ScheduledUChainPolicy
 
-    class ScheduledLaw(UChainPolicy):
-        """Eq. 12 on the fast or slow estimates, its gain divided by 1 + t / anneal_s."""
-
-        def __init__(self, label: str, k_db_per_m: float | None = None, slow: bool = False,
-                     anneal_s: float | None = None, momentum: float = 0.0):
-            super().__init__(label, "filtered", k_db_per_m=k_db_per_m)
-            self.slow, self.anneal_s, self.momentum = slow, anneal_s, momentum
-
-        def act(self, obs: np.ndarray) -> np.ndarray:
-            i, prm = OBS_INDEX, self.params
-            diff_db = self.link_difference_db(obs)  # NaN where a side is unknown
-            if self.slow:  # the slow bank is valid exactly where the fast one is
-                diff_db = np.where(np.isnan(diff_db), np.nan,
-                                   (obs[..., i["front_slow"]] - obs[..., i["back_slow"]]) * RSSI_SCALE_DB)
-            speed = np.nan_to_num(diff_db, nan=0.0) / (3.0 * self.k_db_per_m) / prm.control_dt_s
-            if self.anneal_s is not None:
-                settled = obs[..., i["settled"]].astype(float)
-                settled_s = settled / (1.0 - settled) * prm.settle_time_scale_s
-                speed = speed / (1.0 + settled_s / self.anneal_s)
-            if self.momentum:  # heavy ball: keep a share of the last command
-                speed = speed + self.momentum * obs[..., i["last_command"]] * prm.max_speed_mps
-            action = np.clip(speed / prm.max_speed_mps, -1.0, 1.0)
-            return action * (obs[..., i["active"]] > 0)
-
-    if name == "uchain-k" or name == "ppo":
+    if name in ("uchain-k", "uchain-ma", "ppo"):
         return make_policy(name)
     if name == "slow":
-        return ScheduledLaw(name, slow=True)
+        return ScheduledUChainPolicy(name, slow=True, anneal_s=None, momentum=0.0)
     # k=K, momentum-B and anneal-T, alone or joined with "+" (e.g. momentum-0.5+anneal-10)
-    options: dict = {}
+    options: dict = {"anneal_s": None, "momentum": 0.0}
+    seen: set[str] = set()
     for part in name.split("+"):
         key, value = next(((key, part.removeprefix(prefix)) for prefix, key in
                            (("k=", "k_db_per_m"), ("momentum-", "momentum"), ("anneal-", "anneal_s"))
                            if part.startswith(prefix)), (None, None))
-        if key is None or key in options:
+        if key is None or key in seen:
             raise ValueError(f"unknown law {name!r}")
+        seen.add(key)
         try:
             options[key] = float(value)
         except ValueError:
             raise ValueError(f"law {name!r}: {value!r} is not a number") from None
-    return ScheduledLaw(name, **options)
+    try:
+        return ScheduledUChainPolicy(name, **options)
+    except ValueError as exc:
+        raise ValueError(f"law {name!r}: {exc}") from None
 
 
 def one(job: tuple[str, str, int, dict]) -> tuple[str, str, float, float | None]:
