@@ -87,6 +87,11 @@ def test_the_saved_policy_acts_like_the_teacher_and_names_it(warm_started):
     out, _ = warm_started
     policy = load_policy(out / "final" / "policy.json")
     assert policy.training["teacher"] == TEACHER
+    cloned = load_policy(out / "cloned" / "policy.json")  # written before PPO
+    assert cloned.training == {"timesteps": 0, "seed": TINY["seed"], "teacher": TEACHER}
+    for (w, b, _), (w0, b0, _) in zip(policy.layers, cloned.layers, strict=True):
+        np.testing.assert_array_equal(w, w0)  # frozen through the warm-up
+        np.testing.assert_array_equal(b, b0)
     untrained = load_policy(out / "final" / "policy.json")
     for w, b, _ in untrained.layers:  # the same shapes, weights of nothing learned
         w[...] = 0.0

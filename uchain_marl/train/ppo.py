@@ -15,7 +15,8 @@
    with a progress bar, a checkpoint every ``checkpoint_every`` timesteps,
    a periodic evaluation that keeps the best policy in ``out/best``;
 4. writes the final policy to ``out/final`` and ``out/summary.json``
-   (timesteps, wall time, evaluation figures).
+   (timesteps, wall time, evaluation figures); with a teacher, the cloned
+   actor before any PPO update is ``out/cloned``.
 
 Policies are written as :mod:`uchain_marl.policies.learned` files (JSON +
 npz, no pickle) beside SB3's zip. A timestep is one relay's step (one VecEnv
@@ -250,6 +251,10 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
     if config.teacher.policy and latest is None:
         teacher_summary = clone_teacher(model, venv, base_env, config.teacher,
                                         log=print if verbose else (lambda _msg: None))
+        # the cloned actor as a policy of its own, before PPO moves it
+        policy_from_model(model, venv.obs_rms, venv.clip_obs, venv.epsilon, "cloned",
+                          training={"timesteps": 0, "seed": config.seed, "teacher": config.teacher.policy}
+                          ).save(out / "cloned" / "policy")
     warmup_end = config.teacher.critic_warmup_timesteps if config.teacher.policy else 0
     remaining = config.total_timesteps - done_before
     if remaining <= 0:
