@@ -366,7 +366,10 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     if verbose:
+        written = [f"{out}/{name}/policy.json" for name in ("cloned", "best", "final")
+                   if (out / name / "policy.json").exists()]
+        best_text = (f"best score {best['score']:.2f} at {best['timesteps']} timesteps; "
+                     if best["score"] is not None else "no evaluation, so no best policy; ")
         print(f"trained {summary['timesteps_this_run']} timesteps in {wall_s:.0f} s "
-              f"({summary['steps_per_second']:.0f} steps/s); best score {best['score']} at "
-              f"{best['timesteps']} timesteps; wrote {out}/best/policy.json, {out}/final/policy.json")
+              f"({summary['steps_per_second']:.0f} steps/s); {best_text}wrote {', '.join(written)}")
     return summary
