@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -203,6 +204,10 @@ def _check(config: TrainConfig) -> TrainConfig:
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ConfigError(f"{name}: must be an integer >= 1, got {value!r}")
 
+    def number(value: Any, name: str, ok: Callable[[float], bool], rule: str) -> None:
+        if isinstance(value, bool) or not isinstance(value, int | float) or not ok(value):
+            raise ConfigError(f"{name}: must be a number {rule}, got {value!r}")
+
     positive_int(config.total_timesteps, "total_timesteps")
     positive_int(config.checkpoint_every, "checkpoint_every")
     if isinstance(config.seed, bool) or not isinstance(config.seed, int) or config.seed < 0:
@@ -218,32 +223,27 @@ def _check(config: TrainConfig) -> TrainConfig:
     if config.eval.episodes < 0 or config.eval.every_timesteps < 0:
         raise ConfigError("eval.episodes and eval.every_timesteps: must be >= 0")
     ppo = config.ppo
-    for name, value, ok, rule in (
-        ("learning_rate", ppo.learning_rate, lambda v: v > 0, "> 0"),
-        ("gamma", ppo.gamma, lambda v: 0 < v <= 1, "in (0, 1]"),
-        ("gae_lambda", ppo.gae_lambda, lambda v: 0 <= v <= 1, "in [0, 1]"),
-        ("clip_range", ppo.clip_range, lambda v: v > 0, "> 0"),
-        ("ent_coef", ppo.ent_coef, lambda v: v >= 0, ">= 0"),
-        ("vf_coef", ppo.vf_coef, lambda v: v >= 0, ">= 0"),
-        ("max_grad_norm", ppo.max_grad_norm, lambda v: v > 0, "> 0"),
+    for name, ok, rule in (
+        ("learning_rate", lambda v: v > 0, "> 0"),
+        ("gamma", lambda v: 0 < v <= 1, "in (0, 1]"),
+        ("gae_lambda", lambda v: 0 <= v <= 1, "in [0, 1]"),
+        ("clip_range", lambda v: v > 0, "> 0"),
+        ("ent_coef", lambda v: v >= 0, ">= 0"),
+        ("vf_coef", lambda v: v >= 0, ">= 0"),
+        ("max_grad_norm", lambda v: v > 0, "> 0"),
     ):
-        if isinstance(value, bool) or not isinstance(value, int | float) or not ok(value):
-            raise ConfigError(f"ppo.{name}: must be a number {rule}, got {value!r}")
+        number(getattr(ppo, name), f"ppo.{name}", ok, rule)
     teacher = config.teacher
     if not isinstance(teacher.policy, str):
         raise ConfigError(f"teacher.policy: must be a policy name or path, got {teacher.policy!r}")
     if teacher.policy:
         for name in ("rounds", "steps_per_round", "epochs", "batch_size"):
             positive_int(getattr(teacher, name), f"teacher.{name}")
-        if isinstance(teacher.critic_warmup_timesteps, bool) or not isinstance(
-                teacher.critic_warmup_timesteps, int) or teacher.critic_warmup_timesteps < 0:
-            raise ConfigError("teacher.critic_warmup_timesteps: must be an integer >= 0, "
-                              f"got {teacher.critic_warmup_timesteps!r}")
-        for name, ok, rule in (("learning_rate", lambda v: v > 0, "> 0"),
-                               ("log_std", lambda v: -20 < v < 2, "in (-20, 2)")):
-            value = getattr(teacher, name)
-            if isinstance(value, bool) or not isinstance(value, int | float) or not ok(value):
-                raise ConfigError(f"teacher.{name}: must be a number {rule}, got {value!r}")
+        warmup = teacher.critic_warmup_timesteps
+        if isinstance(warmup, bool) or not isinstance(warmup, int) or warmup < 0:
+            raise ConfigError(f"teacher.critic_warmup_timesteps: must be an integer >= 0, got {warmup!r}")
+        number(teacher.learning_rate, "teacher.learning_rate", lambda v: v > 0, "> 0")
+        number(teacher.log_std, "teacher.log_std", lambda v: -20 < v < 2, "in (-20, 2)")
         from ..policies.registry import PolicyError, make_policy
         try:
             make_policy(teacher.policy)
