@@ -45,7 +45,7 @@ import numpy as np
 from numba import njit
 
 from ..errors import UChainError
-from ..sim.observation import RSSI_SCALE_DB
+from ..sim.observation import RSSI_SCALE_DB, settled_fraction
 from ..sim.radio import RadioParams
 
 
@@ -174,10 +174,9 @@ def link_imbalance_db(link_true_db: np.ndarray, neighbours: np.ndarray, flying: 
     return np.where(flying, np.abs(np.nan_to_num(front - back)), 0.0)
 
 
-def settled_fraction(settled_s: np.ndarray, params: RadioParams) -> np.ndarray:
+def relay_settled(settled_s: np.ndarray, params: RadioParams) -> np.ndarray:
     """The relays' observation field ``settled`` (B, R) from the core's timers (B, R + 2)."""
-    t = settled_s[:, 1:-1]
-    return t / (t + params.settle_time_scale_s)
+    return settled_fraction(settled_s[:, 1:-1], params.settle_time_scale_s)
 
 
 def relay_rewards(
@@ -192,7 +191,7 @@ def relay_rewards(
 
     The hold term needs ``action`` and ``flying`` (B, R) besides the imbalance,
     the settled-motion term ``action``, ``flying`` and ``settled`` (B, R, see
-    :func:`settled_fraction`).
+    :func:`relay_settled`).
     """
     shape = (len(team), imbalance_db.shape[1]) if imbalance_db is not None else (len(team), 1)
     out = np.broadcast_to(team[:, None], shape)

@@ -26,8 +26,8 @@ from .reward import (
     RewardWeights,
     link_imbalance_db,
     relay_rewards,
+    relay_settled,
     reward_weights,
-    settled_fraction,
     team_reward,
 )
 
@@ -194,7 +194,7 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
         if self.reward_weights.per_relay:  # optional per-relay terms (reward.py)
             flying = self.sim.status == FLYING
             imbalance = link_imbalance_db(result.link_true_db, self.sim.neighbours, flying)
-            settled = (settled_fraction(self.sim.settled_s, self.sim.params)
+            settled = (relay_settled(self.sim.settled_s, self.sim.params)
                        if self.reward_weights.settled_motion > 0 else None)
             per_relay = relay_rewards(self.reward_weights, np.array([reward]), imbalance,
                                       action[None, :], flying, settled)[0]

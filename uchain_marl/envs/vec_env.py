@@ -50,8 +50,8 @@ from .reward import (
     RewardWeights,
     link_imbalance_db,
     relay_rewards,
+    relay_settled,
     reward_weights,
-    settled_fraction,
     team_reward,
 )
 
@@ -220,7 +220,7 @@ class UChainVecEnv(VecEnv):
         group.ret += reward
         imbalance = (link_imbalance_db(result.link_true_db, sim.neighbours, flying)
                      if self.reward_weights.per_relay else None)
-        settled = (settled_fraction(sim.settled_s, sim.params)
+        settled = (relay_settled(sim.settled_s, sim.params)
                    if self.reward_weights.settled_motion > 0 else None)
         per_relay = relay_rewards(self.reward_weights, reward, imbalance, action, flying, settled)
         group.bottleneck_sum += result.bottleneck_db

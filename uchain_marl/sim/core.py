@@ -34,7 +34,14 @@ import numpy as np
 
 from . import rng as crng
 from .kalman import kalman_step
-from .observation import OBS_INDEX, OBS_SIZE, RSSI_CENTER_DB, RSSI_SCALE_DB, VAR_SCALE_DB2
+from .observation import (
+    OBS_INDEX,
+    OBS_SIZE,
+    RSSI_CENTER_DB,
+    RSSI_SCALE_DB,
+    VAR_SCALE_DB2,
+    settled_fraction,
+)
 from .radio import RadioModel, RadioParams
 from .rules import lost_flags, onboard_rules
 from .scenario import END_CLEARANCE_M, HeadScript, Scenario
@@ -662,8 +669,7 @@ class ChainSim:
                 init[..., side], (self.est_slow[:, sl, side] - RSSI_CENTER_DB) / RSSI_SCALE_DB, 0.0
             )
         obs[..., i["last_command"]] = self.relay_cmd / prm.max_speed_mps
-        settled = self.settled_s[:, sl]
-        obs[..., i["settled"]] = settled / (settled + prm.settle_time_scale_s)
+        obs[..., i["settled"]] = settled_fraction(self.settled_s[:, sl], prm.settle_time_scale_s)
         obs *= active[..., None]
         obs[..., i["active"]] = active
         return np.clip(obs, -30.0, 30.0)

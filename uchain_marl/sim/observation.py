@@ -76,3 +76,8 @@ def layout_description() -> dict:
         "rssi_scale_db": RSSI_SCALE_DB,
         "var_scale_db2": VAR_SCALE_DB2,
     }
+
+
+def settled_fraction(settled_s: np.ndarray, time_scale_s: float) -> np.ndarray:
+    """The ``settled`` field, t / (t + time_scale_s), of settle timers t in seconds."""
+    return settled_s / (settled_s + time_scale_s)
