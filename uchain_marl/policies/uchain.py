@@ -98,14 +98,20 @@ class UChainPolicy(Policy):
             front, back = self._last[..., 0], self._last[..., 1]
         return (front - back) * RSSI_SCALE_DB
 
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        prm = self.params
-        diff = self.link_difference_db(obs)
-        step_m = diff / (3.0 * self.k_db_per_m)
-        speed = step_m / prm.control_dt_s
-        speed = np.where(np.abs(diff) > self.tolerance_db, speed, 0.0)
-        action = np.clip(np.nan_to_num(speed, nan=0.0) / prm.max_speed_mps, -1.0, 1.0)
+    def eq12_speed_mps(self, diff_db: np.ndarray) -> np.ndarray:
+        """Eq. 12 as a speed: a step of diff / (3 k) metres per control period (0 where NaN)."""
+        step_m = np.nan_to_num(diff_db, nan=0.0) / (3.0 * self.k_db_per_m)
+        return step_m / self.params.control_dt_s
+
+    def speed_action(self, speed_mps: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """A speed command as the action in [-1, 1] (x top speed), 0 for inactive relays."""
+        action = np.clip(speed_mps / self.params.max_speed_mps, -1.0, 1.0)
         return action * (obs[..., OBS_INDEX["active"]] > 0)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        diff = self.link_difference_db(obs)
+        speed = np.where(np.abs(diff) > self.tolerance_db, self.eq12_speed_mps(diff), 0.0)
+        return self.speed_action(speed, obs)
 
     def describe(self) -> dict:
         return {"name": self.name, "signal": self.signal, "tolerance_db": self.tolerance_db,
@@ -162,15 +168,14 @@ class ScheduledUChainPolicy(UChainPolicy):
         if self.slow:  # the slow bank is valid exactly where the fast one is
             diff_db = np.where(np.isnan(diff_db), np.nan,
                                (obs[..., i["front_slow"]] - obs[..., i["back_slow"]]) * RSSI_SCALE_DB)
-        speed = np.nan_to_num(diff_db, nan=0.0) / (3.0 * self.k_db_per_m) / prm.control_dt_s
+        speed = self.eq12_speed_mps(diff_db)
         if self.anneal_s is not None:
             settled = np.clip(obs[..., i["settled"]].astype(float), 0.0, 1.0 - 1e-9)
             settled_s = settled / (1.0 - settled) * prm.settle_time_scale_s
             speed = speed / (1.0 + settled_s / self.anneal_s)
         if self.momentum:
             speed = speed + self.momentum * obs[..., i["last_command"]] * prm.max_speed_mps
-        action = np.clip(speed / prm.max_speed_mps, -1.0, 1.0)
-        return action * (obs[..., i["active"]] > 0)
+        return self.speed_action(speed, obs)
 
     def describe(self) -> dict:
         return {**super().describe(), "slow": self.slow, "anneal_s": self.anneal_s,
