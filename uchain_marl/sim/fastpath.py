@@ -24,9 +24,13 @@ Floating point: the result is bit-identical to the reference. numpy's ``log10``
 and ``log1p`` are its own SIMD routines (SVML on AVX-512), which round differently
 from the C library's on some inputs, so a step is two kernel calls (three in 2-D)
 with those numpy calls in between, on scratch arrays; everything else is the same
-IEEE operation in the same order. ``sin`` and ``cos`` (Box-Muller phases, 2-D
-headings and ToF rays) are the C library's, which is what numpy's float64 sin/cos
-compute on x86-64 (tests/sim/test_fastpath.py would show a machine where they do not).
+IEEE operation in the same order. The Box-Muller cosine is rng.cos_2pi, a
+polynomial of additions and multiplications (the C library's scalar cos cost about
+a fifth of a step). ``sin`` and ``cos`` of the 2-D headings and ToF rays are the C
+library's, which is what numpy's float64 sin/cos compute on x86-64
+(tests/sim/test_fastpath.py would show a machine where they do not).
+The link pass reads the polygon edges as padded columns (edge_columns) and tests
+them without branches, so that the loop over the edges runs on SIMD lanes.
 """
 
 from __future__ import annotations
@@ -110,7 +114,8 @@ _STEP_MUL = crng._STEP_MUL
 _STREAM_MUL = crng._STREAM_MUL
 _INV_2_53 = crng._INV_2_53
 _NORMAL_BASE = crng._NORMAL_STREAM_BASE
-_TWO_PI = 2.0 * np.pi  # rng.normal's factor, rounded once the same way
+(_C0, _C1, _C2, _C3, _C4, _C5, _C6, _C7, _C8) = crng.COS_2PI_COEFFS
+(_S0, _S1, _S2, _S3, _S4, _S5, _S6, _S7, _S8) = crng.SIN_2PI_COEFFS
 #: the ToF rays' body-frame directions, as ChainSim._centering computes them
 _TOF_COS = np.cos(TOF_ANGLES_RAD)
 _TOF_SIN = np.sin(TOF_ANGLES_RAD)
@@ -246,18 +251,54 @@ def _inside(edges, g, x, y):
     return _crossing_count(edges, g, x, y, x + _INSIDE_RAY_X_M, y + _INSIDE_RAY_Y_M) % 2 == 1
 
 
+#: the link pass's edge columns are padded to a multiple of this many edges (SIMD lanes)
+EDGE_LANES = 8
+
+
+def edge_columns(edges: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """TunnelBatch.edges (G, E, 2, 2) as four contiguous (G, E') arrays x0, y0, x1, y1, E'
+    padded up to a multiple of EDGE_LANES with zero-length edges, which no segment crosses
+    (both ends on the same side of every line; the hit parameter reads 0 / 0)."""
+    g, e = edges.shape[:2]
+    padded = -(-e // EDGE_LANES) * EDGE_LANES
+    cols = np.zeros((4, g, padded))
+    cols[:, :, e:] = 1e9  # far from any tunnel, and zero-length
+    cols[0, :, :e], cols[1, :, :e] = edges[:, :, 0, 0], edges[:, :, 0, 1]
+    cols[2, :, :e], cols[3, :, :e] = edges[:, :, 1, 0], edges[:, :, 1, 1]
+    return cols[0].copy(), cols[1].copy(), cols[2].copy(), cols[3].copy()
+
+
 @inline_kernel
-def _crossings_and_inside(edges, g, ox, oy, qx, qy, t_out):
+def _crossings_and_inside(ex0, ey0, ex1, ey1, g, ox, oy, qx, qy, t_all, t_out):
     """The hit parameters of the segment o -> q in edge order into t_out, and _inside of o,
-    in one pass over the edges: (how many hits, inside)."""
-    count, parity = 0, 0
-    rx, ry = ox + _INSIDE_RAY_X_M, oy + _INSIDE_RAY_Y_M
-    for e in range(edges.shape[1]):
-        t = _edge_hit(edges, g, e, ox, oy, qx - ox, qy - oy)
-        if t > 0:
-            t_out[count] = t
-            count += 1
-        parity += _edge_hit(edges, g, e, ox, oy, rx - ox, ry - oy) > 0
+    in one pass over the edge columns (edge_columns): (how many hits, inside).
+
+    _edge_hit's operations for both segments, without its branches, so that the loop
+    runs on SIMD lanes: every edge's quotient is computed (a miss discards it), the
+    hits' parameters land in t_all (-1 for a miss) and are gathered only when there are any.
+    """
+    dx, dy = qx - ox, qy - oy
+    rdx, rdy = (ox + _INSIDE_RAY_X_M) - ox, (oy + _INSIDE_RAY_Y_M) - oy
+    hits, parity = 0, 0
+    for e in range(ex0.shape[1]):
+        e0x, e0y, e1x, e1y = ex0[g, e], ey0[g, e], ex1[g, e], ey1[g, e]
+        edx, edy = e1x - e0x, e1y - e0y
+        diffx, diffy = e0x - ox, e0y - oy
+        endx, endy = e1x - ox, e1y - oy
+        numerator = diffx * edy - diffy * edx
+        t = numerator / (dx * edy - dy * edx)
+        hit = ((dx * diffy - dy * diffx > 0) != (dx * endy - dy * endx > 0)) & (t > 0) & (t < 1)
+        t_all[e] = t if hit else -1.0
+        hits += hit
+        t_ray = numerator / (rdx * edy - rdy * edx)
+        ray_straddles = (rdx * diffy - rdy * diffx > 0) != (rdx * endy - rdy * endx > 0)
+        parity += ray_straddles & (t_ray > 0) & (t_ray < 1)
+    count = 0
+    if hits:
+        for e in range(ex0.shape[1]):
+            if t_all[e] > 0:
+                t_out[count] = t_all[e]
+                count += 1
     return count, parity % 2 == 1
 
 
@@ -350,11 +391,12 @@ def _insertion_sort(a, n):
 
 
 @inline_kernel
-def _link_factors(edges, g, px, py, qx, qy, prm, walls_mode, t_hits, widths, frames, left):
+def _link_factors(edges, ex0, ey0, ex1, ey1, g, px, py, qx, qy, prm, walls_mode, t_all, t_hits, widths,
+                  frames, left):
     """RadioModel.true_rssi's ``d / d0`` and ``10 alpha`` of one link (no extensions), with
     tunnel.obstruction's rock length."""
     n_edges = edges.shape[1]
-    count, start_inside = _crossings_and_inside(edges, g, px, py, qx, qy, t_hits)
+    count, start_inside = _crossings_and_inside(ex0, ey0, ex1, ey1, g, px, py, qx, qy, t_all, t_hits)
     dx, dy = qx - px, qy - py
     length = math.sqrt(dx * dx + dy * dy)
     if walls_mode:
@@ -588,7 +630,7 @@ def _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, to
 @kernel
 def _tof_draws(keys, step_count, substeps, n_slots, out):
     """The uniforms of this step's ToF noise (rng.normal, stream _S_TOF, counted per
-    sub-step): out[0] = -u1, out[1] = 2 pi u2, (B, sub-steps, 4 slots) each."""
+    sub-step): out[0] = -u1, out[1] = u2, (B, sub-steps, 4 slots) each."""
     for b in range(keys.shape[0]):
         for sub in range(substeps):
             counter = step_count[b] * _MAX_SUBSTEPS + sub + 1
@@ -596,7 +638,7 @@ def _tof_draws(keys, step_count, substeps, n_slots, out):
             base2 = stream_base(keys[b], counter, _NORMAL_BASE + 2 * _S_TOF + 1)
             for e in range(4 * n_slots):
                 out[0, b, sub, e] = -uniform_at(base1, e)
-                out[1, b, sub, e] = _TWO_PI * uniform_at(base2, e)
+                out[1, b, sub, e] = uniform_at(base2, e)
 
 
 @inline_kernel
@@ -642,11 +684,12 @@ STATE_ARRAYS = tuple(dict.fromkeys(ADVANCE_ARRAYS + RADIO_ARRAYS + RADIO_EXTRA_A
 
 
 @kernel
-def link_scratch(n_edges):
-    """The scratch of the advance kernels' link pass for E polygon edges: crossing parameters (E,),
-    interval widths (E + 1,) and pairwise_sum_into's stack (one per parallel task)."""
-    return (np.empty(n_edges), np.empty(n_edges + 1), np.empty((_PAIRWISE_DEPTH, 3), dtype=np.int64),
-            np.empty(_PAIRWISE_DEPTH))
+def link_scratch(n_edges, n_columns):
+    """The scratch of the advance kernels' link pass for E polygon edges in E' edge columns:
+    every column's parameter (E',), the hits' (E,), interval widths (E + 1,) and
+    pairwise_sum_into's stack (one per parallel task)."""
+    return (np.empty(n_columns), np.empty(n_edges), np.empty(n_edges + 1),
+            np.empty((_PAIRWISE_DEPTH, 3), dtype=np.int64), np.empty(_PAIRWISE_DEPTH))
 
 
 @inline_kernel
@@ -659,18 +702,18 @@ def _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_
 
     Leaves, for the numpy pass between the kernels (see FastPath.step), each link's
     ``d / d0`` and ``10 alpha`` (RSSI = 10 alpha log10(d / d0)) and the Box-Muller
-    arguments ``-u1`` and ``2 pi u2`` of this step's optic-flow (columns 0..slots-1)
+    arguments ``-u1`` and ``u2`` of this step's optic-flow (columns 0..slots-1)
     and measurement noise (slots + 2 slot + side) normals.
     """
     (keys, step_count, t, s, xy, yaw, v_body, v_along, status, arm_timer, since_launch, est, init,
      unheard_s, neigh_speed, neighbours, raw, received, relay_cmd, head_cmd, speed_limit, head_override,
      external_head, launches, tof, tof_ok) = state
     (seg_start, seg_tangent, cum_s, nseg, seg_heading, edges, length, seg_length, seg_mask, seg_cos,
-     seg_sin) = geometry
+     seg_sin, ex0, ey0, ex1, ey1) = geometry
     substeps, head_mode, base_raw, walls_mode = config[0], config[1], config[2], config[3]
     n = s.shape[1]
     r = n - 2
-    t_hits, widths, frames, left = scratch
+    t_all, t_hits, widths, frames, left = scratch
     for b in range(first, stop):
         g = b if length.shape[0] > 1 else 0
         # 1. the head's script speed, the bridge's and the fault's overrides, the end clearances
@@ -765,7 +808,7 @@ def _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_
             arm_timer[b, first_ground] = prm[P_DELAY]
             launches[b] += 1
             since_launch[b] = 0.0
-        # 5. the step's normal draws (rng.normal): uniforms here, log1p and cos in numpy
+        # 5. the step's normal draws (rng.normal): uniforms here, log1p in numpy
         key, step = keys[b], step_count[b]
         flow_bases = (stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW),
                       stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW + 1))
@@ -776,14 +819,14 @@ def _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_
         # skipped, and read 0 so that the numpy log1p pass sees a finite value
         for j in range(n - 1):
             neg_u1[b, j] = -uniform_at(flow_bases[0], j)
-            phase[b, j] = _TWO_PI * uniform_at(flow_bases[1], j)
+            phase[b, j] = uniform_at(flow_bases[1], j)
         neg_u1[b, n - 1], phase[b, n - 1] = 0.0, 0.0
         for k in range(2 * n):
             j, side = k // 2, k % 2
             member = j == 0 or j == n - 1 or status[b, j - 1] == FLYING
             if member and not (j == 0 and side == FRONT) and not (j == n - 1 and side == BACK):
                 neg_u1[b, n + k] = -uniform_at(noise_bases[0], k)
-                phase[b, n + k] = _TWO_PI * uniform_at(noise_bases[1], k)
+                phase[b, n + k] = uniform_at(noise_bases[1], k)
             else:
                 neg_u1[b, n + k], phase[b, n + k] = 0.0, 0.0
         # 6. chain neighbours (a changed neighbour restarts that side's filters)
@@ -810,9 +853,9 @@ def _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_
             ratio[b, j], ten_alpha[b, j] = 1.0, 0.0
             if j == 0 or status[b, j - 1] == FLYING:
                 q = neighbours[b, j, BACK]
-                ratio[b, j], ten_alpha[b, j] = _link_factors(edges, g, xy[b, j, 0], xy[b, j, 1], xy[b, q, 0],
-                                                             xy[b, q, 1], prm, walls_mode, t_hits, widths,
-                                                             frames, left)
+                ratio[b, j], ten_alpha[b, j] = _link_factors(edges, ex0, ey0, ex1, ey1, g, xy[b, j, 0],
+                                                             xy[b, j, 1], xy[b, q, 0], xy[b, q, 1], prm,
+                                                             walls_mode, t_all, t_hits, widths, frames, left)
 
 
 @nrt_free_kernel
@@ -836,17 +879,21 @@ def _radio_range(first, stop, state, settled_s, prm, ten_alpha, log10_ratio, log
                  link_true, bottleneck, connected):
     """The rest of ChainSim.step for environments first..stop-1: optic flow, packets, Kalman filters.
 
-    Takes the numpy pass's log10(d / d0) and log1p(-u1) and the phases 2 pi u2, and
-    finishes the RSSI and the normals with the reference's own operations.
+    Takes the numpy pass's log1p(-u1) and log10(d / d0), with the uniforms u2, and
+    finishes the normals and the RSSI with the reference's own operations. ``phase``
+    is overwritten with the step's normals, all of them in one pass per environment
+    without branches (SIMD lanes; a skipped draw reads log1p(0) = 0, hence 0).
     """
     (keys, step_count, v_body, status, est, var, est_slow, var_slow, init, unheard_s, neigh_speed,
      neighbours, raw, received, flow, flow_ok, blackout, noise_var, packet_loss) = state
     n = flow.shape[1]
+    normals = phase
     for b in range(first, stop):
+        for k in range(phase.shape[1]):
+            normals[b, k] = _box_muller(log1p_neg_u1[b, k], phase[b, k])
         for j in range(n - 1):
             if flow_ok[b, j]:
-                normal = _box_muller(log1p_neg_u1[b, j], phase[b, j])
-                flow[b, j] = v_body[b, j, 0] + normal * prm[P_FLOW_NOISE]
+                flow[b, j] = v_body[b, j, 0] + normals[b, j] * prm[P_FLOW_NOISE]
             else:
                 flow[b, j] = 0.0
         flow[b, n - 1] = 0.0
@@ -893,9 +940,8 @@ def _radio_range(first, stop, state, settled_s, prm, ten_alpha, log10_ratio, log
             blackout_back = blackout[b, j] or blackout[b, back]
             sent_front = has_front and loss_front >= packet_loss[b] and not blackout_front
             sent_back = has_back and loss_back >= packet_loss[b] and not blackout_back
-            noise_front = _box_muller(log1p_neg_u1[b, n + 2 * j], phase[b, n + 2 * j]) if sent_front else 0.0
-            noise_back = (_box_muller(log1p_neg_u1[b, n + 2 * j + 1], phase[b, n + 2 * j + 1])
-                          if sent_back else 0.0)
+            noise_front = normals[b, n + 2 * j] if sent_front else 0.0
+            noise_back = normals[b, n + 2 * j + 1] if sent_back else 0.0
             ok_front, meas_front = _packet(sent_front, true_front, noise_front * noise_sd, loss_front,
                                            packet_loss[b], lost_db, blackout_front)
             ok_back, meas_back = _packet(sent_back, true_back, noise_back * noise_sd, loss_back,
@@ -932,10 +978,22 @@ def _radio_range(first, stop, state, settled_s, prm, ten_alpha, log10_ratio, log
 
 
 @inline_kernel
-def _box_muller(log1p_neg_u1, phase):
-    """rng.normal's sqrt(-2 log1p(-u1)) cos(2 pi u2) from the numpy pass's log1p(-u1)
-    and the phase 2 pi u2 (cos is the C library's, as numpy's float64 cos)."""
-    return math.sqrt(-2.0 * log1p_neg_u1) * math.cos(phase)
+def _cos_2pi(u):
+    """rng.cos_2pi of one number: the same operations in the same order."""
+    q = math.floor(4.0 * u + 0.5)
+    w = u - 0.25 * q
+    z = w * w
+    c = ((((((((_C8 * z + _C7) * z + _C6) * z + _C5) * z + _C4) * z + _C3) * z + _C2) * z + _C1) * z + _C0)
+    s = ((((((((_S8 * z + _S7) * z + _S6) * z + _S5) * z + _S4) * z + _S3) * z + _S2) * z + _S1) * z + _S0)
+    s = s * w
+    value = s if (q == 1.0 or q == 3.0) else c
+    return -value if (q == 1.0 or q == 2.0) else value
+
+
+@inline_kernel
+def _box_muller(log1p_neg_u1, u2):
+    """rng.normal's sqrt(-2 log1p(-u1)) cos_2pi(u2) from the numpy pass's log1p(-u1)."""
+    return math.sqrt(-2.0 * log1p_neg_u1) * _cos_2pi(u2)
 
 
 @inline_kernel
@@ -969,11 +1027,11 @@ def _kalman(estimate, variance, initialised, ok, measurement, separation, kalman
 def _advance_parallel(action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase, tof_noise,
                       joined):
     size = action.shape[0]
-    n_edges = geometry[5].shape[1]
+    n_edges, n_columns = geometry[5].shape[1], geometry[11].shape[1]
     for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
         first = np.int64(chunk) * PARALLEL_CHUNK  # prange's index is unsigned
         stop = min(first + PARALLEL_CHUNK, size)
-        scratch = link_scratch(n_edges)
+        scratch = link_scratch(n_edges, n_columns)
         if config[4]:  # two_d
             _advance_range_2d(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1,
                               phase, tof_noise, joined, scratch)
@@ -1091,15 +1149,15 @@ class FastPath:
     def _geometry(self, tunnels) -> tuple:
         """The kernels' ``geometry`` tuple, kept while the tunnels are: TunnelBatch's
         seg_start, seg_tangent, cum_s, segments per tunnel, seg_heading, edges, length,
-        seg_length, seg_mask, and the headings' cos and sin."""
+        seg_length, seg_mask, the headings' cos and sin, and the edge columns (edge_columns)."""
         if tunnels is not self._tunnels:
             tb = tunnels
             # segment counts, and the headings' cos/sin as the reference's numpy calls give them
             self._geometry_arrays = (
                 tb.seg_start, tb.seg_tangent, tb.cum_s, tb.seg_mask.sum(axis=1).astype(np.int64),
                 tb.seg_heading, tb.edges, tb.length, tb.seg_length, tb.seg_mask, np.cos(tb.seg_heading),
-                np.sin(tb.seg_heading))
-            self._link_scratch = link_scratch(tb.edges.shape[1])
+                np.sin(tb.seg_heading), *edge_columns(tb.edges))
+            self._link_scratch = link_scratch(tb.edges.shape[1], self._geometry_arrays[-1].shape[1])
             self._tunnels = tunnels
         return self._geometry_arrays
 

@@ -20,6 +20,13 @@ _STREAM_MUL = np.uint64(0xA0761D6478BD642F)
 _INV_2_53 = 1.0 / (1 << 53)
 #: first uniform stream id used by :func:`normal` (uniform callers use ids below it)
 _NORMAL_STREAM_BASE = 1 << 32
+#: Taylor coefficients of cos(2 pi w) and sin(2 pi w) / w in w^2, (-1)^k (2 pi)^(2k) / (2k)! and
+#: (-1)^k (2 pi)^(2k+1) / (2k+1)!, correctly rounded (|w| <= 1/8: the next terms are below 1e-18)
+COS_2PI_COEFFS = (1.0, -19.739208802178716, 64.9393940226683, -85.45681720669373, 60.24464137187666,
+                  -26.4262567833744, 7.903536371318469, -1.714390711088672, 0.28200596845579123)
+SIN_2PI_COEFFS = (6.283185307179586, -41.34170224039976, 81.60524927607506, -76.70585975306139,
+                  42.058693944897655, -15.09464257682299, 3.819952584848282, -0.7181223017785006,
+                  0.10422916220813984)
 
 
 def _mix(z: np.ndarray) -> np.ndarray:
@@ -45,6 +52,33 @@ def uniform(keys: np.ndarray, step: np.ndarray, stream: int, shape: tuple[int, .
     return ((words >> np.uint64(11)).astype(np.float64) * _INV_2_53).reshape((len(keys),) + shape)
 
 
+def _horner(coeffs: tuple[float, ...], z: np.ndarray) -> np.ndarray:
+    value = coeffs[-1] * z + coeffs[-2]
+    for c in coeffs[-3::-1]:
+        value = value * z + c
+    return value
+
+
+def cos_2pi(u: np.ndarray) -> np.ndarray:
+    """cos(2 pi u) for u in [0, 1), within 1.5 ulp, from additions and multiplications only.
+
+    The quarter turn q = round(4 u) is split off exactly (u is a multiple of 2^-53,
+    so w = u - q / 4 in [-1/8, 1/8] is exact) and cos or sin of 2 pi w comes from
+    its Taylor polynomial. Two reasons over ``np.cos(2 * np.pi * u)``: numpy's float64
+    cos is the C library's scalar routine (about 11 ns per element against 1 ns for
+    its SIMD log), and the numba fast path runs these same IEEE operations in the same
+    order, so both are bit-identical on any machine whatever its libm. It is also
+    closer to cos(2 pi u): rounding 2 pi u first costs up to ~2000 ulp near the zeros.
+    """
+    q = np.floor(4.0 * u + 0.5)
+    w = u - 0.25 * q
+    z = w * w
+    c = _horner(COS_2PI_COEFFS, z)
+    s = _horner(SIN_2PI_COEFFS, z) * w
+    value = np.where((q == 1.0) | (q == 3.0), s, c)
+    return np.where((q == 1.0) | (q == 2.0), -value, value)
+
+
 def normal(keys: np.ndarray, step: np.ndarray, stream: int, shape: tuple[int, ...]) -> np.ndarray:
     """Standard normal numbers (Box-Muller on two uniform streams).
 
@@ -54,4 +88,4 @@ def normal(keys: np.ndarray, step: np.ndarray, stream: int, shape: tuple[int, ..
     """
     u1 = uniform(keys, step, _NORMAL_STREAM_BASE + 2 * stream, shape)
     u2 = uniform(keys, step, _NORMAL_STREAM_BASE + 2 * stream + 1, shape)
-    return np.sqrt(-2.0 * np.log1p(-u1)) * np.cos(2.0 * np.pi * u2)
+    return np.sqrt(-2.0 * np.log1p(-u1)) * cos_2pi(u2)
