@@ -13,6 +13,9 @@ threads 1 and ``--threads``, and the ratios print against both. Run::
 
 Figures depend on the machine and its load (the header prints the load average):
 compare the ratios, printed from runs made in the same process one after the other.
+Each figure is the best of ``--rounds`` timed windows, and for each batch size the
+windows of every simulator alternate (uchain, VMAS, uchain, ...), so that a burst
+of load on a shared machine does not land on one side of a ratio only.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from functools import partial
 
 import numpy as np
 
@@ -121,6 +125,17 @@ def _time_parallel_env(env, action_low: float, seconds: float) -> float:
     return _timed(step, seconds, len(env.possible_agents), min_calls=50)
 
 
+def _best_of(rows: dict, rounds: int) -> dict:
+    """The best figure of each row over ``rounds`` passes, each pass timing every row once
+    in turn (None where a simulator is not installed)."""
+    best: dict = {}
+    for _ in range(rounds):
+        for key, run in rows.items():
+            rate = run()
+            best[key] = rate if rate is None or best.get(key) is None else max(best[key], rate)
+    return best
+
+
 def _fmt(x: float | None) -> str:
     return "n/a" if x is None else f"{x:,.0f}"
 
@@ -137,7 +152,12 @@ def main() -> None:
                         help="comma-separated batch sizes")
     parser.add_argument("--threads", type=int, default=2,
                         help="threads of the multi-threaded rows (default 2)")
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="timed windows per figure, alternating between simulators; the best counts "
+                        "(default 3)")
     args = parser.parse_args()
+    if args.rounds < 1 or args.seconds <= 0:
+        parser.error("--rounds must be >= 1 and --seconds > 0")
     batches = [int(b) for b in args.batches.split(",")]
     from uchain_marl.sim.fastpath import PARALLEL_MIN_BATCH
 
@@ -147,26 +167,34 @@ def main() -> None:
     t = args.threads
     print(f"{'batched core':18s} {'envs':>5s} {'backend':>7s} {'threads':>7s} {'uchain':>11s} "
           f"{'VMAS t1':>11s} {'ratio':>7s} {f'VMAS t{t}':>11s} {'ratio':>7s}")
-    vmas_by_batch = {batch: (bench_vmas(batch, args.seconds, 1), bench_vmas(batch, args.seconds, t))
-                     for batch in batches}
-    vmas_missing = any(v[0] is None for v in vmas_by_batch.values())
-    for dynamics in ("centerline", "2d"):
-        for batch in batches:
-            rows = [("numpy", 1), ("numba", 1)]
-            if t > 1 and batch >= PARALLEL_MIN_BATCH:
-                rows.append(("numba", t))
-            vmas = vmas_by_batch[batch]
-            for backend, threads in rows:
-                ours = bench_core(args.scenario, batch, args.seconds, dynamics, backend, threads)
-                print(f"{'core ' + dynamics:18s} {batch:5d} {backend:>7s} {threads:7d} {_fmt(ours):>11s} "
-                      f"{_fmt(vmas[0]):>11s} {_ratio(ours, vmas[0]):>7s} "
-                      f"{_fmt(vmas[1]):>11s} {_ratio(ours, vmas[1]):>7s}")
+    vmas_missing = False
+    for batch in batches:
+        rows = {("vmas", 1): partial(bench_vmas, batch, args.seconds, 1),
+                ("vmas", t): partial(bench_vmas, batch, args.seconds, t)}
+        for dynamics in ("centerline", "2d"):
+            for backend, threads in [("numpy", 1), ("numba", 1)] + (
+                    [("numba", t)] if t > 1 and batch >= PARALLEL_MIN_BATCH else []):
+                rows[(dynamics, backend, threads)] = partial(bench_core, args.scenario, batch, args.seconds,
+                                                             dynamics, backend, threads)
+        best = _best_of(rows, args.rounds)
+        vmas = best[("vmas", 1)], best[("vmas", t)]
+        vmas_missing |= vmas[0] is None
+        for (dynamics, *rest), ours in best.items():
+            if dynamics == "vmas":
+                continue
+            backend, threads = rest
+            print(f"{'core ' + dynamics:18s} {batch:5d} {backend:>7s} {threads:7d} {_fmt(ours):>11s} "
+                  f"{_fmt(vmas[0]):>11s} {_ratio(ours, vmas[0]):>7s} "
+                  f"{_fmt(vmas[1]):>11s} {_ratio(ours, vmas[1]):>7s}")
     print(f"{'PettingZoo env':18s} {'':5s} {'backend':>7s} {'threads':>7s} {'uchain_v0':>11s} "
           f"{'MPE2':>11s} {'ratio':>7s}")
-    mpe = bench_mpe2(args.seconds)
+    rows = {("mpe2",): partial(bench_mpe2, args.seconds)}
     for dynamics, backend in (("centerline", "numpy"), ("centerline", "numba"), ("2d", "numpy"),
                               ("2d", "numba")):
-        ours = bench_pettingzoo(args.scenario, args.seconds, dynamics, backend)
+        rows[(dynamics, backend)] = partial(bench_pettingzoo, args.scenario, args.seconds, dynamics, backend)
+    best = _best_of(rows, args.rounds)
+    mpe = best.pop(("mpe2",))
+    for (dynamics, backend), ours in best.items():
         print(f"{'uchain_v0 ' + dynamics:18s} {1:5d} {backend:>7s} {1:7d} {_fmt(ours):>11s} "
               f"{_fmt(mpe):>11s} {_ratio(ours, mpe):>7s}")
     if vmas_missing:

@@ -814,21 +814,15 @@ def _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_
                       stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW + 1))
         noise_bases = (stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE),
                        stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE + 1))
-        # counter-based draws are independent per element: the ones no packet or flow
-        # reading uses (the base's flow, non-members' and the chain ends' outer sides) are
-        # skipped, and read 0 so that the numpy log1p pass sees a finite value
-        for j in range(n - 1):
+        # counter-based draws are independent per element, so every element is drawn,
+        # without branches (SIMD lanes): the ones no packet or flow reading uses (the
+        # base's flow, non-members' and the chain ends' outer sides) are never read
+        for j in range(n):
             neg_u1[b, j] = -uniform_at(flow_bases[0], j)
             phase[b, j] = uniform_at(flow_bases[1], j)
-        neg_u1[b, n - 1], phase[b, n - 1] = 0.0, 0.0
         for k in range(2 * n):
-            j, side = k // 2, k % 2
-            member = j == 0 or j == n - 1 or status[b, j - 1] == FLYING
-            if member and not (j == 0 and side == FRONT) and not (j == n - 1 and side == BACK):
-                neg_u1[b, n + k] = -uniform_at(noise_bases[0], k)
-                phase[b, n + k] = uniform_at(noise_bases[1], k)
-            else:
-                neg_u1[b, n + k], phase[b, n + k] = 0.0, 0.0
+            neg_u1[b, n + k] = -uniform_at(noise_bases[0], k)
+            phase[b, n + k] = uniform_at(noise_bases[1], k)
         # 6. chain neighbours (a changed neighbour restarts that side's filters)
         front = 0
         for j in range(n):
@@ -875,22 +869,17 @@ def _advance_range_2d(first, stop, action, state, geometry, prm, config, ratio, 
 
 
 @nrt_free_kernel
-def _radio_range(first, stop, state, settled_s, prm, ten_alpha, log10_ratio, log1p_neg_u1, phase,
-                 link_true, bottleneck, connected):
+def _radio_range(first, stop, state, settled_s, prm, ten_alpha, log10_ratio, normals, link_true, bottleneck,
+                 connected):
     """The rest of ChainSim.step for environments first..stop-1: optic flow, packets, Kalman filters.
 
-    Takes the numpy pass's log1p(-u1) and log10(d / d0), with the uniforms u2, and
-    finishes the normals and the RSSI with the reference's own operations. ``phase``
-    is overwritten with the step's normals, all of them in one pass per environment
-    without branches (SIMD lanes; a skipped draw reads log1p(0) = 0, hence 0).
+    Takes the numpy pass's log10(d / d0) and the step's normals (normals_into), and
+    finishes the RSSI with the reference's own operations.
     """
     (keys, step_count, v_body, status, est, var, est_slow, var_slow, init, unheard_s, neigh_speed,
      neighbours, raw, received, flow, flow_ok, blackout, noise_var, packet_loss) = state
     n = flow.shape[1]
-    normals = phase
     for b in range(first, stop):
-        for k in range(phase.shape[1]):
-            normals[b, k] = _box_muller(log1p_neg_u1[b, k], phase[b, k])
         for j in range(n - 1):
             if flow_ok[b, j]:
                 flow[b, j] = v_body[b, j, 0] + normals[b, j] * prm[P_FLOW_NOISE]
@@ -986,8 +975,32 @@ def _cos_2pi(u):
     c = ((((((((_C8 * z + _C7) * z + _C6) * z + _C5) * z + _C4) * z + _C3) * z + _C2) * z + _C1) * z + _C0)
     s = ((((((((_S8 * z + _S7) * z + _S6) * z + _S5) * z + _S4) * z + _S3) * z + _S2) * z + _S1) * z + _S0)
     s = s * w
-    value = s if (q == 1.0 or q == 3.0) else c
-    return -value if (q == 1.0 or q == 2.0) else value
+    value = s if (q == 1.0) | (q == 3.0) else c
+    return -value if (q == 1.0) | (q == 2.0) else value
+
+
+@inline_kernel
+def _normals_range(log1p_neg_u1, u2, first, stop):
+    for i in range(first, stop):
+        u2[i] = _box_muller(log1p_neg_u1[i], u2[i])
+
+
+@kernel
+def normals_into(log1p_neg_u1, u2):
+    """_box_muller of flat arrays, written over ``u2``: one loop without branches over
+    every draw of the step, which LLVM runs on SIMD lanes (the normals no reading uses
+    come out too, and are never read)."""
+    _normals_range(log1p_neg_u1, u2, 0, u2.shape[0])
+
+
+@parallel_kernel
+def _normals_parallel(log1p_neg_u1, u2):
+    """normals_into on numba's thread pool."""
+    size = u2.shape[0]
+    chunk_size = PARALLEL_CHUNK * 16
+    for chunk in prange((size + chunk_size - 1) // chunk_size):
+        first = np.int64(chunk) * chunk_size
+        _normals_range(log1p_neg_u1, u2, first, min(first + chunk_size, size))
 
 
 @inline_kernel
@@ -1041,13 +1054,12 @@ def _advance_parallel(action, state, geometry, prm, config, ratio, ten_alpha, ne
 
 
 @parallel_kernel
-def _radio_parallel(state, settled_s, prm, ten_alpha, log10_ratio, log1p_neg_u1, phase, link_true,
-                    bottleneck, connected):
+def _radio_parallel(state, settled_s, prm, ten_alpha, log10_ratio, normals, link_true, bottleneck, connected):
     size = link_true.shape[0]
     for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
         first = np.int64(chunk) * PARALLEL_CHUNK
         _radio_range(first, min(first + PARALLEL_CHUNK, size), state, settled_s, prm, ten_alpha,
-                     log10_ratio, log1p_neg_u1, phase, link_true, bottleneck, connected)
+                     log10_ratio, normals, link_true, bottleneck, connected)
 
 
 # ------------------------------------------------------------------ observation
@@ -1195,13 +1207,16 @@ class FastPath:
         else:
             _advance_range_centerline(0, b, *args, self._link_scratch)
         # log10 and log1p run in numpy, as in the reference: numpy's SIMD versions round
-        # differently from the C library's on some inputs (its float64 cos does not)
+        # differently from the C library's on some inputs
         np.log10(ratio, out=ratio)
         np.log1p(neg_u1, out=neg_u1)
+        # in place: phase holds the normals from here on
+        (_normals_parallel if parallel else normals_into)(neg_u1.reshape(-1), phase.reshape(-1))
         link_true = np.empty((b, n - 1))
         bottleneck = np.empty(b)
         connected = np.empty(b, dtype=bool)
-        args = (self._radio_state(sim), sim.settled_s, self.prm, ten_alpha, ratio, neg_u1, phase, link_true,
+        normals = phase
+        args = (self._radio_state(sim), sim.settled_s, self.prm, ten_alpha, ratio, normals, link_true,
                 bottleneck, connected)
         if parallel:
             _radio_parallel(*args)
