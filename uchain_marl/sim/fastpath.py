@@ -989,18 +989,12 @@ def _normals_range(log1p_neg_u1, u2, first, stop):
 def normals_into(log1p_neg_u1, u2):
     """_box_muller of flat arrays, written over ``u2``: one loop without branches over
     every draw of the step, which LLVM runs on SIMD lanes (the normals no reading uses
-    come out too, and are never read)."""
+    come out too, and are never read).
+
+    A serial call of its own, in the parallel path too: at 1,024 envs on the 2-core
+    development machine, inlined into the radio kernel it cost about 150 us more per
+    step, and on numba's thread pool about 50 us more (not investigated further)."""
     _normals_range(log1p_neg_u1, u2, 0, u2.shape[0])
-
-
-@parallel_kernel
-def _normals_parallel(log1p_neg_u1, u2):
-    """normals_into on numba's thread pool."""
-    size = u2.shape[0]
-    chunk_size = PARALLEL_CHUNK * 16
-    for chunk in prange((size + chunk_size - 1) // chunk_size):
-        first = np.int64(chunk) * chunk_size
-        _normals_range(log1p_neg_u1, u2, first, min(first + chunk_size, size))
 
 
 @inline_kernel
@@ -1210,8 +1204,7 @@ class FastPath:
         # differently from the C library's on some inputs
         np.log10(ratio, out=ratio)
         np.log1p(neg_u1, out=neg_u1)
-        # in place: phase holds the normals from here on
-        (_normals_parallel if parallel else normals_into)(neg_u1.reshape(-1), phase.reshape(-1))
+        normals_into(neg_u1.reshape(-1), phase.reshape(-1))  # in place: phase holds the normals
         link_true = np.empty((b, n - 1))
         bottleneck = np.empty(b)
         connected = np.empty(b, dtype=bool)
