@@ -110,6 +110,7 @@ def test_env_k_of_a_numba_batch_equals_a_single_numba_env():
         single.step(action[-1:])
     for name in fastpath.STATE_ARRAYS:
         assert np.array_equal(getattr(batch, name)[-1:], getattr(single, name), equal_nan=True), name
+    np.testing.assert_array_equal(batch.observations()[-1:], single.observations())
 
 
 def test_backend_choice():

@@ -1074,13 +1074,14 @@ _SIDE_FIELDS = ((O_FRONT_RAW_VALID, O_FRONT_RAW, O_FRONT_FILT_VALID, O_FRONT_FIL
                  O_BACK_TAKEOFF, O_BACK_LOST_MARGIN, O_BACK_LOST, O_BACK_SLOW))
 
 
-@nrt_free_kernel
-def _observe(status, received, raw, init, est, var, est_slow, settled_s, flow, neigh_speed, neighbours,
-             unheard_s, relay_cmd, prm, obs):
-    """ChainSim.observations: every field computed in float64, stored as float32, clipped."""
-    bsz, r = status.shape
+@inline_kernel
+def _observe_range(first, stop, status, received, raw, init, est, var, est_slow, settled_s, flow, neigh_speed,
+                   neighbours, unheard_s, relay_cmd, prm, obs):
+    """ChainSim.observations of environments first..stop-1: every field computed in
+    float64, stored as float32, clipped."""
+    r = status.shape[1]
     n = r + 2
-    for b in range(bsz):
+    for b in range(first, stop):
         for i in range(r):
             j = i + 1
             for f in range(OBS_SIZE):
@@ -1112,6 +1113,25 @@ def _observe(status, received, raw, init, est, var, est_slow, settled_s, flow, n
                 obs[b, i, f_lost] = 1.0 if lost else 0.0
             for f in range(OBS_SIZE):
                 obs[b, i, f] = min(max(obs[b, i, f], np.float32(OBS_LOW)), np.float32(OBS_HIGH))
+
+
+@nrt_free_kernel
+def _observe(status, received, raw, init, est, var, est_slow, settled_s, flow, neigh_speed, neighbours,
+             unheard_s, relay_cmd, prm, obs):
+    """ChainSim.observations (B, R, OBS_SIZE)."""
+    _observe_range(0, status.shape[0], status, received, raw, init, est, var, est_slow, settled_s, flow,
+                   neigh_speed, neighbours, unheard_s, relay_cmd, prm, obs)
+
+
+@parallel_kernel
+def _observe_parallel(status, received, raw, init, est, var, est_slow, settled_s, flow, neigh_speed,
+                      neighbours, unheard_s, relay_cmd, prm, obs):
+    """_observe on numba's thread pool."""
+    size = status.shape[0]
+    for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
+        first = np.int64(chunk) * PARALLEL_CHUNK
+        _observe_range(first, min(first + PARALLEL_CHUNK, size), status, received, raw, init, est, var,
+                       est_slow, settled_s, flow, neigh_speed, neighbours, unheard_s, relay_cmd, prm, obs)
 
 
 # ----------------------------------------------------------------------- driver
@@ -1221,6 +1241,10 @@ class FastPath:
     def observations(self, sim) -> np.ndarray:
         """ChainSim.observations: (B, R, OBS_SIZE) float32."""
         obs = np.empty((sim.batch_size, sim.n_relays, OBS_SIZE), dtype=np.float32)
-        _observe(sim.status, sim.received, sim.raw, sim.init, sim.est, sim.var, sim.est_slow, sim.settled_s,
-                 sim.flow, sim.neigh_speed, sim.neighbours, sim.unheard_s, sim.relay_cmd, self.prm, obs)
+        parallel = self.threads > 1 and sim.batch_size >= PARALLEL_MIN_BATCH
+        if parallel:
+            numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
+        (_observe_parallel if parallel else _observe)(
+            sim.status, sim.received, sim.raw, sim.init, sim.est, sim.var, sim.est_slow, sim.settled_s,
+            sim.flow, sim.neigh_speed, sim.neighbours, sim.unheard_s, sim.relay_cmd, self.prm, obs)
         return obs
