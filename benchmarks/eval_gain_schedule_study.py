@@ -16,7 +16,11 @@ its ratio to uchain-k's. The laws:
   ``last_command`` field);
 - joined with ``+``, e.g. ``momentum-0.5+anneal-5``;
 - ``uchain-ma``: the package's momentum 0.7 + anneal-2 law;
-- ``ppo``: the shipped learned policy.
+- ``ppo``: the shipped learned policy;
+- ``ppo+momentum-B+anneal-T`` (either part may be left out): the shipped
+  ``ppo``'s action as a speed, with uchain-ma's schedule
+  (policies.uchain.scheduled_speed_mps) applied after the network; ppo was
+  trained without it, so this only asks what the schedule would do to it.
 
 A lower gain or a smoother signal alone does not lower the std (the drift of
 the convergence tail lasts longer); lowering the gain with the time spent
@@ -29,7 +33,7 @@ remaining way after the link spread first stays under 3 dB), which a higher
 gain or momentum shortens; with the noise, both amplify it.
 
     .venv/bin/python benchmarks/eval_gain_schedule_study.py [--seeds 10] [--workers 2]
-        [--laws uchain-k,k=10,ppo] [--radio noise_var_db2=0]
+        [--laws uchain-k,k=10,ppo] [--radio noise_var_db2=0] [--first-seed 2000000000]
 """
 
 from __future__ import annotations
@@ -39,6 +43,8 @@ from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 
 import numpy as np
+
+from uchain_marl.policies.base import Policy
 
 MAPS = ("random", "paper-explore", "paper-a", "paper-b", "paper-c")
 #: the first held-out seed of the PPO comparison (docs/eval-notes.md, section d)
@@ -54,15 +60,27 @@ def make_law(name: str):
 
     if name in ("uchain-k", "uchain-ma", "ppo"):
         return make_policy(name)
+    if name.startswith("ppo+"):
+        options = _schedule_options(name, name.removeprefix("ppo+"), ("momentum", "anneal_s"))
+        return ScheduledPPO(name, **options)
     if name == "slow":
         return ScheduledUChainPolicy(name, slow=True, anneal_s=None, momentum=0.0)
     # k=K, momentum-B and anneal-T, alone or joined with "+" (e.g. momentum-0.5+anneal-10)
+    options = _schedule_options(name, name, ("k_db_per_m", "momentum", "anneal_s"))
+    try:
+        return ScheduledUChainPolicy(name, **options)
+    except ValueError as exc:
+        raise ValueError(f"law {name!r}: {exc}") from None
+
+
+def _schedule_options(name: str, parts: str, allowed: tuple[str, ...]) -> dict:
+    """The options of ``k=K``, ``momentum-B`` and ``anneal-T`` joined with "+"."""
     options: dict = {"anneal_s": None, "momentum": 0.0}
     seen: set[str] = set()
-    for part in name.split("+"):
+    for part in parts.split("+"):
         key, value = next(((key, part.removeprefix(prefix)) for prefix, key in
                            (("k=", "k_db_per_m"), ("momentum-", "momentum"), ("anneal-", "anneal_s"))
-                           if part.startswith(prefix)), (None, None))
+                           if part.startswith(prefix) and key in allowed), (None, None))
         if key is None or key in seen:
             raise ValueError(f"unknown law {name!r}")
         seen.add(key)
@@ -70,10 +88,38 @@ def make_law(name: str):
             options[key] = float(value)
         except ValueError:
             raise ValueError(f"law {name!r}: {value!r} is not a number") from None
-    try:
-        return ScheduledUChainPolicy(name, **options)
-    except ValueError as exc:
-        raise ValueError(f"law {name!r}: {exc}") from None
+    return options
+
+
+class ScheduledPPO(Policy):
+    """The shipped ppo with uchain-ma's schedule after its network (see the module docstring)."""
+
+    def __init__(self, name: str, momentum: float, anneal_s: float | None):
+        from uchain_marl.policies.registry import make_policy
+
+        if not 0.0 <= momentum < 1.0 or (anneal_s is not None and anneal_s <= 0):
+            raise ValueError(f"law {name!r}: momentum must be in [0, 1) and anneal > 0")
+        self.name, self.base, self.momentum, self.anneal_s = name, make_policy("ppo"), momentum, anneal_s
+        self.base_signal = self.base.base_signal
+
+    def bind(self, params):
+        self.base.bind(params)
+        self.params = params
+        return self
+
+    def reset(self, batch_shape=None, mask=None) -> None:
+        self.base.reset(batch_shape, mask)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        from uchain_marl.policies.uchain import scheduled_speed_mps
+        from uchain_marl.sim.observation import OBS_INDEX
+
+        top = self.params.max_speed_mps
+        speed = scheduled_speed_mps(self.base.act(obs) * top, obs, self.params, self.momentum, self.anneal_s)
+        return np.clip(speed / top, -1.0, 1.0) * (obs[..., OBS_INDEX["active"]] > 0)
+
+    def describe(self) -> dict:
+        return {"name": self.name, "base": "ppo", "momentum": self.momentum, "anneal_s": self.anneal_s}
 
 
 def one(job: tuple[str, str, int, dict]) -> tuple[str, str, float, float | None]:
@@ -104,6 +150,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--first-seed", type=int, default=FIRST_SEED,
+                        help=f"first seed (default {FIRST_SEED}, the PPO comparison's selection seeds)")
     parser.add_argument("--laws", default=",".join(DEFAULT_LAWS),
                         help="comma-separated laws, the first is the ratios' reference")
     parser.add_argument("--radio", type=radio_override, action="append", default=[],
@@ -123,12 +171,12 @@ def main() -> None:
             load_scenario(MAPS[0]).with_overrides(radio=radio)
         except UChainError as exc:
             parser.error(f"--radio: {exc}")
-    jobs = [(law, m, FIRST_SEED + k, radio) for law in laws for m in MAPS for k in range(args.seeds)]
+    jobs = [(law, m, args.first_seed + k, radio) for law in laws for m in MAPS for k in range(args.seeds)]
     with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
         results = list(pool.map(one, jobs, chunksize=4))
     std_k = {}
     changed = ", radio " + ", ".join(f"{k}={v:g}" for k, v in radio.items()) if radio else ""
-    print(f"{args.seeds} seeds from {FIRST_SEED}, centerline{changed}; per map: gap dB / position std m "
+    print(f"{args.seeds} seeds from {args.first_seed}, centerline{changed}; per map: gap dB / position std m "
           f"(ratio to {laws[0]})")
     print("| law | " + " | ".join(MAPS) + " |")
     print("|---" * (len(MAPS) + 1) + "|")

@@ -34,6 +34,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..sim.observation import OBS_INDEX, RSSI_SCALE_DB
+from ..sim.radio import RadioParams
 from .base import Policy
 
 #: T5's tolerance, dB
@@ -139,6 +140,21 @@ class FirmwarePolicy(Policy):
         return {"name": self.name, "dead_band_db": self.dead_band_db, "speed_mps": self.speed_mps}
 
 
+def scheduled_speed_mps(speed_mps: np.ndarray, obs: np.ndarray, params: RadioParams, momentum: float,
+                        anneal_s: float | None) -> np.ndarray:
+    """ScheduledUChainPolicy's schedule on a speed command (m/s): divided by ``1 + t / anneal_s``
+    (t read back from the ``settled`` field; None: no annealing), plus ``momentum`` times the
+    ``last_command`` field. Not clipped."""
+    i = OBS_INDEX
+    if anneal_s is not None:
+        settled = np.clip(obs[..., i["settled"]].astype(float), 0.0, 1.0 - 1e-9)
+        settled_s = settled / (1.0 - settled) * params.settle_time_scale_s
+        speed_mps = speed_mps / (1.0 + settled_s / anneal_s)
+    if momentum:
+        speed_mps = speed_mps + momentum * obs[..., i["last_command"]] * params.max_speed_mps
+    return speed_mps
+
+
 class ScheduledUChainPolicy(UChainPolicy):
     """Eq. 12 on the fast or slow Kalman estimates, with an optional gain schedule.
 
@@ -168,13 +184,7 @@ class ScheduledUChainPolicy(UChainPolicy):
         if self.slow:  # the slow bank is valid exactly where the fast one is
             diff_db = np.where(np.isnan(diff_db), np.nan,
                                (obs[..., i["front_slow"]] - obs[..., i["back_slow"]]) * RSSI_SCALE_DB)
-        speed = self.eq12_speed_mps(diff_db)
-        if self.anneal_s is not None:
-            settled = np.clip(obs[..., i["settled"]].astype(float), 0.0, 1.0 - 1e-9)
-            settled_s = settled / (1.0 - settled) * prm.settle_time_scale_s
-            speed = speed / (1.0 + settled_s / self.anneal_s)
-        if self.momentum:
-            speed = speed + self.momentum * obs[..., i["last_command"]] * prm.max_speed_mps
+        speed = scheduled_speed_mps(self.eq12_speed_mps(diff_db), obs, prm, self.momentum, self.anneal_s)
         return self.speed_action(speed, obs)
 
     def describe(self) -> dict:
