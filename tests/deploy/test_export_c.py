@@ -18,7 +18,7 @@ from uchain_marl.deploy.export import (
     random_mlp,
 )
 from uchain_marl.deploy.onboard import INPUT_SIZE, OnboardStep, link_timeout_steps, record_episode
-from uchain_marl.policies.learned import MLPPolicy
+from uchain_marl.policies.learned import MLPPolicy, check_schedule
 from uchain_marl.sim.core import ChainSim
 from uchain_marl.sim.observation import OBS_FIELDS, OBS_INDEX, OBS_SIZE
 from uchain_marl.sim.radio import RADIO_PRESETS
@@ -115,9 +115,11 @@ def test_c_step_matches_the_reference(policy: str, radio: str, recorded, tmp_pat
     assert np.count_nonzero(commands) >= MIN_MOVING_STEPS, "the policy should move the relays"
 
 
-@pytest.mark.parametrize("hidden", [(64, 64), (16,)])
-def test_c_step_with_an_mlp_matches_the_reference(hidden, recorded, tmp_path: Path) -> None:
+@pytest.mark.parametrize("hidden, schedule", [((64, 64), None), ((16,), None),
+                                              ((16,), {"momentum": 0.5, "anneal_s": 3.0})])
+def test_c_step_with_an_mlp_matches_the_reference(hidden, schedule, recorded, tmp_path: Path) -> None:
     mlp = random_mlp(np.random.default_rng(len(hidden)), hidden=hidden)
+    mlp.schedule = check_schedule(schedule, "test")
     out = export_policy(mlp, "c", tmp_path / "c", radio="paper")
     c_out = _run_harness(_build(out), recorded["paper"], tmp_path)
     ref = _reference(RADIO_PRESETS["paper"], mlp, recorded["paper"])

@@ -11,8 +11,10 @@ import pytest
 
 from uchain_marl.deploy.export import ExportError, export_policy, random_mlp
 from uchain_marl.deploy.onboard import record_episode
+from uchain_marl.policies.learned import check_schedule
 from uchain_marl.sim.core import ChainSim
 from uchain_marl.sim.observation import OBS_INDEX, OBS_SIZE
+from uchain_marl.sim.radio import RADIO_PRESETS
 from uchain_marl.sim.scenario import load_scenario
 
 
@@ -40,6 +42,20 @@ def test_onnx_matches_the_network(hidden, observations, tmp_path: Path) -> None:
     want = mlp.act(observations)
     np.testing.assert_allclose(got[:, 0], want, rtol=0, atol=1e-5)
     assert np.ptp(want) > 0.1, "the recorded observations should spread the actions"
+
+
+@pytest.mark.parametrize("schedule", [{"momentum": 0.5, "anneal_s": 3.0}, {"momentum": 0.0, "anneal_s": 3.0},
+                                      {"momentum": 0.6, "anneal_s": None}])
+def test_onnx_applies_the_action_schedule(schedule, observations, tmp_path: Path) -> None:
+    mlp = random_mlp(np.random.default_rng(4), hidden=(16,))
+    mlp.schedule = check_schedule(schedule, "test")
+    out = export_policy(mlp, "onnx", tmp_path / "onnx", radio="paper")
+    got = _session(out / "policy.onnx").run(["action"], {"obs": observations})[0][:, 0]
+    want = mlp.bind(RADIO_PRESETS["paper"]).act(observations)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
+    # the schedule is in the graph: the network alone would act otherwise
+    plain = np.clip(mlp.mean_action(observations), -1, 1) * (observations[:, OBS_INDEX["active"]] > 0)
+    assert np.max(np.abs(want - plain)) > 0.05
 
 
 def test_onnx_applies_normalisation_clip_action_clip_and_active(tmp_path: Path) -> None:

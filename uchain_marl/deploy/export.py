@@ -119,7 +119,8 @@ def _check_exportable(policy: Policy) -> None:
             f"{policy.name}: the exported law is Eq. 12 alone, without momentum or annealing; "
             "export an MLP trained from it instead (uchain train with a teacher)"
         )
-    if isinstance(policy, UChainPolicy | FirmwarePolicy) or mlp_of(policy) is not None:
+    mlp = mlp_of(policy)
+    if isinstance(policy, UChainPolicy | FirmwarePolicy) or mlp is not None:
         return
     raise ExportError(
         f"{policy.name}: cannot export this kind of policy ({type(policy).__name__}); "
@@ -236,8 +237,36 @@ def _mlp_source(policy: Policy, mlp: MLPPolicy) -> str:
         policy_name=policy.name, n_layers=len(mlp.layers), obs_clip=c_float(mlp.obs_clip),
         max_width=max(widths), obs_mean=_c_array(mlp.obs_mean),
         obs_inv_std=_c_array(normalisation_inv_std(mlp)),
-        layer_arrays="".join(arrays), layer_calls="\n".join(calls),
+        layer_arrays="".join(arrays), layer_calls="\n".join(calls), schedule_code=_schedule_c(mlp.schedule),
     )
+
+
+#: the largest ``settled`` field the schedule reads (float32: 1 - 1e-9 would round to 1)
+SETTLED_MAX_F32 = 1.0 - 1e-6
+
+
+def _schedule_c(schedule: dict | None) -> str:
+    """MLPPolicy's step 4 (policies.uchain.scheduled_speed_mps) on ``mean``, in float."""
+    if schedule is None:
+        return ""
+    lines = ["  {",
+             "    /* uchain-ma's schedule after the network (uchain_marl.policies.learned, step 4) */",
+             "    float speed = mean * UCHAIN_MAX_SPEED_MPS;"]
+    if schedule["anneal_s"] is not None:
+        lines += [
+            "    float settled = observation[UCHAIN_OBS_SETTLED];",
+            f"    settled = settled < 0.0f ? 0.0f : (settled > {c_float(SETTLED_MAX_F32)} ? "
+            f"{c_float(SETTLED_MAX_F32)} : settled);",
+            f"    speed = speed / (1.0f + settled / (1.0f - settled) * UCHAIN_SETTLE_TIME_SCALE_S / "
+            f"{c_float(schedule['anneal_s'])});",
+        ]
+    if schedule["momentum"]:
+        lines.append(f"    speed = speed + {c_float(schedule['momentum'])} "
+                     "* observation[UCHAIN_OBS_LAST_COMMAND] * UCHAIN_MAX_SPEED_MPS;")
+    lines += ["    mean = speed / UCHAIN_MAX_SPEED_MPS;",
+              "    mean = mean < -1.0f ? -1.0f : (mean > 1.0f ? 1.0f : mean);",
+              "  }", ""]
+    return "\n".join(lines)
 
 
 #: how the harness stores each input field (INPUT_FIELDS order)
@@ -328,11 +357,12 @@ def _app_files(policy: Policy, params: RadioParams) -> dict[str, str]:
     return files
 
 
-def onnx_model(mlp: MLPPolicy):
+def onnx_model(mlp: MLPPolicy, params: RadioParams | None = None):
     """The network as an ONNX ModelProto: obs (N, OBS_SIZE) float32 -> action (N, 1).
 
     The graph is :meth:`MLPPolicy.act`: normalisation, the layers, the clip to
-    [-1, 1], times the ``active`` field.
+    [-1, 1], the action schedule if the network has one (it reads ``params``' top
+    speed and settle time scale), times the ``active`` field.
     """
     from onnx import TensorProto, helper, numpy_helper
 
@@ -362,8 +392,13 @@ def onnx_model(mlp: MLPPolicy):
         if activation == "tanh":
             nodes.append(helper.make_node("Tanh", [x], [f"x{k + 1}"]))
             x = f"x{k + 1}"
+    nodes.append(helper.make_node("Clip", [x, "action_low", "action_high"], ["clipped"]))
+    if mlp.schedule is not None:
+        if params is None:
+            raise ExportError(f"{mlp.name}: a network with an action schedule needs the radio preset")
+        nodes[-1].output[:] = ["clipped_net"]  # the schedule's input; its result is "clipped"
+        nodes += _schedule_onnx(mlp.schedule, params, const, helper)
     nodes += [
-        helper.make_node("Clip", [x, "action_low", "action_high"], ["clipped"]),
         helper.make_node("Gather", ["obs", "active_index"], ["active"], axis=1),
         helper.make_node("Greater", ["active", "zero"], ["is_active"]),
         helper.make_node("Cast", ["is_active"], ["active_gate"], to=TensorProto.FLOAT),
@@ -382,6 +417,44 @@ def onnx_model(mlp: MLPPolicy):
     return model
 
 
+def _schedule_onnx(schedule: dict, params: RadioParams, const, helper) -> list:
+    """MLPPolicy's step 4 as ONNX nodes, from ``clipped_net`` to ``clipped``."""
+    top = np.float32(params.max_speed_mps)
+    const("top_speed", top)
+    nodes = [helper.make_node("Mul", ["clipped_net", "top_speed"], ["speed0"])]
+    speed = "speed0"
+    if schedule["anneal_s"] is not None:
+        const("settled_index", np.array([OBS_INDEX["settled"]], np.int64))
+        const("settled_max", np.float32(SETTLED_MAX_F32))
+        const("one", np.float32(1.0))
+        const("settle_scale", np.float32(params.settle_time_scale_s))
+        const("anneal_s", np.float32(schedule["anneal_s"]))
+        nodes += [
+            helper.make_node("Gather", ["obs", "settled_index"], ["settled_raw"], axis=1),
+            helper.make_node("Clip", ["settled_raw", "zero", "settled_max"], ["settled"]),
+            helper.make_node("Sub", ["one", "settled"], ["unsettled"]),
+            helper.make_node("Div", ["settled", "unsettled"], ["settled_ratio"]),
+            helper.make_node("Mul", ["settled_ratio", "settle_scale"], ["settled_s"]),
+            helper.make_node("Div", ["settled_s", "anneal_s"], ["anneal_ratio"]),
+            helper.make_node("Add", ["one", "anneal_ratio"], ["anneal_divisor"]),
+            helper.make_node("Div", [speed, "anneal_divisor"], ["speed1"]),
+        ]
+        speed = "speed1"
+    if schedule["momentum"]:
+        const("last_index", np.array([OBS_INDEX["last_command"]], np.int64))
+        const("momentum", np.float32(schedule["momentum"]))
+        nodes += [
+            helper.make_node("Gather", ["obs", "last_index"], ["last_command"], axis=1),
+            helper.make_node("Mul", ["momentum", "last_command"], ["push_fraction"]),
+            helper.make_node("Mul", ["push_fraction", "top_speed"], ["push"]),
+            helper.make_node("Add", [speed, "push"], ["speed2"]),
+        ]
+        speed = "speed2"
+    nodes += [helper.make_node("Div", [speed, "top_speed"], ["scheduled_action"]),
+              helper.make_node("Clip", ["scheduled_action", "action_low", "action_high"], ["clipped"])]
+    return nodes
+
+
 def _onnx_files(policy: Policy, params: RadioParams) -> dict[str, str | bytes]:
     mlp = mlp_of(policy)
     if mlp is None:
@@ -391,7 +464,7 @@ def _onnx_files(policy: Policy, params: RadioParams) -> dict[str, str | bytes]:
         )
     import onnx
 
-    model = onnx_model(mlp)
+    model = onnx_model(mlp, params)
     onnx.checker.check_model(model)
     return {"policy.onnx": model.SerializeToString(), "manifest.json": _manifest(policy, params, "onnx")}
 

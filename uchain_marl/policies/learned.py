@@ -16,6 +16,7 @@ path, or a folder holding ``policy.json``.
       "layers": [{"weight": "w0", "bias": "b0", "activation": "tanh"}, ...,
                  {"weight": "wK", "bias": "bK", "activation": "linear"}],
       "action": "clip(mean, -1, 1) * active",
+      "schedule": {"momentum": 0.5, "anneal_s": 3.0},   # optional, see step 4
       "training": {...}                            # free-form provenance
     }
 
@@ -27,7 +28,14 @@ Evaluation of one observation ``obs`` (OBS_SIZE,), in float32:
    (out, in) (torch's ``Linear`` convention), ``tanh`` or ``linear``;
 3. the last layer has one output, the mean of the Gaussian policy; the
    deterministic action is ``clip(mean, -1, 1)``, times the ``active`` field
-   (a relay on the ground or gone commands nothing).
+   (a relay on the ground or gone commands nothing);
+4. with a ``schedule`` (a policy trained with ``TrainConfig.action_schedule``,
+   whose ``action`` then reads ``SCHEDULED_ACTION_RULE``): the action as a speed,
+   ``clip(mean, -1, 1) x top speed``, goes through uchain-ma's schedule
+   (:func:`~uchain_marl.policies.uchain.scheduled_speed_mps`: divided by
+   ``1 + t / anneal_s``, t the ``settled`` time, plus ``momentum`` x the
+   ``last_command`` field), then back to [-1, 1]. It reads the radio preset the
+   policy is bound to (top speed, settle time scale).
 
 A description whose observation layout differs from this build's, a missing
 or corrupt file, or arrays of the wrong shapes raise :class:`PolicyError`
@@ -52,6 +60,7 @@ FORMAT_NAME = "uchain-mlp"
 FORMAT_VERSION = 1
 ACTIVATIONS = ("tanh", "linear")
 ACTION_RULE = "clip(mean, -1, 1) * active"
+SCHEDULED_ACTION_RULE = "clip(schedule(clip(mean, -1, 1) * top_speed) / top_speed, -1, 1) * active"
 #: the shipped policy, in uchain_marl/policies/data/
 SHIPPED_NAME = "ppo"
 
@@ -70,8 +79,10 @@ class MLPPolicy(Policy):
         obs_clip: float = 10.0,
         name: str = "mlp",
         training: dict | None = None,
+        schedule: dict | None = None,
     ):
         self.name = name
+        self.schedule = check_schedule(schedule, name)
         self.layers = [(np.asarray(w, np.float32), np.asarray(b, np.float32), act)
                        for w, b, act in layers]
         self.obs_mean = np.asarray(obs_mean, np.float32)
@@ -120,11 +131,24 @@ class MLPPolicy(Policy):
     def act(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, np.float32)
         action = np.clip(self.mean_action(obs), -1.0, 1.0)
+        if self.schedule is not None:
+            from .uchain import scheduled_speed_mps
+
+            params = getattr(self, "params", None)
+            if params is None:
+                raise PolicyError(f"{self.name}: a scheduled policy reads its radio preset: bind() it first")
+            top = params.max_speed_mps
+            speed = scheduled_speed_mps(action.astype(float) * top, obs, params, self.schedule["momentum"],
+                                        self.schedule["anneal_s"])
+            action = np.clip(speed / top, -1.0, 1.0)
         return (action * (obs[..., OBS_INDEX["active"]] > 0)).astype(float)
 
     def describe(self) -> dict:
-        return {"name": self.name, "format": FORMAT_NAME,
-                "hidden": [int(w.shape[0]) for w, _, _ in self.layers[:-1]]}
+        out = {"name": self.name, "format": FORMAT_NAME,
+               "hidden": [int(w.shape[0]) for w, _, _ in self.layers[:-1]]}
+        if self.schedule is not None:
+            out["schedule"] = dict(self.schedule)
+        return out
 
     # ------------------------------------------------------------------ files
     def save(self, path: str | Path) -> Path:
@@ -149,12 +173,33 @@ class MLPPolicy(Policy):
             "normalisation": {"mean": self.obs_mean.tolist(), "var": self.obs_var.tolist(),
                               "epsilon": self.obs_epsilon, "clip": self.obs_clip},
             "layers": layers,
-            "action": ACTION_RULE,
+            "action": ACTION_RULE if self.schedule is None else SCHEDULED_ACTION_RULE,
             "training": self.training,
         }
+        if self.schedule is not None:
+            description["schedule"] = dict(self.schedule)
         json_path = path.with_suffix(".json")
         json_path.write_text(json.dumps(description, indent=1) + "\n")
         return json_path
+
+
+def check_schedule(schedule: Any, where: str) -> dict | None:
+    """A validated action schedule ``{"momentum": [0, 1), "anneal_s": > 0 or None}``, or None
+    (no schedule, or one that does nothing)."""
+    if schedule is None:
+        return None
+    if not isinstance(schedule, dict) or set(schedule) - {"momentum", "anneal_s"}:
+        raise PolicyError(f"{where}: schedule: expected an object with momentum and anneal_s, "
+                          f"got {schedule!r}")
+    momentum, anneal_s = schedule.get("momentum", 0.0), schedule.get("anneal_s")
+    if isinstance(momentum, bool) or not isinstance(momentum, int | float) or not 0.0 <= momentum < 1.0:
+        raise PolicyError(f"{where}: schedule.momentum: must be a number in [0, 1), got {momentum!r}")
+    if anneal_s is not None and (isinstance(anneal_s, bool) or not isinstance(anneal_s, int | float)
+                                 or not anneal_s > 0 or not np.isfinite(anneal_s)):
+        raise PolicyError(f"{where}: schedule.anneal_s: must be a number > 0 or null, got {anneal_s!r}")
+    if momentum == 0.0 and anneal_s is None:
+        return None
+    return {"momentum": float(momentum), "anneal_s": None if anneal_s is None else float(anneal_s)}
 
 
 def _description_path(path: Path) -> Path:
@@ -209,8 +254,10 @@ def load_policy(path: str | Path, name: str | None = None) -> MLPPolicy:
     diff = _layout_difference(description.get("observation_layout"))
     if diff is not None:
         raise PolicyError(f"{json_path}: observation layout does not match: {diff}")
-    if description.get("action", ACTION_RULE) != ACTION_RULE:
-        raise PolicyError(f"{json_path}: action: this build applies {ACTION_RULE!r}, "
+    schedule = check_schedule(description.get("schedule"), str(json_path))
+    rule = ACTION_RULE if schedule is None else SCHEDULED_ACTION_RULE
+    if description.get("action", ACTION_RULE) != rule:
+        raise PolicyError(f"{json_path}: action: this build applies {rule!r}, "
                           f"the file says {description.get('action')!r}")
     weights_path = json_path.parent / str(description.get("weights", json_path.with_suffix(".npz").name))
     try:
@@ -233,7 +280,7 @@ def load_policy(path: str | Path, name: str | None = None) -> MLPPolicy:
             layers, np.asarray(norm["mean"], dtype=np.float32), np.asarray(norm["var"], dtype=np.float32),
             float(norm.get("epsilon", 1e-8)), float(norm.get("clip", 10.0)),
             name=name or str(description.get("name", json_path.stem)),
-            training=description.get("training"),
+            training=description.get("training"), schedule=schedule,
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise PolicyError(f"{json_path}: corrupt policy description ({type(exc).__name__}: {exc})") from None

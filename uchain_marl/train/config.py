@@ -159,6 +159,10 @@ class TrainConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
     #: the actor's warm start from a teacher policy (off by default)
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
+    #: uchain-ma's schedule after the network, in the training loop and in the saved
+    #: policy (policies.learned, step 4): {"momentum": [0, 1), "anneal_s": > 0 or null};
+    #: null = none (the default)
+    action_schedule: dict | None = None
     #: save a checkpoint every this many timesteps
     checkpoint_every: int = 5_000_000
     #: dynamics of the training chains ("centerline" is the fast mode)
@@ -249,6 +253,15 @@ def _check(config: TrainConfig) -> TrainConfig:
             make_policy(teacher.policy)
         except PolicyError as exc:
             raise ConfigError(f"teacher.policy: {exc}") from None
+    from ..policies.learned import check_schedule
+    from ..policies.registry import PolicyError
+    try:
+        config.action_schedule = check_schedule(config.action_schedule, "action_schedule")
+    except PolicyError as exc:
+        raise ConfigError(str(exc).replace("action_schedule: schedule", "action_schedule")) from None
+    if config.action_schedule is not None and teacher.policy:
+        raise ConfigError("action_schedule and teacher.policy: the teacher's labels are actions after any "
+                          "schedule, which the network before the schedule cannot be fitted to; use one")
     # the reward weights are checked here, before ``uchain train`` writes anything
     try:
         reward_weights(config.reward)

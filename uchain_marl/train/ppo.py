@@ -133,8 +133,9 @@ def set_actor_trainable(model, trainable: bool) -> None:
 
 
 def policy_from_model(model, obs_rms, clip_obs: float, epsilon: float, name: str,
-                      training: dict | None = None) -> MLPPolicy:
-    """The deterministic MLP of an SB3 PPO model and its observation statistics."""
+                      training: dict | None = None, schedule: dict | None = None) -> MLPPolicy:
+    """The deterministic MLP of an SB3 PPO model and its observation statistics (and the
+    action schedule it was trained with, if any)."""
     import torch
 
     layers = []
@@ -144,7 +145,48 @@ def policy_from_model(model, obs_rms, clip_obs: float, epsilon: float, name: str
     head = model.policy.action_net
     layers.append((head.weight.detach().cpu().numpy(), head.bias.detach().cpu().numpy(), "linear"))
     return MLPPolicy(layers, obs_rms.mean.astype(np.float32), obs_rms.var.astype(np.float32),
-                     epsilon, clip_obs, name=name, training=training)
+                     epsilon, clip_obs, name=name, training=training, schedule=schedule)
+
+
+def schedule_wrapper(base_env: UChainVecEnv, schedule: dict):
+    """A VecEnvWrapper that passes the network's actions through ``schedule`` (uchain-ma's,
+    policies.uchain.scheduled_speed_mps) before the chains fly them, reading each slot's
+    last raw observation (settled time, last command) and its group's radio preset: the
+    closed loop PPO learns in is the one the saved policy (MLPPolicy with that schedule)
+    flies. Goes under VecNormalize, which hands it the raw observations."""
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    from ..policies.uchain import scheduled_speed_mps
+
+    class ScheduleWrapper(VecEnvWrapper):
+        def __init__(self) -> None:
+            super().__init__(base_env)
+            self.last_obs: np.ndarray | None = None
+
+        def reset(self) -> np.ndarray:
+            self.last_obs = self.venv.reset()
+            return self.last_obs
+
+        def step_async(self, actions: np.ndarray) -> None:
+            obs = self.last_obs
+            action = np.clip(np.asarray(actions, dtype=float).reshape(-1), -1.0, 1.0)
+            out = np.empty_like(action)
+            offsets = base_env.slot_offsets
+            for g, group in enumerate(base_env.groups):
+                lo, hi = offsets[g], offsets[g + 1]
+                params = group.sim.params
+                top = params.max_speed_mps
+                speed = scheduled_speed_mps(action[lo:hi] * top, obs[lo:hi], params, schedule["momentum"],
+                                            schedule["anneal_s"])
+                out[lo:hi] = np.clip(speed / top, -1.0, 1.0)
+            self.venv.step_async(out.reshape(np.shape(actions)).astype(np.float32))
+
+        def step_wait(self):
+            obs, rewards, dones, infos = self.venv.step_wait()
+            self.last_obs = obs  # a finished chain's slots hold its reset observation
+            return obs, rewards, dones, infos
+
+    return ScheduleWrapper()
 
 
 def evaluate_policy(policy, config: TrainConfig, oracle=None) -> dict:
@@ -228,7 +270,8 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
     ppo = config.ppo
 
     base_env = make_vec_env(config)
-    venv = VecNormalize(base_env, norm_obs=True, norm_reward=ppo.norm_reward, gamma=ppo.gamma)
+    flown = base_env if config.action_schedule is None else schedule_wrapper(base_env, config.action_schedule)
+    venv = VecNormalize(flown, norm_obs=True, norm_reward=ppo.norm_reward, gamma=ppo.gamma)
     latest = _latest_checkpoint(ckpt_dir) if resume else None
     if resume and latest is None:
         raise UChainError(f"--resume: no checkpoint in {ckpt_dir}")
@@ -264,7 +307,8 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
     def current_policy(name: str) -> MLPPolicy:
         return policy_from_model(model, venv.obs_rms, venv.clip_obs, venv.epsilon, name,
                                  training={"timesteps": int(model.num_timesteps), "seed": config.seed,
-                                           "teacher": config.teacher.policy or None})
+                                           "teacher": config.teacher.policy or None},
+                                 schedule=config.action_schedule)
 
     best = {"score": None, "evaluation": None, "timesteps": None}
     history: list[dict] = []

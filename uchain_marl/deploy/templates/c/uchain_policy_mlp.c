@@ -4,8 +4,9 @@
  * The network (uchain_marl.policies.learned): observation normalisation
  * ((obs - mean) / sqrt(var + eps), clipped to +-UCHAIN_MLP_OBS_CLIP;
  * 1 / sqrt(var + eps) is precomputed), then ${n_layers} fully connected layers
- * (tanh or linear), the mean action clipped to [-1, 1], times the active
- * field. Weights are row-major (out x in).
+ * (tanh or linear), the mean action clipped to [-1, 1] (then, for a network
+ * trained with an action schedule, uchain-ma's schedule on it as a speed), times
+ * the active field. Weights are row-major (out x in).
  * tanh is computed here (exp by range reduction and a polynomial) so that
  * the step needs no libm.
  */
@@ -78,5 +79,6 @@ float uchain_policy_act(uchain_state_t *state, const float observation[UCHAIN_OB
     a[i] = z < -UCHAIN_MLP_OBS_CLIP ? -UCHAIN_MLP_OBS_CLIP : (z > UCHAIN_MLP_OBS_CLIP ? UCHAIN_MLP_OBS_CLIP : z);
   }
 ${layer_calls}
-  return mean < -1.0f ? -1.0f : (mean > 1.0f ? 1.0f : mean);
+  mean = mean < -1.0f ? -1.0f : (mean > 1.0f ? 1.0f : mean);
+${schedule_code}  return mean;
 }
