@@ -13,6 +13,7 @@ from uchain_marl.envs.vec_env import ChainGroup, UChainVecEnv
 from uchain_marl.policies.learned import load_policy, shipped_policy_path
 from uchain_marl.policies.registry import PolicyError, make_policy
 from uchain_marl.sim.observation import OBS_SIZE
+from uchain_marl.sim.radio import RadioParams
 from uchain_marl.train.config import ConfigError, config_from_dict
 from uchain_marl.train.ppo import train
 
@@ -163,7 +164,7 @@ def test_shipped_policy_loads_acts_and_is_small():
     path = shipped_policy_path()
     size = path.stat().st_size + path.with_suffix(".npz").stat().st_size
     assert size <= 1_000_000
-    policy = make_policy("ppo")
+    policy = make_policy("ppo").bind(RadioParams())  # its action schedule reads the preset
     obs = np.zeros((5, OBS_SIZE), np.float32)
     obs[:3, 0] = 1.0  # three active relays, two on the ground
     action = policy.act(obs)
