@@ -18,9 +18,9 @@ its ratio to uchain-k's. The laws:
 - ``uchain-ma``: the package's momentum 0.7 + anneal-2 law;
 - ``ppo``: the shipped learned policy;
 - ``ppo+momentum-B+anneal-T`` (either part may be left out): the shipped
-  ``ppo``'s action as a speed, with uchain-ma's schedule
-  (policies.uchain.scheduled_speed_mps) applied after the network; ppo was
-  trained without it, so this only asks what the schedule would do to it.
+  ``ppo``'s network with this action schedule (policies.learned, step 4) in
+  place of its own. docs/eval-notes.md section h flew it on the ppo shipped
+  before, which had been trained without any schedule.
 
 A lower gain or a smoother signal alone does not lower the std (the drift of
 the convergence tail lasts longer); lowering the gain with the time spent
@@ -44,8 +44,6 @@ from multiprocessing import get_context
 
 import numpy as np
 
-from uchain_marl.policies.base import Policy
-
 MAPS = ("random", "paper-explore", "paper-a", "paper-b", "paper-c")
 #: the first held-out seed of the PPO comparison (docs/eval-notes.md, section d)
 FIRST_SEED = 1_000_000_000
@@ -61,8 +59,17 @@ def make_law(name: str):
     if name in ("uchain-k", "uchain-ma", "ppo"):
         return make_policy(name)
     if name.startswith("ppo+"):
+        from uchain_marl.policies.learned import check_schedule
+        from uchain_marl.policies.registry import PolicyError
+
         options = _schedule_options(name, name.removeprefix("ppo+"), ("momentum", "anneal_s"))
-        return ScheduledPPO(name, **options)
+        policy = make_policy("ppo")  # a fresh copy of the shipped network
+        try:
+            policy.schedule = check_schedule(options, name)
+        except PolicyError as exc:
+            raise ValueError(str(exc)) from None
+        policy.name = name
+        return policy
     if name == "slow":
         return ScheduledUChainPolicy(name, slow=True, anneal_s=None, momentum=0.0)
     # k=K, momentum-B and anneal-T, alone or joined with "+" (e.g. momentum-0.5+anneal-10)
@@ -90,36 +97,6 @@ def _schedule_options(name: str, parts: str, allowed: tuple[str, ...]) -> dict:
             raise ValueError(f"law {name!r}: {value!r} is not a number") from None
     return options
 
-
-class ScheduledPPO(Policy):
-    """The shipped ppo with uchain-ma's schedule after its network (see the module docstring)."""
-
-    def __init__(self, name: str, momentum: float, anneal_s: float | None):
-        from uchain_marl.policies.registry import make_policy
-
-        if not 0.0 <= momentum < 1.0 or (anneal_s is not None and anneal_s <= 0):
-            raise ValueError(f"law {name!r}: momentum must be in [0, 1) and anneal > 0")
-        self.name, self.base, self.momentum, self.anneal_s = name, make_policy("ppo"), momentum, anneal_s
-        self.base_signal = self.base.base_signal
-
-    def bind(self, params):
-        self.base.bind(params)
-        self.params = params
-        return self
-
-    def reset(self, batch_shape=None, mask=None) -> None:
-        self.base.reset(batch_shape, mask)
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        from uchain_marl.policies.uchain import scheduled_speed_mps
-        from uchain_marl.sim.observation import OBS_INDEX
-
-        top = self.params.max_speed_mps
-        speed = scheduled_speed_mps(self.base.act(obs) * top, obs, self.params, self.momentum, self.anneal_s)
-        return np.clip(speed / top, -1.0, 1.0) * (obs[..., OBS_INDEX["active"]] > 0)
-
-    def describe(self) -> dict:
-        return {"name": self.name, "base": "ppo", "momentum": self.momentum, "anneal_s": self.anneal_s}
 
 
 def one(job: tuple[str, str, int, dict]) -> tuple[str, str, float, float | None]:
