@@ -2,8 +2,10 @@
 
 ``uchain train --config FILE`` reads a JSON object whose keys are the fields
 of :class:`TrainConfig` (nested ``ppo``, ``reward``, ``groups``, ``eval`` and
-``teacher`` objects); missing keys keep their defaults, unknown keys are an error naming
-the closest valid key. ``TrainConfig().to_json()`` is a complete example.
+``teacher`` objects, and ``action_schedule``, an object or null); missing keys keep their
+defaults, unknown keys are an error naming the closest valid key.
+``TrainConfig().to_json()`` is a complete example; ``configs/ppo-train.json`` trained
+the shipped ``ppo``.
 
 The default scenario distribution (domain randomisation): procedural tunnels
 (the ``random`` preset's recipe: 3-6 runs, turns up to 90 degrees, widths
