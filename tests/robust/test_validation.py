@@ -364,3 +364,13 @@ def test_cli_bad_arguments_exit_2(capsys, argv, needle):
     # argparse prints its usage line, then the one error line
     assert err[-1].startswith("uchain") and "error:" in err[-1] and needle in err[-1]
     assert not any("Traceback" in line for line in err)
+
+
+def test_faults_take_a_policy_file_as_every_other_command_does(tmp_path, capsys):
+    from uchain_marl.deploy.export import random_mlp
+
+    path = random_mlp(np.random.default_rng(0), hidden=(8,)).save(tmp_path / "net" / "policy")
+    argv = ["faults", "--out", str(tmp_path / "out"), "--seeds", "1", "--policies", f"{path},uchain-k"]
+    assert main(argv) == 0
+    table = (tmp_path / "out" / "faults.md").read_text()
+    assert f"| relay_loss | {path} | 1 |" in table and "missing" not in table

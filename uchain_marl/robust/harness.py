@@ -146,21 +146,20 @@ def fault_scenario_names() -> list[str]:
 
 
 def available_policies(wanted: Sequence[str] = ROBUST_POLICIES) -> tuple[list[str], dict[str, str]]:
-    """(present, missing -> why) among the wanted policy names.
+    """(present, missing -> why) among the wanted policy names or policy files.
 
-    A policy is present when it is listed and loads (a listed ``ppo`` whose
-    weights are not shipped yet is missing, with the loader's reason).
+    A policy is present when it loads: a listed name (a listed ``ppo`` whose
+    weights are not shipped yet is missing, with the loader's reason) or a
+    policy file, as wherever else a policy is named.
     """
     names = policy_names()
     present, missing = [], {}
     for name in wanted:
-        if name not in names:
-            missing[name] = "`uchain policies` does not list it"
-            continue
         try:
             make_policy(name)
         except UChainError as exc:
-            missing[name] = f"listed but does not load ({exc})"
+            missing[name] = (f"listed but does not load ({exc})" if name in names
+                             else "`uchain policies` does not list it, and it is not a policy file")
             continue
         present.append(name)
     return present, missing
