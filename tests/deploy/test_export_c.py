@@ -116,7 +116,8 @@ def test_c_step_matches_the_reference(policy: str, radio: str, recorded, tmp_pat
 
 
 @pytest.mark.parametrize("hidden, schedule", [((64, 64), None), ((16,), None),
-                                              ((16,), {"momentum": 0.5, "anneal_s": 3.0})])
+                                              ((16,), {"momentum": 0.5, "anneal_s": 3.0}),
+                                              ((16,), {"momentum": 0.5, "anneal_s": 3.0, "reset_db": 1.0})])
 def test_c_step_with_an_mlp_matches_the_reference(hidden, schedule, recorded, tmp_path: Path) -> None:
     mlp = random_mlp(np.random.default_rng(len(hidden)), hidden=hidden)
     mlp.schedule = check_schedule(schedule, "test")

@@ -45,7 +45,8 @@ def test_onnx_matches_the_network(hidden, observations, tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("schedule", [{"momentum": 0.5, "anneal_s": 3.0}, {"momentum": 0.0, "anneal_s": 3.0},
-                                      {"momentum": 0.6, "anneal_s": None}])
+                                      {"momentum": 0.6, "anneal_s": None},
+                                      {"momentum": 0.5, "anneal_s": 3.0, "reset_db": 1.0}])
 def test_onnx_applies_the_action_schedule(schedule, observations, tmp_path: Path) -> None:
     mlp = random_mlp(np.random.default_rng(4), hidden=(16,))
     mlp.schedule = check_schedule(schedule, "test")

@@ -49,3 +49,15 @@ def test_uchain_ma_is_eq12_through_the_schedule():
     np.testing.assert_allclose(ma.act(obs), expected)
     # and the schedule matters: without it the actions differ
     assert not np.allclose(ma.act(obs), plain.speed_action(eq12, obs))
+
+
+def test_reset_db_restarts_the_annealing_while_the_filtered_estimates_differ():
+    params = RadioParams()
+    speed = np.array(0.4)
+    obs = _obs(3.0, 0.0, params)  # 3 s settled: the 3 s anneal would halve the speed
+    obs[I["front_filtered_valid"]] = obs[I["back_filtered_valid"]] = 1.0
+    obs[I["front_filtered"]], obs[I["back_filtered"]] = 0.5, 0.2  # 3 dB apart (x RSSI_SCALE_DB 10)
+    assert scheduled_speed_mps(speed, obs, params, 0.0, 3.0, reset_db=2.0) == pytest.approx(0.4)
+    assert scheduled_speed_mps(speed, obs, params, 0.0, 3.0, reset_db=4.0) == pytest.approx(0.2, rel=1e-6)
+    obs[I["back_filtered_valid"]] = 0.0  # one side unknown: no spread to judge, the annealing stays
+    assert scheduled_speed_mps(speed, obs, params, 0.0, 3.0, reset_db=2.0) == pytest.approx(0.2, rel=1e-6)

@@ -75,6 +75,8 @@ def test_the_chains_fly_the_scheduled_actions():
     ({"momentum": 0.5, "anneal_s": 0}, "action_schedule.anneal_s"),
     ({"momentum": "0.5"}, "action_schedule.momentum"),
     ({"mometum": 0.5}, "action_schedule"),
+    ({"momentum": 0.5, "anneal_s": 3.0, "reset_db": -1}, "action_schedule.reset_db"),
+    ({"momentum": 0.5, "reset_db": 2.0}, "action_schedule.reset_db"),
     ([0.5, 3.0], "action_schedule"),
 ])
 def test_bad_schedules_exit_2_naming_the_key(schedule, named, tmp_path):

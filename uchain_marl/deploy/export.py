@@ -257,6 +257,19 @@ def _schedule_c(schedule: dict | None) -> str:
             "    float settled = observation[UCHAIN_OBS_SETTLED];",
             f"    settled = settled < 0.0f ? 0.0f : (settled > {c_float(SETTLED_MAX_F32)} ? "
             f"{c_float(SETTLED_MAX_F32)} : settled);",
+        ]
+        if schedule.get("reset_db") is not None:
+            lines += [
+                "    if (observation[UCHAIN_OBS_FRONT_FILTERED_VALID] > 0.0f "
+                "&& observation[UCHAIN_OBS_BACK_FILTERED_VALID] > 0.0f) {",
+                "      float spread = (observation[UCHAIN_OBS_FRONT_FILTERED]"
+                " - observation[UCHAIN_OBS_BACK_FILTERED]) * UCHAIN_RSSI_SCALE_DB;",
+                f"      if ((spread < 0.0f ? -spread : spread) > {c_float(schedule['reset_db'])}) {{",
+                "        settled = 0.0f; /* the annealing restarts while the links are pulled apart */",
+                "      }",
+                "    }",
+            ]
+        lines += [
             f"    speed = speed / (1.0f + settled / (1.0f - settled) * UCHAIN_SETTLE_TIME_SCALE_S / "
             f"{c_float(schedule['anneal_s'])});",
         ]
@@ -435,7 +448,33 @@ def _schedule_onnx(schedule: dict, params: RadioParams, const, helper) -> list:
             helper.make_node("Sub", ["one", "settled"], ["unsettled"]),
             helper.make_node("Div", ["settled", "unsettled"], ["settled_ratio"]),
             helper.make_node("Mul", ["settled_ratio", "settle_scale"], ["settled_s"]),
-            helper.make_node("Div", ["settled_s", "anneal_s"], ["anneal_ratio"]),
+        ]
+        settled_s = "settled_s"
+        if schedule.get("reset_db") is not None:
+            for name in ("front_filtered", "back_filtered", "front_filtered_valid", "back_filtered_valid"):
+                const(f"{name}_index", np.array([OBS_INDEX[name]], np.int64))
+            const("rssi_scale_db", np.float32(RSSI_SCALE_DB))
+            const("reset_db", np.float32(schedule["reset_db"]))
+            nodes += [
+                helper.make_node("Gather", ["obs", "front_filtered_index"], ["front_filtered"], axis=1),
+                helper.make_node("Gather", ["obs", "back_filtered_index"], ["back_filtered"], axis=1),
+                helper.make_node("Sub", ["front_filtered", "back_filtered"], ["filtered_difference"]),
+                helper.make_node("Mul", ["filtered_difference", "rssi_scale_db"], ["spread_signed"]),
+                helper.make_node("Abs", ["spread_signed"], ["spread"]),
+                helper.make_node("Greater", ["spread", "reset_db"], ["pulled_apart"]),
+                helper.make_node("Gather", ["obs", "front_filtered_valid_index"], ["front_valid_field"],
+                                 axis=1),
+                helper.make_node("Gather", ["obs", "back_filtered_valid_index"], ["back_valid_field"],
+                                 axis=1),
+                helper.make_node("Greater", ["front_valid_field", "zero"], ["front_valid"]),
+                helper.make_node("Greater", ["back_valid_field", "zero"], ["back_valid"]),
+                helper.make_node("And", ["front_valid", "back_valid"], ["both_valid"]),
+                helper.make_node("And", ["both_valid", "pulled_apart"], ["reset"]),
+                helper.make_node("Where", ["reset", "zero", "settled_s"], ["settled_s_reset"]),
+            ]
+            settled_s = "settled_s_reset"
+        nodes += [
+            helper.make_node("Div", [settled_s, "anneal_s"], ["anneal_ratio"]),
             helper.make_node("Add", ["one", "anneal_ratio"], ["anneal_divisor"]),
             helper.make_node("Div", [speed, "anneal_divisor"], ["speed1"]),
         ]

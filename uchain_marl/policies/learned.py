@@ -34,8 +34,9 @@ Evaluation of one observation ``obs`` (OBS_SIZE,), in float32:
    ``clip(mean, -1, 1) x top speed``, goes through uchain-ma's schedule
    (:func:`~uchain_marl.policies.uchain.scheduled_speed_mps`: divided by
    ``1 + t / anneal_s``, t the ``settled`` time, plus ``momentum`` x the
-   ``last_command`` field), then back to [-1, 1]. It reads the radio preset the
-   policy is bound to (top speed, settle time scale).
+   ``last_command`` field; an optional ``reset_db`` keeps t at 0 while the two
+   filtered estimates differ by more), then back to [-1, 1]. It reads the radio
+   preset the policy is bound to (top speed, settle time scale).
 
 A description whose observation layout differs from this build's, a missing
 or corrupt file, or arrays of the wrong shapes raise :class:`PolicyError`
@@ -139,7 +140,7 @@ class MLPPolicy(Policy):
                 raise PolicyError(f"{self.name}: a scheduled policy reads its radio preset: bind() it first")
             top = params.max_speed_mps
             speed = scheduled_speed_mps(action.astype(float) * top, obs, params, self.schedule["momentum"],
-                                        self.schedule["anneal_s"])
+                                        self.schedule["anneal_s"], self.schedule.get("reset_db"))
             action = np.clip(speed / top, -1.0, 1.0)
         return (action * (obs[..., OBS_INDEX["active"]] > 0)).astype(float)
 
@@ -188,18 +189,27 @@ def check_schedule(schedule: Any, where: str) -> dict | None:
     (no schedule, or one that does nothing)."""
     if schedule is None:
         return None
-    if not isinstance(schedule, dict) or set(schedule) - {"momentum", "anneal_s"}:
-        raise PolicyError(f"{where}: schedule: expected an object with momentum and anneal_s, "
-                          f"got {schedule!r}")
+    if not isinstance(schedule, dict) or set(schedule) - {"momentum", "anneal_s", "reset_db"}:
+        raise PolicyError(f"{where}: schedule: expected an object with momentum, anneal_s and "
+                          f"optionally reset_db, got {schedule!r}")
     momentum, anneal_s = schedule.get("momentum", 0.0), schedule.get("anneal_s")
     if isinstance(momentum, bool) or not isinstance(momentum, int | float) or not 0.0 <= momentum < 1.0:
         raise PolicyError(f"{where}: schedule.momentum: must be a number in [0, 1), got {momentum!r}")
     if anneal_s is not None and (isinstance(anneal_s, bool) or not isinstance(anneal_s, int | float)
                                  or not anneal_s > 0 or not np.isfinite(anneal_s)):
         raise PolicyError(f"{where}: schedule.anneal_s: must be a number > 0 or null, got {anneal_s!r}")
+    reset_db = schedule.get("reset_db")
+    if reset_db is not None and (isinstance(reset_db, bool) or not isinstance(reset_db, int | float)
+                                 or not reset_db > 0 or not np.isfinite(reset_db)):
+        raise PolicyError(f"{where}: schedule.reset_db: must be a number > 0 or null, got {reset_db!r}")
+    if reset_db is not None and anneal_s is None:
+        raise PolicyError(f"{where}: schedule.reset_db: resets the annealing, so it needs anneal_s")
     if momentum == 0.0 and anneal_s is None:
         return None
-    return {"momentum": float(momentum), "anneal_s": None if anneal_s is None else float(anneal_s)}
+    out = {"momentum": float(momentum), "anneal_s": None if anneal_s is None else float(anneal_s)}
+    if reset_db is not None:
+        out["reset_db"] = float(reset_db)
+    return out
 
 
 def _description_path(path: Path) -> Path:

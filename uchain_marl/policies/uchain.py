@@ -141,14 +141,21 @@ class FirmwarePolicy(Policy):
 
 
 def scheduled_speed_mps(speed_mps: np.ndarray, obs: np.ndarray, params: RadioParams, momentum: float,
-                        anneal_s: float | None) -> np.ndarray:
+                        anneal_s: float | None, reset_db: float | None = None) -> np.ndarray:
     """ScheduledUChainPolicy's schedule on a speed command (m/s): divided by ``1 + t / anneal_s``
     (t read back from the ``settled`` field; None: no annealing), plus ``momentum`` times the
-    ``last_command`` field. Not clipped."""
+    ``last_command`` field. Not clipped. ``reset_db``: t counts as 0 while the relay's two
+    (fast) filtered estimates differ by more than this (the slow ones, which ``settled``
+    follows, lag behind a chain pulled apart)."""
     i = OBS_INDEX
     if anneal_s is not None:
         settled = np.clip(obs[..., i["settled"]].astype(float), 0.0, 1.0 - 1e-9)
         settled_s = settled / (1.0 - settled) * params.settle_time_scale_s
+        if reset_db is not None:
+            spread_db = np.abs(obs[..., i["front_filtered"]].astype(float) - obs[..., i["back_filtered"]]) \
+                * RSSI_SCALE_DB
+            both = (obs[..., i["front_filtered_valid"]] > 0) & (obs[..., i["back_filtered_valid"]] > 0)
+            settled_s = np.where(both & (spread_db > reset_db), 0.0, settled_s)
         speed_mps = speed_mps / (1.0 + settled_s / anneal_s)
     if momentum:
         speed_mps = speed_mps + momentum * obs[..., i["last_command"]] * params.max_speed_mps

@@ -162,8 +162,8 @@ class TrainConfig:
     #: the actor's warm start from a teacher policy (off by default)
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
     #: uchain-ma's schedule after the network, in the training loop and in the saved
-    #: policy (policies.learned, step 4): {"momentum": [0, 1), "anneal_s": > 0 or null};
-    #: null = none (the default)
+    #: policy (policies.learned, step 4): {"momentum": [0, 1), "anneal_s": > 0 or null,
+    #: optionally "reset_db": > 0}; null = none (the default)
     action_schedule: dict | None = None
     #: save a checkpoint every this many timesteps
     checkpoint_every: int = 5_000_000

@@ -177,7 +177,7 @@ def schedule_wrapper(base_env: UChainVecEnv, schedule: dict):
                 params = group.sim.params
                 top = params.max_speed_mps
                 speed = scheduled_speed_mps(action[lo:hi] * top, obs[lo:hi], params, schedule["momentum"],
-                                            schedule["anneal_s"])
+                                            schedule["anneal_s"], schedule.get("reset_db"))
                 out[lo:hi] = np.clip(speed / top, -1.0, 1.0)
             self.venv.step_async(out.reshape(np.shape(actions)).astype(np.float32))
 
