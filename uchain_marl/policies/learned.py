@@ -133,15 +133,12 @@ class MLPPolicy(Policy):
         obs = np.asarray(obs, np.float32)
         action = np.clip(self.mean_action(obs), -1.0, 1.0)
         if self.schedule is not None:
-            from .uchain import scheduled_speed_mps
+            from .uchain import scheduled_action
 
             params = getattr(self, "params", None)
             if params is None:
                 raise PolicyError(f"{self.name}: a scheduled policy reads its radio preset: bind() it first")
-            top = params.max_speed_mps
-            speed = scheduled_speed_mps(action.astype(float) * top, obs, params, self.schedule["momentum"],
-                                        self.schedule["anneal_s"], self.schedule.get("reset_db"))
-            action = np.clip(speed / top, -1.0, 1.0)
+            action = scheduled_action(action, obs, params, self.schedule)
         return (action * (obs[..., OBS_INDEX["active"]] > 0)).astype(float)
 
     def describe(self) -> dict:
@@ -185,30 +182,35 @@ class MLPPolicy(Policy):
 
 
 def check_schedule(schedule: Any, where: str) -> dict | None:
-    """A validated action schedule ``{"momentum": [0, 1), "anneal_s": > 0 or None}``, or None
-    (no schedule, or one that does nothing)."""
+    """A validated action schedule ``{"momentum": [0, 1), "anneal_s": > 0 or None, "reset_db":
+    > 0 or None (needs anneal_s)}``, or None (no schedule, or one that does nothing)."""
     if schedule is None:
         return None
     if not isinstance(schedule, dict) or set(schedule) - {"momentum", "anneal_s", "reset_db"}:
         raise PolicyError(f"{where}: schedule: expected an object with momentum, anneal_s and "
                           f"optionally reset_db, got {schedule!r}")
-    momentum, anneal_s = schedule.get("momentum", 0.0), schedule.get("anneal_s")
-    if isinstance(momentum, bool) or not isinstance(momentum, int | float) or not 0.0 <= momentum < 1.0:
-        raise PolicyError(f"{where}: schedule.momentum: must be a number in [0, 1), got {momentum!r}")
-    if anneal_s is not None and (isinstance(anneal_s, bool) or not isinstance(anneal_s, int | float)
-                                 or not anneal_s > 0 or not np.isfinite(anneal_s)):
-        raise PolicyError(f"{where}: schedule.anneal_s: must be a number > 0 or null, got {anneal_s!r}")
-    reset_db = schedule.get("reset_db")
-    if reset_db is not None and (isinstance(reset_db, bool) or not isinstance(reset_db, int | float)
-                                 or not reset_db > 0 or not np.isfinite(reset_db)):
-        raise PolicyError(f"{where}: schedule.reset_db: must be a number > 0 or null, got {reset_db!r}")
+
+    def number(key: str, default: Any, ok, rule: str) -> float | None:
+        value = schedule.get(key, default)
+        if value is None:
+            return None
+        if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value) \
+                or not ok(value):
+            raise PolicyError(f"{where}: schedule.{key}: must be a number {rule}, got {value!r}")
+        return float(value)
+
+    momentum = number("momentum", 0.0, lambda v: 0.0 <= v < 1.0, "in [0, 1)")
+    anneal_s = number("anneal_s", None, lambda v: v > 0, "> 0 or null")
+    reset_db = number("reset_db", None, lambda v: v > 0, "> 0 or null")
+    if momentum is None:
+        raise PolicyError(f"{where}: schedule.momentum: must be a number in [0, 1), got None")
     if reset_db is not None and anneal_s is None:
         raise PolicyError(f"{where}: schedule.reset_db: resets the annealing, so it needs anneal_s")
     if momentum == 0.0 and anneal_s is None:
         return None
-    out = {"momentum": float(momentum), "anneal_s": None if anneal_s is None else float(anneal_s)}
+    out = {"momentum": momentum, "anneal_s": anneal_s}
     if reset_db is not None:
-        out["reset_db"] = float(reset_db)
+        out["reset_db"] = reset_db
     return out
 
 

@@ -162,6 +162,16 @@ def scheduled_speed_mps(speed_mps: np.ndarray, obs: np.ndarray, params: RadioPar
     return speed_mps
 
 
+def scheduled_action(action: np.ndarray, obs: np.ndarray, params: RadioParams, schedule: dict) -> np.ndarray:
+    """An action in [-1, 1] through a schedule (policies.learned.check_schedule's dict): as a
+    speed, scheduled_speed_mps, then back to [-1, 1]. The learned policies' step 4, and what
+    the training wrapper hands the chains."""
+    top = params.max_speed_mps
+    speed = scheduled_speed_mps(np.asarray(action, dtype=float) * top, obs, params, schedule["momentum"],
+                                schedule["anneal_s"], schedule.get("reset_db"))
+    return np.clip(speed / top, -1.0, 1.0)
+
+
 class ScheduledUChainPolicy(UChainPolicy):
     """Eq. 12 on the fast or slow Kalman estimates, with an optional gain schedule.
 

@@ -150,13 +150,13 @@ def policy_from_model(model, obs_rms, clip_obs: float, epsilon: float, name: str
 
 def schedule_wrapper(base_env: UChainVecEnv, schedule: dict):
     """A VecEnvWrapper that passes the network's actions through ``schedule`` (uchain-ma's,
-    policies.uchain.scheduled_speed_mps) before the chains fly them, reading each slot's
+    policies.uchain.scheduled_action) before the chains fly them, reading each slot's
     last raw observation (settled time, last command) and its group's radio preset: the
     closed loop PPO learns in is the one the saved policy (MLPPolicy with that schedule)
     flies. Goes under VecNormalize, which hands it the raw observations."""
     from stable_baselines3.common.vec_env import VecEnvWrapper
 
-    from ..policies.uchain import scheduled_speed_mps
+    from ..policies.uchain import scheduled_action
 
     class ScheduleWrapper(VecEnvWrapper):
         def __init__(self) -> None:
@@ -174,11 +174,7 @@ def schedule_wrapper(base_env: UChainVecEnv, schedule: dict):
             offsets = base_env.slot_offsets
             for g, group in enumerate(base_env.groups):
                 lo, hi = offsets[g], offsets[g + 1]
-                params = group.sim.params
-                top = params.max_speed_mps
-                speed = scheduled_speed_mps(action[lo:hi] * top, obs[lo:hi], params, schedule["momentum"],
-                                            schedule["anneal_s"], schedule.get("reset_db"))
-                out[lo:hi] = np.clip(speed / top, -1.0, 1.0)
+                out[lo:hi] = scheduled_action(action[lo:hi], obs[lo:hi], group.sim.params, schedule)
             self.venv.step_async(out.reshape(np.shape(actions)).astype(np.float32))
 
         def step_wait(self):
