@@ -30,6 +30,8 @@ CASES = {
     # a procedural tunnel per environment, re-drawn by masked resets
     "random-masked-resets": ("random", {"dynamics": "centerline"}, 4, 400, 90),
     "random-masked-resets-2d": ("random", {"dynamics": "2d"}, 4, 200, 70),
+    # more links in one step than a block of the link pass holds (fastpath.LINK_BLOCK)
+    "many-links": ("paper-b", {"dynamics": "centerline"}, 100, 40, 0),
     # 2-D walls: slides along them after the bend
     "wall-slide-2d": ("paper-explore", {"radio": NO_CENTERING,
                                         "head": {"mode": "explore", "speed_mps": 0.3, "travel_s": 45.0}},
@@ -91,6 +93,9 @@ def test_numba_backend_steps_bit_identical_to_numpy(case):
     assert np.array_equal(ref.observations(), fast.observations())
     if case in ("paper-explore", "firmware"):
         assert launched > 0, "the case should exercise take-offs"
+    if case == "many-links":
+        links = (ref.status == core.FLYING).sum() + batch  # the head's link and each flying relay's
+        assert links > fastpath.LINK_BLOCK, "the case should fill more than one block of links"
     if case == "wall-slide-2d":
         assert ref.s[:, 0].max() > 10.0 and (ref.xy[:, 0, 1] > 1.0).all(), "the head should pass the bend"
 
@@ -132,7 +137,7 @@ def test_pairwise_sum_adds_in_numpys_order(length):
     """The rock length sums interval widths like numpy's np.sum (pairwise, 8 accumulators)."""
     rng = np.random.default_rng(length)
     values = rng.standard_normal(length) * 10.0 ** rng.integers(-8, 9, length)
-    *_, frames, left = fastpath.link_scratch(1, fastpath.EDGE_LANES)  # the stack the kernels hand it
+    *_, frames, left = fastpath.link_scratch(1, fastpath.LINK_BLOCK)  # the stack the kernels hand it
     assert fastpath.pairwise_sum_into(values, 0, length, frames, left) == values.sum()
 
 
