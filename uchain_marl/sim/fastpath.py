@@ -445,7 +445,7 @@ def _link_factors(k, ints, reals, t_all, prm, walls_mode, t_hits, widths, frames
 @inline_kernel
 def _link_pass(ex0, ey0, ex1, ey1, prm, walls_mode, scratch, count, ratio, ten_alpha):
     """The ``d / d0`` and ``10 alpha`` of a block's first ``count`` links into ratio and ten_alpha."""
-    ints, reals, t_all, t_hits, widths, frames, left = scratch
+    ints, reals, t_all, t_hits, widths, frames, left = scratch[:7]
     _block_crossings(ex0, ey0, ex1, ey1, ex0.shape[0] == 1, ints, reals, count, t_all)
     for k in range(count):
         b, j = ints[_L_ENV, k], ints[_L_SLOT, k]
@@ -709,16 +709,38 @@ RADIO_EXTRA_ARRAYS = ("settled_s",)
 STATE_ARRAYS = tuple(dict.fromkeys(ADVANCE_ARRAYS + RADIO_ARRAYS + RADIO_EXTRA_ARRAYS))
 
 
+@inline_kernel
+def _block_draws(bases, first, stop, n, neg_u1, phase):
+    """rng.normal's uniforms -u1 and u2 of environments first..stop-1 from their stream words
+    (bases[:, b - first]): the flow's (n, rows 0..n-1) and the measurement noise's (2 n,
+    element 2 slot + side in rows n..3n-1), environments along each row (SIMD lanes).
+
+    Counter-based draws are independent per element, so every element is drawn, without
+    branches: the ones no packet or flow reading uses (the base's flow, non-members' and
+    the chain ends' outer sides) are never read.
+    """
+    for row in range(3 * n):
+        flow = row < n
+        element = row if flow else row - n
+        words_u1, words_u2 = (bases[0], bases[1]) if flow else (bases[2], bases[3])
+        for k in range(stop - first):
+            u = np.uint64(k)  # unsigned: no wrap-around checks, so the loop vectorises
+            b = np.uint64(first + k)
+            neg_u1[row, b] = -uniform_at(words_u1[u], element)
+            phase[row, b] = uniform_at(words_u2[u], element)
+
+
 @kernel
 def link_scratch(n_edges, n_links):
-    """The scratch of the advance kernels' link pass, for blocks of n_links links and E
-    polygon edges (one per parallel task): per link, its environment, slot, tunnel, hit
+    """The scratch of the advance kernels' blocks of n_links links and E polygon edges
+    (one per parallel task). The link pass's: per link, its environment, slot, tunnel, hit
     count and ray-crossing count (5, n_links) and its origin, direction and _inside's ray
     direction (6, n_links); every edge's hit parameter (E, n_links); the hits' (E,),
-    interval widths (E + 1,) and pairwise_sum_into's stack."""
+    interval widths (E + 1,) and pairwise_sum_into's stack. Then the four normal-draw
+    stream words of each environment of a block (4, n_links)."""
     return (np.empty((5, n_links), dtype=np.int64), np.empty((6, n_links)), np.empty((n_edges, n_links)),
             np.empty(n_edges), np.empty(n_edges + 1), np.empty((_PAIRWISE_DEPTH, 3), dtype=np.int64),
-            np.empty(_PAIRWISE_DEPTH))
+            np.empty(_PAIRWISE_DEPTH), np.empty((4, n_links), dtype=np.uint64))
 
 
 @inline_kernel
@@ -742,8 +764,8 @@ def _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_
     substeps, head_mode, base_raw, walls_mode = config[0], config[1], config[2], config[3]
     n = s.shape[1]
     r = n - 2
-    ints, reals = scratch[0], scratch[1]
-    block_links = 0
+    ints, reals, bases = scratch[0], scratch[1], scratch[7]
+    block_links, block_first = 0, first
     for b in range(first, stop):
         g = b if length.shape[0] > 1 else 0
         # 1. the head's script speed, the bridge's and the fault's overrides, the end clearances
@@ -838,21 +860,13 @@ def _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_
             arm_timer[b, first_ground] = prm[P_DELAY]
             launches[b] += 1
             since_launch[b] = 0.0
-        # 5. the step's normal draws (rng.normal): uniforms here, log1p in numpy
-        key, step = keys[b], step_count[b]
-        flow_bases = (stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW),
-                      stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW + 1))
-        noise_bases = (stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE),
-                       stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE + 1))
-        # counter-based draws are independent per element, so every element is drawn,
-        # without branches (SIMD lanes): the ones no packet or flow reading uses (the
-        # base's flow, non-members' and the chain ends' outer sides) are never read
-        for j in range(n):
-            neg_u1[b, j] = -uniform_at(flow_bases[0], j)
-            phase[b, j] = uniform_at(flow_bases[1], j)
-        for k in range(2 * n):
-            neg_u1[b, n + k] = -uniform_at(noise_bases[0], k)
-            phase[b, n + k] = uniform_at(noise_bases[1], k)
+        # 5. the step's normal draws (rng.normal): the streams' words here, the uniforms
+        # with the block's links (_block_draws), log1p in numpy
+        key, step, k = keys[b], step_count[b], b - block_first
+        bases[0, k] = stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW)
+        bases[1, k] = stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW + 1)
+        bases[2, k] = stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE)
+        bases[3, k] = stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE + 1)
         # 6. chain neighbours (a changed neighbour restarts that side's filters)
         front = 0
         for j in range(n):
@@ -886,9 +900,12 @@ def _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_
                 reals[_L_RDX, k] = (ox + _INSIDE_RAY_X_M) - ox
                 reals[_L_RDY, k] = (oy + _INSIDE_RAY_Y_M) - oy
                 block_links += 1
+        # (every environment has its head's link: a block has at most as many environments as links)
         if block_links > ints.shape[1] - (n - 1) or b == stop - 1:
             _link_pass(ex0, ey0, ex1, ey1, prm, walls_mode, scratch, block_links, ratio, ten_alpha)
+            _block_draws(bases, block_first, b + 1, n, neg_u1, phase)
             block_links = 0
+            block_first = b + 1
 
 
 @nrt_free_kernel
@@ -921,7 +938,7 @@ def _radio_range(first, stop, state, settled_s, prm, ten_alpha, log10_ratio, nor
     for b in range(first, stop):
         for j in range(n - 1):
             if flow_ok[b, j]:
-                flow[b, j] = v_body[b, j, 0] + normals[b, j] * prm[P_FLOW_NOISE]
+                flow[b, j] = v_body[b, j, 0] + normals[j, b] * prm[P_FLOW_NOISE]
             else:
                 flow[b, j] = 0.0
         flow[b, n - 1] = 0.0
@@ -968,8 +985,8 @@ def _radio_range(first, stop, state, settled_s, prm, ten_alpha, log10_ratio, nor
             blackout_back = blackout[b, j] or blackout[b, back]
             sent_front = has_front and loss_front >= packet_loss[b] and not blackout_front
             sent_back = has_back and loss_back >= packet_loss[b] and not blackout_back
-            noise_front = normals[b, n + 2 * j] if sent_front else 0.0
-            noise_back = normals[b, n + 2 * j + 1] if sent_back else 0.0
+            noise_front = normals[n + 2 * j, b] if sent_front else 0.0
+            noise_back = normals[n + 2 * j + 1, b] if sent_back else 0.0
             ok_front, meas_front = _packet(sent_front, true_front, noise_front * noise_sd, loss_front,
                                            packet_loss[b], lost_db, blackout_front)
             ok_back, meas_back = _packet(sent_back, true_back, noise_back * noise_sd, loss_back,
@@ -1205,8 +1222,9 @@ class FastPath:
         self._radio_state = operator.attrgetter(*RADIO_ARRAYS)
         b, n = sim.batch_size, sim.n_slots
         #: d / d0 (then its log10), 10 alpha, -u1 (then its log1p) and the Box-Muller phases
-        self._scratch = (np.empty((b, n - 1)), np.empty((b, n - 1)), np.empty((b, 3 * n)),
-                         np.empty((b, 3 * n)))
+        #: (rows: the step's 3 n normals; columns: environments; see _block_draws)
+        self._scratch = (np.empty((b, n - 1)), np.empty((b, n - 1)), np.empty((3 * n, b)),
+                         np.empty((3 * n, b)))
         #: the ToF noise's -u1 (then its log1p) and phases, per sub-step (2-D only)
         self._tof_noise = np.empty((2, b, self.substeps, 4 * n) if self.two_d else (2, 1, 1, 1))
         #: threads that step a batch of at least PARALLEL_MIN_BATCH environments
