@@ -29,8 +29,10 @@ polynomial of additions and multiplications (the C library's scalar cos cost abo
 a fifth of a step). ``sin`` and ``cos`` of the 2-D headings and ToF rays are the C
 library's, which is what numpy's float64 sin/cos compute on x86-64
 (tests/sim/test_fastpath.py would show a machine where they do not).
-The link pass reads the polygon edges as padded columns (edge_columns) and tests
-them without branches, so that the loop over the edges runs on SIMD lanes.
+The link pass and the normal draws' uniforms work on blocks of links and of
+environments (_block_crossings, _block_draws): the polygon edges as columns
+(edge_columns) tested without branches against a whole block of links, and the
+uniforms drawn along rows of environments, so that the inner loops run on SIMD lanes.
 """
 
 from __future__ import annotations
