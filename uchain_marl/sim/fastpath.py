@@ -755,8 +755,8 @@ def _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_
 
     Leaves, for the numpy pass between the kernels (see FastPath.step), each link's
     ``d / d0`` and ``10 alpha`` (RSSI = 10 alpha log10(d / d0)) and the Box-Muller
-    arguments ``-u1`` and ``u2`` of this step's optic-flow (columns 0..slots-1)
-    and measurement noise (slots + 2 slot + side) normals.
+    arguments ``-u1`` and ``u2`` of this step's optic-flow (rows 0..slots-1) and
+    measurement noise (row slots + 2 slot + side) normals, one column per environment.
     """
     (keys, step_count, t, s, xy, yaw, v_body, v_along, status, arm_timer, since_launch, est, init,
      unheard_s, neigh_speed, neighbours, raw, received, relay_cmd, head_cmd, speed_limit, head_override,
