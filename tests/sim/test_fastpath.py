@@ -32,6 +32,8 @@ CASES = {
     "random-masked-resets-2d": ("random", {"dynamics": "2d"}, 4, 200, 70),
     # more links in one step than a block of the link pass holds (fastpath.LINK_BLOCK)
     "many-links": ("paper-b", {"dynamics": "centerline"}, 100, 40, 0),
+    # a tunnel per environment, more environments than a block's draws hold (fastpath.LINK_BLOCK)
+    "many-tunnels": ("random", {"dynamics": "centerline"}, 300, 25, 0),
     # 2-D walls: slides along them after the bend
     "wall-slide-2d": ("paper-explore", {"radio": NO_CENTERING,
                                         "head": {"mode": "explore", "speed_mps": 0.3, "travel_s": 45.0}},
@@ -93,6 +95,8 @@ def test_numba_backend_steps_bit_identical_to_numpy(case):
     assert np.array_equal(ref.observations(), fast.observations())
     if case in ("paper-explore", "firmware"):
         assert launched > 0, "the case should exercise take-offs"
+    if case == "many-tunnels":
+        assert batch > fastpath.LINK_BLOCK and len(ref.tunnels.length) == batch
     if case == "many-links":
         links = (ref.status == core.FLYING).sum() + batch  # the head's link and each flying relay's
         assert links > fastpath.LINK_BLOCK, "the case should fill more than one block of links"
@@ -137,7 +141,7 @@ def test_pairwise_sum_adds_in_numpys_order(length):
     """The rock length sums interval widths like numpy's np.sum (pairwise, 8 accumulators)."""
     rng = np.random.default_rng(length)
     values = rng.standard_normal(length) * 10.0 ** rng.integers(-8, 9, length)
-    frames, left = fastpath.link_scratch(1, fastpath.LINK_BLOCK)[5:7]  # the stack the kernels hand it
+    frames, left = fastpath.link_scratch(1, fastpath.EDGE_LANES, fastpath.LINK_BLOCK)[5:7]  # the kernels' stack
     assert fastpath.pairwise_sum_into(values, 0, length, frames, left) == values.sum()
 
 

@@ -253,10 +253,21 @@ def _inside(edges, g, x, y):
     return _crossing_count(edges, g, x, y, x + _INSIDE_RAY_X_M, y + _INSIDE_RAY_Y_M) % 2 == 1
 
 
+#: the edge columns are padded to a multiple of this many edges (SIMD lanes)
+EDGE_LANES = 8
+
+
 def edge_columns(edges: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """TunnelBatch.edges (G, E, 2, 2) as four contiguous (G, E) arrays x0, y0, x1, y1."""
-    return (np.ascontiguousarray(edges[:, :, 0, 0]), np.ascontiguousarray(edges[:, :, 0, 1]),
-            np.ascontiguousarray(edges[:, :, 1, 0]), np.ascontiguousarray(edges[:, :, 1, 1]))
+    """TunnelBatch.edges (G, E, 2, 2) as four contiguous (G, E') arrays x0, y0, x1, y1, E'
+    padded up to a multiple of EDGE_LANES with zero-length edges, which no segment crosses
+    (both ends on the same side of every line; the hit parameter reads 0 / 0)."""
+    g, e = edges.shape[:2]
+    padded = -(-e // EDGE_LANES) * EDGE_LANES
+    cols = np.zeros((4, g, padded))
+    cols[:, :, e:] = 1e9  # far from any tunnel, and zero-length
+    cols[0, :, :e], cols[1, :, :e] = edges[:, :, 0, 0], edges[:, :, 0, 1]
+    cols[2, :, :e], cols[3, :, :e] = edges[:, :, 1, 0], edges[:, :, 1, 1]
+    return cols[0].copy(), cols[1].copy(), cols[2].copy(), cols[3].copy()
 
 
 #: links per block of the advance kernels' link pass (the length of its scratch arrays)
@@ -282,36 +293,48 @@ def _edge_test(e0x, e0y, e1x, e1y, ox, oy, dx, dy, rdx, rdy):
 
 
 @inline_kernel
-def _block_crossings(ex0, ey0, ex1, ey1, single, ints, reals, count, t_all):
-    """Every edge against the first ``count`` links of a block (link_scratch): each edge's
-    hit parameter (or -1) into t_all[e, k], the hit count and _inside's ray-crossing count
-    into ints. Edges outermost and links innermost, so the links run on SIMD lanes
-    (unsigned indices: no wrap-around checks); one tunnel for all is a separate loop
-    whose edge coordinates are scalars."""
+def _block_crossings(ex0, ey0, ex1, ey1, n_edges, ints, reals, count, t_all):
+    """One tunnel for all: its first ``n_edges`` edges (edge_columns) against the first
+    ``count`` links of a block (link_scratch): each edge's hit parameter (or -1) into
+    t_all[e, k], the hit count and _inside's ray-crossing count into ints. Edges
+    outermost, their coordinates scalars, and the links on SIMD lanes (unsigned indices:
+    no wrap-around checks)."""
     for k in range(count):
         ints[_L_HITS, np.uint64(k)] = 0
         ints[_L_PARITY, np.uint64(k)] = 0
+    for e in range(n_edges):
+        e0x, e0y, e1x, e1y = ex0[0, e], ey0[0, e], ex1[0, e], ey1[0, e]
+        for k in range(count):
+            u = np.uint64(k)
+            t, hit, ray_hit = _edge_test(e0x, e0y, e1x, e1y, reals[_L_OX, u], reals[_L_OY, u],
+                                         reals[_L_DX, u], reals[_L_DY, u], reals[_L_RDX, u], reals[_L_RDY, u])
+            t_all[e, u] = t
+            ints[_L_HITS, u] += hit
+            ints[_L_PARITY, u] += ray_hit
+
+
+@inline_kernel
+def _crossings_and_inside(ex0, ey0, ex1, ey1, g, ox, oy, qx, qy, t_all, t_out):
+    """A tunnel per environment: the hit parameters of the segment o -> q in edge order
+    into t_out, and _inside of o, in one pass over tunnel g's padded edge columns
+    (edge_columns), on SIMD lanes: (how many hits, inside). Links on the lanes, as in
+    _block_crossings, would gather every edge coordinate (measured 1.34x slower a step
+    on the random scenario)."""
+    dx, dy = qx - ox, qy - oy
+    rdx, rdy = (ox + _INSIDE_RAY_X_M) - ox, (oy + _INSIDE_RAY_Y_M) - oy
+    hits, parity = 0, 0
     for e in range(ex0.shape[1]):
-        if single:
-            e0x, e0y, e1x, e1y = ex0[0, e], ey0[0, e], ex1[0, e], ey1[0, e]
-            for k in range(count):
-                u = np.uint64(k)
-                t, hit, ray_hit = _edge_test(e0x, e0y, e1x, e1y, reals[_L_OX, u], reals[_L_OY, u],
-                                             reals[_L_DX, u], reals[_L_DY, u], reals[_L_RDX, u],
-                                             reals[_L_RDY, u])
-                t_all[e, u] = t
-                ints[_L_HITS, u] += hit
-                ints[_L_PARITY, u] += ray_hit
-        else:
-            for k in range(count):
-                u = np.uint64(k)
-                g = ints[_L_TUNNEL, u]
-                t, hit, ray_hit = _edge_test(ex0[g, e], ey0[g, e], ex1[g, e], ey1[g, e], reals[_L_OX, u],
-                                             reals[_L_OY, u], reals[_L_DX, u], reals[_L_DY, u],
-                                             reals[_L_RDX, u], reals[_L_RDY, u])
-                t_all[e, u] = t
-                ints[_L_HITS, u] += hit
-                ints[_L_PARITY, u] += ray_hit
+        t, hit, ray_hit = _edge_test(ex0[g, e], ey0[g, e], ex1[g, e], ey1[g, e], ox, oy, dx, dy, rdx, rdy)
+        t_all[e] = t
+        hits += hit
+        parity += ray_hit
+    count = 0
+    if hits:
+        for e in range(ex0.shape[1]):
+            if t_all[e] > 0:
+                t_out[count] = t_all[e]
+                count += 1
+    return count, parity % 2 == 1
 
 
 #: numpy's pairwise summation: blocks up to this size are summed with 8 accumulators
@@ -403,18 +426,10 @@ def _insertion_sort(a, n):
 
 
 @inline_kernel
-def _link_factors(k, ints, reals, t_all, prm, walls_mode, t_hits, widths, frames, left):
-    """RadioModel.true_rssi's ``d / d0`` and ``10 alpha`` of link k of a block (no
-    extensions), with tunnel.obstruction's rock length, from _block_crossings."""
-    n_edges = t_all.shape[0]
-    count = 0
-    if ints[_L_HITS, k]:
-        for e in range(n_edges):  # the hits in edge order
-            if t_all[e, k] > 0:
-                t_hits[count] = t_all[e, k]
-                count += 1
-    start_inside = ints[_L_PARITY, k] % 2 == 1
-    dx, dy = reals[_L_DX, k], reals[_L_DY, k]
+def _link_factors(count, start_inside, t_hits, dx, dy, n_edges, prm, walls_mode, widths, frames, left):
+    """RadioModel.true_rssi's ``d / d0`` and ``10 alpha`` of one link (no extensions), with
+    tunnel.obstruction's rock length, from its crossings: ``count`` hit parameters in
+    edge order in t_hits, whether its origin is inside, its direction d."""
     length = math.sqrt(dx * dx + dy * dy)
     if walls_mode:
         extra = prm[P_ALPHA_PER_WALL] * count
@@ -445,14 +460,29 @@ def _link_factors(k, ints, reals, t_all, prm, walls_mode, t_hits, widths, frames
 
 
 @inline_kernel
+def _block_link_factors(k, ints, reals, t_all, prm, walls_mode, t_hits, widths, frames, left):
+    """_link_factors of link k of a block, from _block_crossings."""
+    n_edges = t_all.shape[0]
+    count = 0
+    if ints[_L_HITS, k]:
+        for e in range(n_edges):  # the hits in edge order
+            if t_all[e, k] > 0:
+                t_hits[count] = t_all[e, k]
+                count += 1
+    return _link_factors(count, ints[_L_PARITY, k] % 2 == 1, t_hits, reals[_L_DX, k], reals[_L_DY, k],
+                         n_edges, prm, walls_mode, widths, frames, left)
+
+
+@inline_kernel
 def _link_pass(ex0, ey0, ex1, ey1, prm, walls_mode, scratch, count, ratio, ten_alpha):
-    """The ``d / d0`` and ``10 alpha`` of a block's first ``count`` links into ratio and ten_alpha."""
+    """One tunnel for all: the ``d / d0`` and ``10 alpha`` of a block's first ``count`` links
+    into ratio and ten_alpha."""
     ints, reals, t_all, t_hits, widths, frames, left = scratch[:7]
-    _block_crossings(ex0, ey0, ex1, ey1, ex0.shape[0] == 1, ints, reals, count, t_all)
+    _block_crossings(ex0, ey0, ex1, ey1, t_all.shape[0], ints, reals, count, t_all)
     for k in range(count):
         b, j = ints[_L_ENV, k], ints[_L_SLOT, k]
-        ratio[b, j], ten_alpha[b, j] = _link_factors(k, ints, reals, t_all, prm, walls_mode, t_hits, widths,
-                                                     frames, left)
+        ratio[b, j], ten_alpha[b, j] = _block_link_factors(k, ints, reals, t_all, prm, walls_mode, t_hits,
+                                                           widths, frames, left)
 
 
 # ------------------------------------------------------------------------ step
@@ -733,16 +763,17 @@ def _block_draws(bases, first, stop, n, neg_u1, phase):
 
 
 @kernel
-def link_scratch(n_edges, n_links):
-    """The scratch of the advance kernels' blocks of n_links links and E polygon edges
-    (one per parallel task). The link pass's: per link, its environment, slot, tunnel, hit
+def link_scratch(n_edges, n_columns, n_links):
+    """The scratch of the advance kernels' blocks of n_links links, for E polygon edges in
+    E' edge columns (one per parallel task). The link pass's: per link, its environment, slot, tunnel, hit
     count and ray-crossing count (5, n_links) and its origin, direction and _inside's ray
     direction (6, n_links); every edge's hit parameter (E, n_links); the hits' (E,),
     interval widths (E + 1,) and pairwise_sum_into's stack. Then the four normal-draw
-    stream words of each environment of a block (4, n_links)."""
+    stream words of each environment of a block (4, n_links), and one link's parameter
+    for each of the E' edge columns (_crossings_and_inside, a tunnel per environment)."""
     return (np.empty((5, n_links), dtype=np.int64), np.empty((6, n_links)), np.empty((n_edges, n_links)),
             np.empty(n_edges), np.empty(n_edges + 1), np.empty((_PAIRWISE_DEPTH, 3), dtype=np.int64),
-            np.empty(_PAIRWISE_DEPTH), np.empty((4, n_links), dtype=np.uint64))
+            np.empty(_PAIRWISE_DEPTH), np.empty((4, n_links), dtype=np.uint64), np.empty(n_columns))
 
 
 @inline_kernel
@@ -766,7 +797,8 @@ def _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_
     substeps, head_mode, base_raw, walls_mode = config[0], config[1], config[2], config[3]
     n = s.shape[1]
     r = n - 2
-    ints, reals, bases = scratch[0], scratch[1], scratch[7]
+    ints, reals, t_hits, widths, frames, left, bases, t_columns = scratch[0], scratch[1], *scratch[3:]
+    capacity, n_edges, single = ints.shape[1], edges.shape[1], ex0.shape[0] == 1
     block_links, block_first = 0, first
     for b in range(first, stop):
         g = b if length.shape[0] > 1 else 0
@@ -888,13 +920,20 @@ def _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_
                     unheard_s[b, j, side] = 0.0
                     neigh_speed[b, j, side] = 0.0
                     neighbours[b, j, side] = new
-        # 7. each member's back link: distance and attenuation factor, in blocks of links
-        # (_link_pass), the link's ends and _inside's ray collected here
+        # 7. each member's back link: distance and attenuation factor; with one tunnel for
+        # all, in blocks of links (_link_pass), the link's ends and _inside's ray collected here
         for j in range(n - 1):
             ratio[b, j], ten_alpha[b, j] = 1.0, 0.0
             if j == 0 or status[b, j - 1] == FLYING:
                 q = neighbours[b, j, BACK]
                 ox, oy = xy[b, j, 0], xy[b, j, 1]
+                if not single:
+                    hits, inside = _crossings_and_inside(ex0, ey0, ex1, ey1, g, ox, oy, xy[b, q, 0],
+                                                         xy[b, q, 1], t_columns, t_hits)
+                    ratio[b, j], ten_alpha[b, j] = _link_factors(hits, inside, t_hits, xy[b, q, 0] - ox,
+                                                                 xy[b, q, 1] - oy, n_edges, prm, walls_mode,
+                                                                 widths, frames, left)
+                    continue
                 k = block_links
                 ints[_L_ENV, k], ints[_L_SLOT, k], ints[_L_TUNNEL, k] = b, j, g
                 reals[_L_OX, k], reals[_L_OY, k] = ox, oy
@@ -902,9 +941,9 @@ def _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_
                 reals[_L_RDX, k] = (ox + _INSIDE_RAY_X_M) - ox
                 reals[_L_RDY, k] = (oy + _INSIDE_RAY_Y_M) - oy
                 block_links += 1
-        # (every environment has its head's link: a block has at most as many environments as links)
-        if block_links > ints.shape[1] - (n - 1) or b == stop - 1:
-            _link_pass(ex0, ey0, ex1, ey1, prm, walls_mode, scratch, block_links, ratio, ten_alpha)
+        if (block_links > capacity - (n - 1) or b - block_first + 1 == capacity or b == stop - 1):
+            if block_links:
+                _link_pass(ex0, ey0, ex1, ey1, prm, walls_mode, scratch, block_links, ratio, ten_alpha)
             _block_draws(bases, block_first, b + 1, n, neg_u1, phase)
             block_links = 0
             block_first = b + 1
@@ -1092,11 +1131,12 @@ def _kalman(estimate, variance, initialised, ok, measurement, separation, kalman
 def _advance_parallel(action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase, tof_noise,
                       joined):
     size = action.shape[0]
-    n_edges, n_links = geometry[5].shape[1], max(LINK_BLOCK, state[3].shape[1] - 1)
+    n_edges, n_columns = geometry[5].shape[1], geometry[11].shape[1]
+    n_links = max(LINK_BLOCK, state[3].shape[1] - 1)
     for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
         first = np.int64(chunk) * PARALLEL_CHUNK  # prange's index is unsigned
         stop = min(first + PARALLEL_CHUNK, size)
-        scratch = link_scratch(n_edges, n_links)
+        scratch = link_scratch(n_edges, n_columns, n_links)
         if config[4]:  # two_d
             _advance_range_2d(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1,
                               phase, tof_noise, joined, scratch)
@@ -1243,7 +1283,8 @@ class FastPath:
                 tb.seg_start, tb.seg_tangent, tb.cum_s, tb.seg_mask.sum(axis=1).astype(np.int64),
                 tb.seg_heading, tb.edges, tb.length, tb.seg_length, tb.seg_mask, np.cos(tb.seg_heading),
                 np.sin(tb.seg_heading), *edge_columns(tb.edges))
-            self._link_scratch = link_scratch(tb.edges.shape[1], max(LINK_BLOCK, self._n_slots - 1))
+            self._link_scratch = link_scratch(tb.edges.shape[1], self._geometry_arrays[-1].shape[1],
+                                              max(LINK_BLOCK, self._n_slots - 1))
             self._tunnels = tunnels
         return self._geometry_arrays
 
