@@ -29,10 +29,11 @@ polynomial of additions and multiplications (the C library's scalar cos cost abo
 a fifth of a step). ``sin`` and ``cos`` of the 2-D headings and ToF rays are the C
 library's, which is what numpy's float64 sin/cos compute on x86-64
 (tests/sim/test_fastpath.py would show a machine where they do not).
-The link pass and the normal draws' uniforms work on blocks of links and of
-environments (_block_crossings, _block_draws): the polygon edges as columns
-(edge_columns) tested without branches against a whole block of links, and the
-uniforms drawn along rows of environments, so that the inner loops run on SIMD lanes.
+The link pass tests the polygon edges (as padded columns, edge_columns) without
+branches: against a whole block of links when all environments share one tunnel
+(_block_crossings, links on SIMD lanes), one link at a time over its tunnel's columns
+when each has its own (_crossings_and_inside, edges on the lanes). The normal draws'
+uniforms are drawn per block of environments along rows (_block_draws).
 """
 
 from __future__ import annotations
