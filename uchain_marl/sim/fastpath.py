@@ -274,7 +274,7 @@ def edge_columns(edges: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
 #: links per block of the advance kernels' link pass (the length of its scratch arrays)
 LINK_BLOCK = 256
 #: rows of the link pass's integer and real scratch (link_scratch)
-(_L_ENV, _L_SLOT, _L_TUNNEL, _L_HITS, _L_PARITY) = range(5)
+(_L_ENV, _L_SLOT, _L_HITS, _L_PARITY) = range(4)
 (_L_OX, _L_OY, _L_DX, _L_DY, _L_RDX, _L_RDY) = range(6)
 
 
@@ -766,13 +766,13 @@ def _block_draws(bases, first, stop, n, neg_u1, phase):
 @kernel
 def link_scratch(n_edges, n_columns, n_links):
     """The scratch of the advance kernels' blocks of n_links links, for E polygon edges in
-    E' edge columns (one per parallel task). The link pass's: per link, its environment, slot, tunnel, hit
-    count and ray-crossing count (5, n_links) and its origin, direction and _inside's ray
-    direction (6, n_links); every edge's hit parameter (E, n_links); the hits' (E,),
+    E' edge columns (one per parallel task). The link pass's: per link, its environment,
+    slot, hit count and ray-crossing count (4, n_links) and its origin, direction and
+    _inside's ray direction (6, n_links); every edge's hit parameter (E, n_links); the hits' (E,),
     interval widths (E + 1,) and pairwise_sum_into's stack. Then the four normal-draw
     stream words of each environment of a block (4, n_links), and one link's parameter
     for each of the E' edge columns (_crossings_and_inside, a tunnel per environment)."""
-    return (np.empty((5, n_links), dtype=np.int64), np.empty((6, n_links)), np.empty((n_edges, n_links)),
+    return (np.empty((4, n_links), dtype=np.int64), np.empty((6, n_links)), np.empty((n_edges, n_links)),
             np.empty(n_edges), np.empty(n_edges + 1), np.empty((_PAIRWISE_DEPTH, 3), dtype=np.int64),
             np.empty(_PAIRWISE_DEPTH), np.empty((4, n_links), dtype=np.uint64), np.empty(n_columns))
 
@@ -936,13 +936,13 @@ def _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_
                                                                  widths, frames, left)
                     continue
                 k = block_links
-                ints[_L_ENV, k], ints[_L_SLOT, k], ints[_L_TUNNEL, k] = b, j, g
+                ints[_L_ENV, k], ints[_L_SLOT, k] = b, j
                 reals[_L_OX, k], reals[_L_OY, k] = ox, oy
                 reals[_L_DX, k], reals[_L_DY, k] = xy[b, q, 0] - ox, xy[b, q, 1] - oy
                 reals[_L_RDX, k] = (ox + _INSIDE_RAY_X_M) - ox
                 reals[_L_RDY, k] = (oy + _INSIDE_RAY_Y_M) - oy
                 block_links += 1
-        if (block_links > capacity - (n - 1) or b - block_first + 1 == capacity or b == stop - 1):
+        if block_links > capacity - (n - 1) or b - block_first + 1 == capacity or b == stop - 1:
             if block_links:
                 _link_pass(ex0, ey0, ex1, ey1, prm, walls_mode, scratch, block_links, ratio, ten_alpha)
             _block_draws(bases, block_first, b + 1, n, neg_u1, phase)
