@@ -141,7 +141,7 @@ def test_pairwise_sum_adds_in_numpys_order(length):
     """The rock length sums interval widths like numpy's np.sum (pairwise, 8 accumulators)."""
     rng = np.random.default_rng(length)
     values = rng.standard_normal(length) * 10.0 ** rng.integers(-8, 9, length)
-    frames, left = fastpath.link_scratch(1, fastpath.EDGE_LANES, fastpath.LINK_BLOCK)[5:7]  # kernels' stack
+    frames, left = fastpath.link_scratch(1, fastpath.EDGE_LANES, 5)[5:7]  # kernels' stack
     assert fastpath.pairwise_sum_into(values, 0, length, frames, left) == values.sum()
 
 

@@ -764,14 +764,16 @@ def _block_draws(bases, first, stop, n, neg_u1, phase):
 
 
 @kernel
-def link_scratch(n_edges, n_columns, n_links):
-    """The scratch of the advance kernels' blocks of n_links links, for E polygon edges in
-    E' edge columns (one per parallel task). The link pass's: per link, its environment,
+def link_scratch(n_edges, n_columns, n_slots):
+    """The scratch of the advance kernels' blocks of n_links = max(LINK_BLOCK, slots - 1)
+    links (one environment's links always fit), for E polygon edges in E' edge columns
+    (one per parallel task). The link pass's: per link, its environment,
     slot, hit count and ray-crossing count (4, n_links) and its origin, direction and
     _inside's ray direction (6, n_links); every edge's hit parameter (E, n_links); the hits' (E,),
     interval widths (E + 1,) and pairwise_sum_into's stack. Then the four normal-draw
     stream words of each environment of a block (4, n_links), and one link's parameter
     for each of the E' edge columns (_crossings_and_inside, a tunnel per environment)."""
+    n_links = max(LINK_BLOCK, n_slots - 1)
     return (np.empty((4, n_links), dtype=np.int64), np.empty((6, n_links)), np.empty((n_edges, n_links)),
             np.empty(n_edges), np.empty(n_edges + 1), np.empty((_PAIRWISE_DEPTH, 3), dtype=np.int64),
             np.empty(_PAIRWISE_DEPTH), np.empty((4, n_links), dtype=np.uint64), np.empty(n_columns))
@@ -1133,11 +1135,10 @@ def _advance_parallel(action, state, geometry, prm, config, ratio, ten_alpha, ne
                       joined):
     size = action.shape[0]
     n_edges, n_columns = geometry[5].shape[1], geometry[11].shape[1]
-    n_links = max(LINK_BLOCK, state[3].shape[1] - 1)
     for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
         first = np.int64(chunk) * PARALLEL_CHUNK  # prange's index is unsigned
         stop = min(first + PARALLEL_CHUNK, size)
-        scratch = link_scratch(n_edges, n_columns, n_links)
+        scratch = link_scratch(n_edges, n_columns, state[3].shape[1])
         if config[4]:  # two_d
             _advance_range_2d(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1,
                               phase, tof_noise, joined, scratch)
@@ -1285,7 +1286,7 @@ class FastPath:
                 tb.seg_heading, tb.edges, tb.length, tb.seg_length, tb.seg_mask, np.cos(tb.seg_heading),
                 np.sin(tb.seg_heading), *edge_columns(tb.edges))
             self._link_scratch = link_scratch(tb.edges.shape[1], self._geometry_arrays[-1].shape[1],
-                                              max(LINK_BLOCK, self._n_slots - 1))
+                                              self._n_slots)
             self._tunnels = tunnels
         return self._geometry_arrays
 
