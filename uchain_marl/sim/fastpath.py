@@ -745,16 +745,18 @@ STATE_ARRAYS = tuple(dict.fromkeys(ADVANCE_ARRAYS + RADIO_ARRAYS + RADIO_EXTRA_A
 @inline_kernel
 def _block_draws(bases, first, stop, n, neg_u1, phase):
     """rng.normal's uniforms -u1 and u2 of environments first..stop-1 from their stream words
-    (bases[:, b - first]): the flow's (n, rows 0..n-1) and the measurement noise's (2 n,
-    element 2 slot + side in rows n..3n-1), environments along each row (SIMD lanes).
+    (bases[:, b - first]): the flow's of slots 0..n-2 (rows 0..n-2) and the measurement
+    noise's of elements 1..2 n-2 (element 2 slot + side in row n - 2 + element),
+    environments along each row (SIMD lanes).
 
-    Counter-based draws are independent per element, so every element is drawn, without
-    branches: the ones no packet or flow reading uses (the base's flow, non-members' and
-    the chain ends' outer sides) are never read.
+    Counter-based draws are independent per element, so the three that no reading can use
+    (the base's flow, the head's front side, the base's back side) are skipped, and the
+    rest drawn without branches: the ones that no packet or flow reading of this step
+    uses (non-members' sides, lost packets) are never read.
     """
-    for row in range(3 * n):
-        flow = row < n
-        element = row if flow else row - n
+    for row in range(3 * n - 3):
+        flow = row < n - 1
+        element = row if flow else row - (n - 2)
         words_u1, words_u2 = (bases[0], bases[1]) if flow else (bases[2], bases[3])
         for k in range(stop - first):
             u = np.uint64(k)  # unsigned: no wrap-around checks, so the loop vectorises
@@ -789,8 +791,9 @@ def _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_
 
     Leaves, for the numpy pass between the kernels (see FastPath.step), each link's
     ``d / d0`` and ``10 alpha`` (RSSI = 10 alpha log10(d / d0)) and the Box-Muller
-    arguments ``-u1`` and ``u2`` of this step's optic-flow (rows 0..slots-1) and
-    measurement noise (row slots + 2 slot + side) normals, one column per environment.
+    arguments ``-u1`` and ``u2`` of this step's optic-flow (rows 0..slots-2) and
+    measurement noise (row slots - 2 + 2 slot + side) normals, one column per environment
+    (_block_draws).
     """
     (keys, step_count, t, s, xy, yaw, v_body, v_along, status, arm_timer, since_launch, est, init,
      unheard_s, neigh_speed, neighbours, raw, received, relay_cmd, head_cmd, speed_limit, head_override,
@@ -1027,10 +1030,10 @@ def _radio_range(first, stop, state, settled_s, prm, ten_alpha, log10_ratio, nor
             loss_back = uniform_at(loss_base, 2 * j + 1) if has_back else 1.0
             blackout_front = blackout[b, j] or blackout[b, front]
             blackout_back = blackout[b, j] or blackout[b, back]
-            sent_front = has_front and loss_front >= packet_loss[b] and not blackout_front
-            sent_back = has_back and loss_back >= packet_loss[b] and not blackout_back
-            noise_front = normals[n + 2 * j, b] if sent_front else 0.0
-            noise_back = normals[n + 2 * j + 1, b] if sent_back else 0.0
+            sent_front = has_front & (loss_front >= packet_loss[b]) & (not blackout_front)
+            sent_back = has_back & (loss_back >= packet_loss[b]) & (not blackout_back)
+            noise_front = normals[n - 2 + 2 * j, b] if sent_front else 0.0
+            noise_back = normals[n - 1 + 2 * j, b] if sent_back else 0.0
             ok_front, meas_front = _packet(sent_front, true_front, noise_front * noise_sd, loss_front,
                                            packet_loss[b], lost_db, blackout_front)
             ok_back, meas_back = _packet(sent_back, true_back, noise_back * noise_sd, loss_back,
@@ -1108,7 +1111,7 @@ def _packet(has_side, true_db, noise_db, loss_u, packet_loss, lost_db, blacked_o
     """One packet (rssi measure): (received, raw RSSI). Lost at random, when its RSSI
     reads past lost, and when either end is blacked out."""
     value = true_db + noise_db
-    ok = has_side and loss_u >= packet_loss and value <= lost_db and not blacked_out
+    ok = has_side & (loss_u >= packet_loss) & (value <= lost_db) & (not blacked_out)
     return ok, value
 
 
@@ -1266,9 +1269,9 @@ class FastPath:
         self._radio_state = operator.attrgetter(*RADIO_ARRAYS)
         b, n = sim.batch_size, sim.n_slots
         #: d / d0 (then its log10), 10 alpha, -u1 (then its log1p) and the Box-Muller phases
-        #: (rows: the step's 3 n normals; columns: environments; see _block_draws)
-        self._scratch = (np.empty((b, n - 1)), np.empty((b, n - 1)), np.empty((3 * n, b)),
-                         np.empty((3 * n, b)))
+        #: (rows: the step's 3 n - 3 usable normals; columns: environments; see _block_draws)
+        self._scratch = (np.empty((b, n - 1)), np.empty((b, n - 1)), np.empty((3 * n - 3, b)),
+                         np.empty((3 * n - 3, b)))
         #: the ToF noise's -u1 (then its log1p) and phases, per sub-step (2-D only)
         self._tof_noise = np.empty((2, b, self.substeps, 4 * n) if self.two_d else (2, 1, 1, 1))
         #: threads that step a batch of at least PARALLEL_MIN_BATCH environments
