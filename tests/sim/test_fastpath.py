@@ -54,7 +54,11 @@ CASES = {
     "faults-2d": ("faults-link_blackout", {"faults": [
         {"kind": "tof_failure", "relay": 1, "at_s": 30, "duration_s": 10},
         {"kind": "optic_flow_failure", "relay": 2, "at_s": 35}]}, 2, 300, 0),
+    # the kernels compiled for the slot count (fastpath.slot_tuple) in 2-D, on a small batch
+    "specialized-2d": ("random", {"dynamics": "2d"}, 4, 150, 60),
 }
+#: cases run with the kernels compiled for their slot count (many-tunnels gets them by its size)
+SPECIALIZED = {"specialized-2d", "many-tunnels"}
 
 def _assert_same_state(ref: ChainSim, fast: ChainSim, where: str) -> None:
     for name in fastpath.STATE_ARRAYS:
@@ -64,13 +68,16 @@ def _assert_same_state(ref: ChainSim, fast: ChainSim, where: str) -> None:
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
-def test_numba_backend_steps_bit_identical_to_numpy(case):
+def test_numba_backend_steps_bit_identical_to_numpy(case, monkeypatch):
     name, overrides, batch, steps, reset_every = CASES[case]
     scenario = load_scenario(name).with_overrides(**overrides)
     base_signal = "raw" if case == "paper-explore" else "filtered"
+    if case == "specialized-2d":
+        monkeypatch.setenv(fastpath.SPECIALIZE_ENV, "1")
     ref = ChainSim(scenario, batch, base_signal=base_signal, backend="numpy")
     fast = ChainSim(scenario, batch, base_signal=base_signal, backend="numba")
     assert (ref.backend, fast.backend) == ("numpy", "numba")
+    assert len(fast._fast.slots) == (fast.n_slots if case in SPECIALIZED else 0)
     ref.reset(11)
     fast.reset(11)
     policy = make_policy("uchain-k").bind(scenario.radio)
@@ -111,6 +118,8 @@ def test_env_k_of_a_numba_batch_equals_a_single_numba_env():
     batch = ChainSim(scenario, big, backend="numba")
     batch._fast.threads = 2  # the parallel kernels (one thread runs them where there is one core)
     single = ChainSim(scenario, 1, backend="numba")
+    # and the kernels compiled for the slot count against the ones that read it from the arrays
+    assert len(batch._fast.slots) == batch.n_slots and single._fast.slots == ()
     batch.reset(20)
     single.reset(20 + big - 1)
     actions = np.random.default_rng(0).uniform(-1, 1, (60, big, scenario.relays))
@@ -120,6 +129,21 @@ def test_env_k_of_a_numba_batch_equals_a_single_numba_env():
     for name in fastpath.STATE_ARRAYS:
         assert np.array_equal(getattr(batch, name)[-1:], getattr(single, name), equal_nan=True), name
     np.testing.assert_array_equal(batch.observations()[-1:], single.observations())
+
+
+def test_slot_specialization_choice(monkeypatch):
+    scenario = load_scenario("paper-a").with_overrides(dynamics="centerline")
+    small, big = 2, fastpath.SPECIALIZE_MIN_BATCH
+    monkeypatch.delenv(fastpath.SPECIALIZE_ENV, raising=False)
+    assert ChainSim(scenario, small)._fast.slots == ()
+    assert ChainSim(scenario, big)._fast.slots == (0,) * (scenario.relays + 2)
+    monkeypatch.setenv(fastpath.SPECIALIZE_ENV, "1")
+    assert len(ChainSim(scenario, small)._fast.slots) == scenario.relays + 2
+    monkeypatch.setenv(fastpath.SPECIALIZE_ENV, "0")
+    assert ChainSim(scenario, big)._fast.slots == ()
+    monkeypatch.setenv(fastpath.SPECIALIZE_ENV, "yes")
+    with pytest.raises(ValueError, match="UCHAIN_SIM_SPECIALIZE: must be auto, 1 or 0"):
+        ChainSim(scenario, small)
 
 
 def test_backend_choice():

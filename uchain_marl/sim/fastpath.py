@@ -83,6 +83,11 @@ PARALLEL_CHUNK = 64
 #: environment variable: threads of the fast path (default 1; a busy machine's cores make
 #: a parallel loop wait for its slowest thread)
 THREADS_ENV = "UCHAIN_SIM_THREADS"
+#: batches at least this large get kernels compiled for their slot count (slot_tuple)
+SPECIALIZE_MIN_BATCH = 256
+#: environment variable: "auto" (the default: from SPECIALIZE_MIN_BATCH environments on),
+#: "1" (always) or "0" (never) compile the kernels for the slot count
+SPECIALIZE_ENV = "UCHAIN_SIM_SPECIALIZE"
 
 # numpy's error model: a float division follows IEEE (inf, nan) as in the numpy
 # reference, without the checks that would raise ZeroDivisionError
@@ -782,7 +787,7 @@ def link_scratch(n_edges, n_columns, n_slots):
 
 
 @inline_kernel
-def _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
+def _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
                   tof_noise, joined, scratch, two_d):
     """ChainSim.step up to the radio's RSSI for environments first..stop-1 (one slot at a time).
 
@@ -801,7 +806,7 @@ def _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_
     (seg_start, seg_tangent, cum_s, nseg, seg_heading, edges, length, seg_length, seg_mask, seg_cos,
      seg_sin, ex0, ey0, ex1, ey1) = geometry
     substeps, head_mode, base_raw, walls_mode = config[0], config[1], config[2], config[3]
-    n = s.shape[1]
+    n = len(slots) if len(slots) > 0 else s.shape[1]  # a compile-time constant (slot_tuple)
     r = n - 2
     ints, reals, t_hits, widths, frames, left, bases, t_columns = scratch[0], scratch[1], *scratch[3:]
     capacity, n_edges, single = ints.shape[1], edges.shape[1], ex0.shape[0] == 1
@@ -956,24 +961,24 @@ def _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_
 
 
 @nrt_free_kernel
-def _advance_range_centerline(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1,
-                              phase, tof_noise, joined, scratch):
+def _advance_range_centerline(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha,
+                              neg_u1, phase, tof_noise, joined, scratch):
     """_advance_envs along the centerline."""
-    _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
+    _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
                   tof_noise, joined, scratch, False)
 
 
 @nrt_free_kernel
-def _advance_range_2d(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
-                      tof_noise, joined, scratch):
+def _advance_range_2d(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1,
+                      phase, tof_noise, joined, scratch):
     """_advance_envs in the plane."""
-    _advance_envs(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
+    _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
                   tof_noise, joined, scratch, True)
 
 
 @nrt_free_kernel
-def _radio_range(first, stop, state, settled_s, prm, ten_alpha, log10_ratio, normals, link_true, bottleneck,
-                 connected):
+def _radio_range(first, stop, slots, state, settled_s, prm, ten_alpha, log10_ratio, normals, link_true,
+                 bottleneck, connected):
     """The rest of ChainSim.step for environments first..stop-1: optic flow, packets, Kalman filters.
 
     Takes the numpy pass's log10(d / d0) and the step's normals (normals_into), and
@@ -981,7 +986,7 @@ def _radio_range(first, stop, state, settled_s, prm, ten_alpha, log10_ratio, nor
     """
     (keys, step_count, v_body, status, est, var, est_slow, var_slow, init, unheard_s, neigh_speed,
      neighbours, raw, received, flow, flow_ok, blackout, noise_var, packet_loss) = state
-    n = flow.shape[1]
+    n = len(slots) if len(slots) > 0 else flow.shape[1]  # a compile-time constant (slot_tuple)
     for b in range(first, stop):
         for j in range(n - 1):
             if flow_ok[b, j]:
@@ -1134,7 +1139,7 @@ def _kalman(estimate, variance, initialised, ok, measurement, separation, kalman
 
 
 @parallel_kernel
-def _advance_parallel(action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase, tof_noise,
+def _advance_parallel(slots, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase, tof_noise,
                       joined):
     size = action.shape[0]
     n_edges, n_columns = geometry[5].shape[1], geometry[11].shape[1]
@@ -1143,19 +1148,20 @@ def _advance_parallel(action, state, geometry, prm, config, ratio, ten_alpha, ne
         stop = min(first + PARALLEL_CHUNK, size)
         scratch = link_scratch(n_edges, n_columns, state[3].shape[1])
         if config[4]:  # two_d
-            _advance_range_2d(first, stop, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1,
-                              phase, tof_noise, joined, scratch)
+            _advance_range_2d(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha,
+                              neg_u1, phase, tof_noise, joined, scratch)
         else:
-            _advance_range_centerline(first, stop, action, state, geometry, prm, config, ratio, ten_alpha,
-                                      neg_u1, phase, tof_noise, joined, scratch)
+            _advance_range_centerline(first, stop, slots, action, state, geometry, prm, config, ratio,
+                                      ten_alpha, neg_u1, phase, tof_noise, joined, scratch)
 
 
 @parallel_kernel
-def _radio_parallel(state, settled_s, prm, ten_alpha, log10_ratio, normals, link_true, bottleneck, connected):
+def _radio_parallel(slots, state, settled_s, prm, ten_alpha, log10_ratio, normals, link_true, bottleneck,
+                    connected):
     size = link_true.shape[0]
     for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
         first = np.int64(chunk) * PARALLEL_CHUNK
-        _radio_range(first, min(first + PARALLEL_CHUNK, size), state, settled_s, prm, ten_alpha,
+        _radio_range(first, min(first + PARALLEL_CHUNK, size), slots, state, settled_s, prm, ten_alpha,
                      log10_ratio, normals, link_true, bottleneck, connected)
 
 
@@ -1238,6 +1244,28 @@ def _observe_parallel(status, received, raw, init, est, var, est_slow, settled_s
 
 
 # ----------------------------------------------------------------------- driver
+def slot_tuple(n_slots: int, batch_size: int) -> tuple:
+    """The slot count handed to the advance and radio kernels, as the length of a tuple.
+
+    A tuple's length is part of its numba type, so each slot count gets kernels of its
+    own (compiled once, then loaded from numba's cache), in which ``len(slots)`` is a
+    constant: LLVM unrolls the loops over slots and links and keeps fewer values in
+    registers. On one thread at 1,024 environments a step took about 35 us less: the
+    advance kernel 178 -> 149 us and radio 92 -> 88 us on paper-explore (5 slots),
+    271 -> 241 us and 107 -> 100 us on random (6 slots). The price is a compilation per
+    slot count, about 25 s for the serial centerline kernels, 27 s more for 2-D and 10 s
+    for the parallel ones on the 2-core development machine, so only batches of
+    SPECIALIZE_MIN_BATCH environments and more get them unless SPECIALIZE_ENV says
+    otherwise; the empty tuple selects the kernels that read the count from the arrays.
+    """
+    text = os.environ.get(SPECIALIZE_ENV, "auto").strip().lower()
+    if text not in ("auto", "1", "0"):
+        raise ValueError(f"{SPECIALIZE_ENV}: must be auto, 1 or 0, got {text!r}")
+    if text == "1" or (text == "auto" and batch_size >= SPECIALIZE_MIN_BATCH):
+        return (0,) * n_slots
+    return ()
+
+
 def _threads_from_env() -> int:
     text = os.environ.get(THREADS_ENV, "1")
     try:
@@ -1256,6 +1284,8 @@ class FastPath:
         self.prm = param_vector(sim.params, sim.head)
         self.substeps = int(sim.params.physics_substeps)
         self.two_d = sim.dynamics == "2d"
+        #: the slot count as a type, or () (slot_tuple)
+        self.slots = slot_tuple(sim.n_slots, sim.batch_size)
         #: the kernels' switches: physics sub-steps, head script, the base's raw take-off
         #: signal, walls shadowing, 2-D dynamics
         self.config = (self.substeps, _HEAD_MODES[sim.head.mode], sim.base_signal == "raw",
@@ -1318,8 +1348,8 @@ class FastPath:
         if self.two_d:
             _tof_draws(sim.keys, sim.step_count, self.substeps, n, tof_noise)
             np.log1p(tof_noise[0], out=tof_noise[0])
-        args = (action, self._advance_state(sim), geometry, self.prm, self.config, ratio, ten_alpha, neg_u1,
-                phase, tof_noise, joined)
+        args = (self.slots, action, self._advance_state(sim), geometry, self.prm, self.config, ratio,
+                ten_alpha, neg_u1, phase, tof_noise, joined)
         if parallel:
             _advance_parallel(*args)
         elif self.two_d:
@@ -1335,8 +1365,8 @@ class FastPath:
         bottleneck = np.empty(b)
         connected = np.empty(b, dtype=bool)
         normals = phase
-        args = (self._radio_state(sim), sim.settled_s, self.prm, ten_alpha, ratio, normals, link_true,
-                bottleneck, connected)
+        args = (self.slots, self._radio_state(sim), sim.settled_s, self.prm, ten_alpha, ratio, normals,
+                link_true, bottleneck, connected)
         if parallel:
             _radio_parallel(*args)
         else:
