@@ -1184,44 +1184,51 @@ _SIDE_FIELDS = ((O_FRONT_RAW_VALID, O_FRONT_RAW, O_FRONT_FILT_VALID, O_FRONT_FIL
 
 
 @inline_kernel
+def _obs32(value):
+    """One observation field as the reference stores it: float32, then clipped."""
+    return min(max(np.float32(value), np.float32(OBS_LOW)), np.float32(OBS_HIGH))
+
+
+@inline_kernel
 def _observe_range(first, stop, status, received, raw, init, est, var, est_slow, settled_s, flow, neigh_speed,
                    neighbours, unheard_s, relay_cmd, prm, obs):
     """ChainSim.observations of environments first..stop-1: every field computed in
-    float64, stored as float32, clipped."""
+    float64, stored once as float32, clipped (_obs32; zero where the reference leaves
+    its zeros)."""
     r = status.shape[1]
     n = r + 2
     for b in range(first, stop):
         for i in range(r):
             j = i + 1
-            for f in range(OBS_SIZE):
-                obs[b, i, f] = 0.0
             if status[b, i] != FLYING:
+                for f in range(OBS_SIZE):
+                    obs[b, i, f] = 0.0
                 continue
-            obs[b, i, O_ACTIVE] = 1.0
-            obs[b, i, O_OWN_SPEED] = flow[b, j] / prm[P_MAX_SPEED]
-            obs[b, i, O_FRONT_IS_HEAD] = 1.0 if neighbours[b, j, FRONT] == 0 else 0.0
-            obs[b, i, O_BACK_IS_BASE] = 1.0 if neighbours[b, j, BACK] == n - 1 else 0.0
-            obs[b, i, O_LAST_COMMAND] = relay_cmd[b, i] / prm[P_MAX_SPEED]
-            obs[b, i, O_SETTLED] = settled_s[b, j] / (settled_s[b, j] + prm[P_SETTLE_SCALE])
+            obs[b, i, O_ACTIVE] = _obs32(1.0)
+            obs[b, i, O_OWN_SPEED] = _obs32(flow[b, j] / prm[P_MAX_SPEED])
+            obs[b, i, O_FRONT_IS_HEAD] = _obs32(1.0 if neighbours[b, j, FRONT] == 0 else 0.0)
+            obs[b, i, O_BACK_IS_BASE] = _obs32(1.0 if neighbours[b, j, BACK] == n - 1 else 0.0)
+            obs[b, i, O_LAST_COMMAND] = _obs32(relay_cmd[b, i] / prm[P_MAX_SPEED])
+            obs[b, i, O_SETTLED] = _obs32(settled_s[b, j] / (settled_s[b, j] + prm[P_SETTLE_SCALE]))
             for side in range(2):
                 (f_raw_valid, f_raw, f_filt_valid, f_filt, f_var, f_speed, f_takeoff, f_lost_margin,
                  f_lost, f_slow) = _SIDE_FIELDS[side]
-                if received[b, j, side]:
-                    obs[b, i, f_raw_valid] = 1.0
-                    obs[b, i, f_raw] = (raw[b, j, side] - RSSI_CENTER_DB) / RSSI_SCALE_DB
+                heard = received[b, j, side]
+                obs[b, i, f_raw_valid] = _obs32(1.0 if heard else 0.0)
+                raw_db = raw[b, j, side]
+                obs[b, i, f_raw] = _obs32((raw_db - RSSI_CENTER_DB) / RSSI_SCALE_DB) if heard else 0.0
                 e = est[b, j, side]
-                if init[b, j, side]:
-                    obs[b, i, f_filt_valid] = 1.0
-                    obs[b, i, f_filt] = (e - RSSI_CENTER_DB) / RSSI_SCALE_DB
-                    obs[b, i, f_takeoff] = (prm[P_TAKEOFF] - e) / RSSI_SCALE_DB
-                    obs[b, i, f_lost_margin] = (prm[P_LOST] - e) / RSSI_SCALE_DB
-                    obs[b, i, f_slow] = (est_slow[b, j, side] - RSSI_CENTER_DB) / RSSI_SCALE_DB
-                obs[b, i, f_var] = var[b, j, side] / VAR_SCALE_DB2
-                obs[b, i, f_speed] = neigh_speed[b, j, side] / prm[P_MAX_SPEED]
-                lost = unheard_s[b, j, side] >= prm[P_TIMEOUT] or (init[b, j, side] and e > prm[P_LOST])
-                obs[b, i, f_lost] = 1.0 if lost else 0.0
-            for f in range(OBS_SIZE):
-                obs[b, i, f] = min(max(obs[b, i, f], np.float32(OBS_LOW)), np.float32(OBS_HIGH))
+                valid = init[b, j, side]
+                obs[b, i, f_filt_valid] = _obs32(1.0 if valid else 0.0)
+                obs[b, i, f_filt] = _obs32((e - RSSI_CENTER_DB) / RSSI_SCALE_DB) if valid else 0.0
+                obs[b, i, f_takeoff] = _obs32((prm[P_TAKEOFF] - e) / RSSI_SCALE_DB) if valid else 0.0
+                obs[b, i, f_lost_margin] = _obs32((prm[P_LOST] - e) / RSSI_SCALE_DB) if valid else 0.0
+                obs[b, i, f_slow] = (_obs32((est_slow[b, j, side] - RSSI_CENTER_DB) / RSSI_SCALE_DB)
+                                     if valid else 0.0)
+                obs[b, i, f_var] = _obs32(var[b, j, side] / VAR_SCALE_DB2)
+                obs[b, i, f_speed] = _obs32(neigh_speed[b, j, side] / prm[P_MAX_SPEED])
+                lost = unheard_s[b, j, side] >= prm[P_TIMEOUT] or (valid and e > prm[P_LOST])
+                obs[b, i, f_lost] = _obs32(1.0 if lost else 0.0)
 
 
 @nrt_free_kernel
