@@ -748,9 +748,9 @@ STATE_ARRAYS = tuple(dict.fromkeys(ADVANCE_ARRAYS + RADIO_ARRAYS + RADIO_EXTRA_A
 
 
 @inline_kernel
-def _block_draws(bases, first, stop, n, neg_u1, phase):
+def _block_draws(keys, step_count, bases, first, stop, n, neg_u1, phase):
     """rng.normal's uniforms -u1 and u2 of environments first..stop-1 from their stream words
-    (bases[:, b - first]): the flow's of slots 0..n-2 (rows 0..n-2) and the measurement
+    (bases[:, b - first], drawn first): the flow's of slots 0..n-2 (rows 0..n-2) and the measurement
     noise's of elements 1..2 n-2 (element 2 slot + side in row n - 2 + element),
     environments along each row (SIMD lanes).
 
@@ -759,6 +759,13 @@ def _block_draws(bases, first, stop, n, neg_u1, phase):
     rest drawn without branches: the ones that no packet or flow reading of this step
     uses (non-members' sides, lost packets) are never read.
     """
+    for k in range(stop - first):
+        u = np.uint64(k)
+        key, step = keys[first + k], step_count[first + k]
+        bases[0, u] = stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW)
+        bases[1, u] = stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW + 1)
+        bases[2, u] = stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE)
+        bases[3, u] = stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE + 1)
     for row in range(3 * n - 3):
         flow = row < n - 1
         element = row if flow else row - (n - 2)
@@ -905,13 +912,8 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
             arm_timer[b, first_ground] = prm[P_DELAY]
             launches[b] += 1
             since_launch[b] = 0.0
-        # 5. the step's normal draws (rng.normal): the streams' words here, the uniforms
-        # with the block's links (_block_draws), log1p in numpy
-        key, step, k = keys[b], step_count[b], b - block_first
-        bases[0, k] = stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW)
-        bases[1, k] = stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW + 1)
-        bases[2, k] = stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE)
-        bases[3, k] = stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE + 1)
+        # 5. the step's normal draws (rng.normal): the streams' words and the uniforms with
+        # the block's links (_block_draws), log1p in numpy
         # 6. chain neighbours (a changed neighbour restarts that side's filters)
         front = 0
         for j in range(n):
@@ -955,7 +957,7 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
         if block_links > capacity - (n - 1) or b - block_first + 1 == capacity or b == stop - 1:
             if block_links:
                 _link_pass(ex0, ey0, ex1, ey1, prm, walls_mode, scratch, block_links, ratio, ten_alpha)
-            _block_draws(bases, block_first, b + 1, n, neg_u1, phase)
+            _block_draws(keys, step_count, bases, block_first, b + 1, n, neg_u1, phase)
             block_links = 0
             block_first = b + 1
 
