@@ -33,7 +33,10 @@ The link pass tests the polygon edges (as padded columns, edge_columns) without
 branches: against a whole block of links when all environments share one tunnel
 (_block_crossings, links on SIMD lanes), one link at a time over its tunnel's columns
 when each has its own (_crossings_and_inside, edges on the lanes). The normal draws'
-uniforms are drawn per block of environments along rows (_block_draws).
+uniforms and their streams' words are drawn per block of environments along rows
+(_block_draws). Batches of SPECIALIZE_MIN_BATCH environments and more step with
+kernels compiled for their slot count (slot_tuple): a compilation per slot count,
+for about 10 % less time a step.
 """
 
 from __future__ import annotations

@@ -1,0 +1,90 @@
+"""Where a fast-path step spends its time: each section of FastPath.step timed in the step loop.
+
+Runs the numba core on one thread (centerline dynamics) under random actions and times,
+step after step, the same calls that FastPath.step makes: the advance kernel, numpy's
+log10 and log1p passes, the Box-Muller pass, the radio kernel and the observations. The
+sections are timed in the running loop, not one at a time on a frozen state: a kernel
+called again and again on the same arrays drifts to other branches (timers and filters
+run on) and can read several times faster or slower than it does inside a step.
+
+    .venv/bin/python benchmarks/step_sections.py [--scenario paper-explore] [--batch 1024] [--steps 3000]
+
+Prints the median and the 10th percentile of each section in microseconds (the first
+500 steps are left out). Figures from a shared or busy machine move by 10 % or more:
+compare two versions by alternating runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default="paper-explore")
+    parser.add_argument("--batch", type=int, default=1024)
+    parser.add_argument("--steps", type=int, default=3000)
+    args = parser.parse_args(argv)
+    if args.batch < 1 or args.steps <= 500:
+        parser.error("--batch must be >= 1 and --steps > 500")
+    os.environ["UCHAIN_SIM_THREADS"] = "1"
+
+    from uchain_marl.sim import fastpath as fp
+    from uchain_marl.sim.core import ChainSim
+    from uchain_marl.sim.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    b = args.batch
+    sim = ChainSim(scenario, b, dynamics="centerline", backend="numba")
+    if sim.backend != "numba":
+        print(f"{args.scenario}: the fast path does not apply to this scenario", file=sys.stderr)
+        return 2
+    sim.reset(0)
+    actions = np.random.default_rng(0).uniform(-1, 1, (16, b, scenario.relays))
+    for k in range(200):
+        sim.step(actions[k % 16])
+        sim.observations()
+    f, n = sim._fast, sim.n_slots
+    names = ("advance", "log10", "log1p", "normals", "radio", "observations", "total")
+    times: dict[str, list[float]] = {name: [] for name in names}
+    clock = time.perf_counter
+    for k in range(args.steps):
+        action = actions[k % 16]
+        t0 = clock()
+        geometry = f._geometry(sim.tunnels)
+        ratio, ten_alpha, neg_u1, phase = f._scratch
+        joined = np.empty((b, n - 2), dtype=bool)
+        fp._advance_range_centerline(0, b, f.slots, action, f._advance_state(sim), geometry, f.prm, f.config,
+                                     ratio, ten_alpha, neg_u1, phase, f._tof_noise, joined, f._link_scratch)
+        t1 = clock()
+        np.log10(ratio, out=ratio)
+        t2 = clock()
+        np.log1p(neg_u1, out=neg_u1)
+        t3 = clock()
+        fp.normals_into(neg_u1.reshape(-1), phase.reshape(-1))
+        t4 = clock()
+        link_true, bottleneck, connected = np.empty((b, n - 1)), np.empty(b), np.empty(b, dtype=bool)
+        fp._radio_range(0, b, f.slots, f._radio_state(sim), sim.settled_s, f.prm, ten_alpha, ratio, phase,
+                        link_true, bottleneck, connected)
+        sim._link_true = link_true
+        t5 = clock()
+        sim.observations()
+        t6 = clock()
+        spans = (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t6 - t0)
+        for name, dt in zip(names, spans, strict=True):
+            times[name].append(dt)
+    specialised = "compiled for the slot count" if f.slots else "slot count read from the arrays"
+    print(f"# {args.scenario}, centerline, {b} envs, {n} slots, 1 thread, kernels {specialised}; us per step")
+    for name, values in times.items():
+        v = np.array(values[500:]) * 1e6
+        print(f"{name:13s} median {np.median(v):7.1f}  p10 {np.percentile(v, 10):7.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,32 @@
+"""benchmarks/step_sections.py runs and reports every section of a fast-path step."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "step_sections.py"
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("step_sections", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_step_sections_prints_each_section(capsys):
+    assert _load().main(["--scenario", "paper-a", "--batch", "3", "--steps", "520"]) == 0
+    out = capsys.readouterr().out
+    assert "paper-a, centerline, 3 envs, 5 slots, 1 thread, kernels slot count read from the arrays" in out
+    rows = {line.split()[0]: line.split() for line in out.splitlines()[1:]}
+    assert set(rows) == {"advance", "log10", "log1p", "normals", "radio", "observations", "total"}
+    assert all(float(row[2]) > 0 and float(row[4]) > 0 for row in rows.values())
+
+
+def test_step_sections_refuses_too_few_steps():
+    with pytest.raises(SystemExit) as exc:
+        _load().main(["--steps", "100"])
+    assert exc.value.code == 2
