@@ -36,7 +36,7 @@ when each has its own (_crossings_and_inside, edges on the lanes). The normal dr
 uniforms and their streams' words are drawn per block of environments along rows
 (_block_draws). Batches of SPECIALIZE_MIN_BATCH environments and more step with
 kernels compiled for their slot count (slot_tuple): a compilation per slot count,
-for about 10 % less time a step.
+for about 10 % less time a centerline step (2-D steps did not change measurably).
 """
 
 from __future__ import annotations
@@ -816,7 +816,7 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
     (seg_start, seg_tangent, cum_s, nseg, seg_heading, edges, length, seg_length, seg_mask, seg_cos,
      seg_sin, ex0, ey0, ex1, ey1) = geometry
     substeps, head_mode, base_raw, walls_mode = config[0], config[1], config[2], config[3]
-    n = len(slots) if len(slots) > 0 else s.shape[1]  # a compile-time constant (slot_tuple)
+    n = len(slots) if len(slots) > 0 else s.shape[1]  # a constant where slots has a length (slot_tuple)
     r = n - 2
     ints, reals, t_hits, widths, frames, left, bases, t_columns = scratch[0], scratch[1], *scratch[3:]
     capacity, n_edges, single = ints.shape[1], edges.shape[1], ex0.shape[0] == 1
@@ -991,7 +991,7 @@ def _radio_range(first, stop, slots, state, settled_s, prm, ten_alpha, log10_rat
     """
     (keys, step_count, v_body, status, est, var, est_slow, var_slow, init, unheard_s, neigh_speed,
      neighbours, raw, received, flow, flow_ok, blackout, noise_var, packet_loss) = state
-    n = len(slots) if len(slots) > 0 else flow.shape[1]  # a compile-time constant (slot_tuple)
+    n = len(slots) if len(slots) > 0 else flow.shape[1]  # a constant where slots has a length (slot_tuple)
     for b in range(first, stop):
         for j in range(n - 1):
             if flow_ok[b, j]:
@@ -1198,8 +1198,8 @@ def _obs32(value):
 def _observe_range(first, stop, status, received, raw, init, est, var, est_slow, settled_s, flow, neigh_speed,
                    neighbours, unheard_s, relay_cmd, prm, obs):
     """ChainSim.observations of environments first..stop-1: every field computed in
-    float64, stored once as float32, clipped (_obs32; zero where the reference leaves
-    its zeros)."""
+    float64, stored once as float32, clipped (_obs32; the 0/1 flags need no clip; zero
+    where the reference leaves its zeros)."""
     r = status.shape[1]
     n = r + 2
     for b in range(first, stop):
@@ -1209,22 +1209,22 @@ def _observe_range(first, stop, status, received, raw, init, est, var, est_slow,
                 for f in range(OBS_SIZE):
                     obs[b, i, f] = 0.0
                 continue
-            obs[b, i, O_ACTIVE] = _obs32(1.0)
+            obs[b, i, O_ACTIVE] = 1.0
             obs[b, i, O_OWN_SPEED] = _obs32(flow[b, j] / prm[P_MAX_SPEED])
-            obs[b, i, O_FRONT_IS_HEAD] = _obs32(1.0 if neighbours[b, j, FRONT] == 0 else 0.0)
-            obs[b, i, O_BACK_IS_BASE] = _obs32(1.0 if neighbours[b, j, BACK] == n - 1 else 0.0)
+            obs[b, i, O_FRONT_IS_HEAD] = 1.0 if neighbours[b, j, FRONT] == 0 else 0.0
+            obs[b, i, O_BACK_IS_BASE] = 1.0 if neighbours[b, j, BACK] == n - 1 else 0.0
             obs[b, i, O_LAST_COMMAND] = _obs32(relay_cmd[b, i] / prm[P_MAX_SPEED])
             obs[b, i, O_SETTLED] = _obs32(settled_s[b, j] / (settled_s[b, j] + prm[P_SETTLE_SCALE]))
             for side in range(2):
                 (f_raw_valid, f_raw, f_filt_valid, f_filt, f_var, f_speed, f_takeoff, f_lost_margin,
                  f_lost, f_slow) = _SIDE_FIELDS[side]
                 heard = received[b, j, side]
-                obs[b, i, f_raw_valid] = _obs32(1.0 if heard else 0.0)
+                obs[b, i, f_raw_valid] = 1.0 if heard else 0.0
                 raw_db = raw[b, j, side]
                 obs[b, i, f_raw] = _obs32((raw_db - RSSI_CENTER_DB) / RSSI_SCALE_DB) if heard else 0.0
                 e = est[b, j, side]
                 valid = init[b, j, side]
-                obs[b, i, f_filt_valid] = _obs32(1.0 if valid else 0.0)
+                obs[b, i, f_filt_valid] = 1.0 if valid else 0.0
                 obs[b, i, f_filt] = _obs32((e - RSSI_CENTER_DB) / RSSI_SCALE_DB) if valid else 0.0
                 obs[b, i, f_takeoff] = _obs32((prm[P_TAKEOFF] - e) / RSSI_SCALE_DB) if valid else 0.0
                 obs[b, i, f_lost_margin] = _obs32((prm[P_LOST] - e) / RSSI_SCALE_DB) if valid else 0.0
@@ -1233,7 +1233,7 @@ def _observe_range(first, stop, status, received, raw, init, est, var, est_slow,
                 obs[b, i, f_var] = _obs32(var[b, j, side] / VAR_SCALE_DB2)
                 obs[b, i, f_speed] = _obs32(neigh_speed[b, j, side] / prm[P_MAX_SPEED])
                 lost = unheard_s[b, j, side] >= prm[P_TIMEOUT] or (valid and e > prm[P_LOST])
-                obs[b, i, f_lost] = _obs32(1.0 if lost else 0.0)
+                obs[b, i, f_lost] = 1.0 if lost else 0.0
 
 
 @nrt_free_kernel
