@@ -10,8 +10,11 @@ run on) and can read several times faster or slower than it does inside a step.
     .venv/bin/python benchmarks/step_sections.py [--scenario paper-explore] [--batch 1024] [--steps 3000]
 
 Prints the median and the 10th percentile of each section in microseconds (the first
-500 steps are left out). Figures from a shared or busy machine move by 10 % or more:
-compare two versions by alternating runs.
+500 steps are left out). A twin sim stepped through ChainSim.step with the same actions
+(outside the timed sections) must end with the same state, bit for bit: if FastPath.step
+changes and this copy of its calls does not, the script says so and exits 1. Figures
+from a shared or busy machine move by 10 % or more: compare two versions by alternating
+runs.
 """
 
 from __future__ import annotations
@@ -44,11 +47,14 @@ def main(argv: list[str] | None = None) -> int:
     if sim.backend != "numba":
         print(f"{args.scenario}: the fast path does not apply to this scenario", file=sys.stderr)
         return 2
+    twin = ChainSim(scenario, b, dynamics="centerline", backend="numba")
     sim.reset(0)
+    twin.reset(0)
     actions = np.random.default_rng(0).uniform(-1, 1, (16, b, scenario.relays))
     for k in range(200):
-        sim.step(actions[k % 16])
-        sim.observations()
+        for chain in (sim, twin):
+            chain.step(actions[k % 16])
+            chain.observations()
     f, n = sim._fast, sim.n_slots
     names = ("advance", "log10", "log1p", "normals", "radio", "observations", "total")
     times: dict[str, list[float]] = {name: [] for name in names}
@@ -78,8 +84,17 @@ def main(argv: list[str] | None = None) -> int:
         spans = (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t6 - t0)
         for name, dt in zip(names, spans, strict=True):
             times[name].append(dt)
+        twin.step(action)
+        twin.observations()
+    differ = [name for name in fp.STATE_ARRAYS
+              if not np.array_equal(getattr(sim, name), getattr(twin, name), equal_nan=True)]
+    if differ:
+        print(f"the timed calls no longer step like FastPath.step: {', '.join(differ)} differ",
+              file=sys.stderr)
+        return 1
     specialised = "compiled for the slot count" if f.slots else "slot count read from the arrays"
-    print(f"# {args.scenario}, centerline, {b} envs, {n} slots, 1 thread, kernels {specialised}; us per step")
+    print(f"# {args.scenario}, centerline, {b} envs, {n} slots, 1 thread, kernels {specialised}; us per step"
+          " (state checked against FastPath.step)")
     for name, values in times.items():
         v = np.array(values[500:]) * 1e6
         print(f"{name:13s} median {np.median(v):7.1f}  p10 {np.percentile(v, 10):7.1f}")
