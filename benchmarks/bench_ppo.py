@@ -114,14 +114,15 @@ def main() -> None:
     print(f"# PPO timesteps per second (SB3, CPU, {os.cpu_count()} cores, torch threads 1)")
     ours = ppo_steps_per_second(make_vec_env(config), config, args.seconds)
     print(f"uchain VecEnv (training groups, {make_vec_env(config).num_envs} slots): {ours:,.0f}")
-    try:
-        from mpe2 import simple_spread_v3
+    from bench_throughput import mpe2_simple_spread  # this folder is on sys.path when run as a script
 
-        from uchain_marl.envs.vec_env import supersuit_vec_env
-    except ImportError:
+    from uchain_marl.envs.vec_env import supersuit_vec_env
+
+    spread = mpe2_simple_spread()
+    if spread is None:
         print("MPE2 is not installed (pip install -e '.[bench]'): uchain figure only")
     else:
-        mpe = supersuit_vec_env(simple_spread_v3.parallel_env(continuous_actions=True), MPE_COPIES)
+        mpe = supersuit_vec_env(spread.parallel_env(continuous_actions=True), MPE_COPIES)
         theirs = ppo_steps_per_second(mpe, config, args.seconds)
         print(f"MPE2 simple_spread via SuperSuit ({mpe.num_envs} slots): {theirs:,.0f}  "
               f"ratio {ours / theirs:.1f}x")

@@ -21,6 +21,7 @@ of load on a shared machine does not land on one side of a ratio only.
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import time
 from functools import partial
@@ -99,12 +100,27 @@ def bench_pettingzoo(scenario: str, seconds: float, dynamics: str, backend: str)
     return _time_parallel_env(env, -1.0, seconds)
 
 
-def bench_mpe2(seconds: float) -> float | None:
+def mpe2_simple_spread():
+    """MPE2's simple_spread module, or None without MPE2: ``simple_spread_v4`` from mpe2 1.2
+    on (the same world with the same defaults; its new options are off by default),
+    ``simple_spread_v3`` before."""
     try:
-        from mpe2 import simple_spread_v3
+        import mpe2
     except ImportError:
         return None
-    env = simple_spread_v3.parallel_env(N=SPREAD_AGENTS, continuous_actions=True)
+    for name in ("simple_spread_v4", "simple_spread_v3"):
+        try:
+            return importlib.import_module(f"mpe2.{name}")
+        except ImportError:
+            continue
+    raise ImportError(f"mpe2 {getattr(mpe2, '__version__', '?')} has neither simple_spread_v4 nor _v3")
+
+
+def bench_mpe2(seconds: float) -> float | None:
+    spread = mpe2_simple_spread()
+    if spread is None:
+        return None
+    env = spread.parallel_env(N=SPREAD_AGENTS, continuous_actions=True)
     return _time_parallel_env(env, 0.0, seconds)
 
 
