@@ -101,19 +101,20 @@ def bench_pettingzoo(scenario: str, seconds: float, dynamics: str, backend: str)
 
 
 def mpe2_simple_spread():
-    """MPE2's simple_spread module, or None without MPE2: ``simple_spread_v4`` from mpe2 1.2
-    on (the same world with the same defaults; its new options are off by default),
-    ``simple_spread_v3`` before."""
+    """MPE2's simple_spread module, or None without MPE2: ``simple_spread_v3`` (mpe2 before
+    1.2, which the bench extra pins), else ``simple_spread_v4`` (mpe2 1.2 on: the same world,
+    its new options off by default, but 4-9 % fewer steps per second here, since its
+    observations go through a partial-observability helper even when that is off)."""
     try:
         import mpe2
     except ImportError:
         return None
-    for name in ("simple_spread_v4", "simple_spread_v3"):
+    for name in ("simple_spread_v3", "simple_spread_v4"):
         try:
             return importlib.import_module(f"mpe2.{name}")
         except ImportError:
             continue
-    raise ImportError(f"mpe2 {getattr(mpe2, '__version__', '?')} has neither simple_spread_v4 nor _v3")
+    raise ImportError(f"mpe2 {getattr(mpe2, '__version__', '?')} has neither simple_spread_v3 nor _v4")
 
 
 def bench_mpe2(seconds: float) -> float | None:
@@ -178,8 +179,10 @@ def main() -> None:
     from uchain_marl.sim.fastpath import PARALLEL_MIN_BATCH
 
     load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
+    spread = mpe2_simple_spread()
+    which = f" (MPE2's {spread.__name__.removeprefix('mpe2.')})" if spread is not None else ""
     print(f"# agent-steps per second, CPU ({os.cpu_count()} cores, load average {load}); "
-          f"uchain scenario {args.scenario}; VMAS/MPE2 simple_spread with {SPREAD_AGENTS} agents")
+          f"uchain scenario {args.scenario}; VMAS/MPE2 simple_spread with {SPREAD_AGENTS} agents{which}")
     t = args.threads
     print(f"{'batched core':18s} {'envs':>5s} {'backend':>7s} {'threads':>7s} {'uchain':>11s} "
           f"{'VMAS t1':>11s} {'ratio':>7s} {f'VMAS t{t}':>11s} {'ratio':>7s}")

@@ -24,7 +24,7 @@ def test_mpe2_spread_is_found_when_installed():
         assert spread is None
         pytest.skip("mpe2 is not installed (the bench extra)")
     # mpe2 1.2 renamed simple_spread_v3 to _v4: a silent None here hid the MPE2 column
-    assert spread is not None and spread.__name__ in ("mpe2.simple_spread_v4", "mpe2.simple_spread_v3")
+    assert spread is not None and spread.__name__ in ("mpe2.simple_spread_v3", "mpe2.simple_spread_v4")
     env = spread.parallel_env(N=3, continuous_actions=True)
     env.reset(seed=0)
     assert len(env.agents) == 3
