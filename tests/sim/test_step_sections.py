@@ -2,19 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "step_sections.py"
+from tests.bench.scripts import load_benchmark
 
 
 def _load():
-    spec = importlib.util.spec_from_file_location("step_sections", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("step_sections")
 
 
 def test_step_sections_prints_each_section(capsys):
