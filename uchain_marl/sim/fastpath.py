@@ -780,6 +780,43 @@ def _block_draws(keys, step_count, bases, first, stop, n, neg_u1, phase):
             phase[row, b] = uniform_at(words_u2[u], element)
 
 
+#: environments per pass of the centerline physics (_centerline_physics)
+PHYS_BLOCK = 64
+#: rows of the physics pass's lanes: speed, position, command, speed limit, tunnel length and
+#: the position before the sub-steps
+(_PH_V, _PH_POS, _PH_CMD, _PH_LIMIT, _PH_LENGTH, _PH_START, _PHYS_ROWS) = range(7)
+
+
+@inline_kernel
+def _centerline_physics(lanes, moving, count, substeps, sub_dt, max_dv):
+    """The physics sub-steps along the centerline of ``count`` slots (lanes: _PH_* rows),
+    sub-steps outermost and the slots on SIMD lanes (unsigned indices: no wrap-around checks).
+
+    The same operations per slot as the reference: a slot is independent of the others
+    within a step's motion. A slot that is not moving ends at speed 0 with its position
+    clipped (what every sub-step does to it); the loop's values for it are dropped.
+    """
+    if substeps <= 0:
+        return
+    v_row, pos_row, cmd_row = lanes[_PH_V], lanes[_PH_POS], lanes[_PH_CMD]
+    limit_row, length_row, first_pos = lanes[_PH_LIMIT], lanes[_PH_LENGTH], lanes[_PH_START]
+    for k in range(count):
+        first_pos[np.uint64(k)] = pos_row[np.uint64(k)]
+    for _ in range(substeps):
+        for k in range(count):
+            u = np.uint64(k)
+            v = v_row[u]
+            v = v + _clip(cmd_row[u] - v, -max_dv, max_dv)
+            v = _clip(v, -limit_row[u], limit_row[u])
+            v_row[u] = v
+            pos_row[u] = _clip(pos_row[u] + v * sub_dt, 0.0, length_row[u])
+    for k in range(count):
+        u = np.uint64(k)
+        if not moving[u]:
+            v_row[u] = 0.0
+            pos_row[u] = _clip(first_pos[u], 0.0, length_row[u])
+
+
 @kernel
 def link_scratch(n_edges, n_columns, n_slots):
     """The scratch of the advance kernels' blocks of n_links = max(LINK_BLOCK, slots - 1)
@@ -789,11 +826,14 @@ def link_scratch(n_edges, n_columns, n_slots):
     _inside's ray direction (6, n_links); every edge's hit parameter (E, n_links); the hits' (E,),
     interval widths (E + 1,) and pairwise_sum_into's stack. Then the four normal-draw
     stream words of each environment of a block (4, n_links), and one link's parameter
-    for each of the E' edge columns (_crossings_and_inside, a tunnel per environment)."""
+    for each of the E' edge columns (_crossings_and_inside, a tunnel per environment).
+    Last, the centerline physics pass's lanes (_PHYS_ROWS, PHYS_BLOCK slots) and their
+    ``moving`` flags (_centerline_physics)."""
     n_links = max(LINK_BLOCK, n_slots - 1)
     return (np.empty((4, n_links), dtype=np.int64), np.empty((6, n_links)), np.empty((n_edges, n_links)),
             np.empty(n_edges), np.empty(n_edges + 1), np.empty((_PAIRWISE_DEPTH, 3), dtype=np.int64),
-            np.empty(_PAIRWISE_DEPTH), np.empty((4, n_links), dtype=np.uint64), np.empty(n_columns))
+            np.empty(_PAIRWISE_DEPTH), np.empty((4, n_links), dtype=np.uint64), np.empty(n_columns),
+            np.empty((_PHYS_ROWS, PHYS_BLOCK * n_slots)), np.empty(PHYS_BLOCK * n_slots, dtype=np.bool_))
 
 
 @inline_kernel
@@ -818,151 +858,156 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
     substeps, head_mode, base_raw, walls_mode = config[0], config[1], config[2], config[3]
     n = len(slots) if len(slots) > 0 else s.shape[1]  # a constant where slots has a length (slot_tuple)
     r = n - 2
-    ints, reals, t_hits, widths, frames, left, bases, t_columns = scratch[0], scratch[1], *scratch[3:]
+    ints, reals, t_hits, widths, frames, left, bases, t_columns = scratch[0], scratch[1], *scratch[3:9]
     capacity, n_edges, single = ints.shape[1], edges.shape[1], ex0.shape[0] == 1
     block_links, block_first = 0, first
-    for b in range(first, stop):
-        g = b if length.shape[0] > 1 else 0
-        # 1. the head's script speed, the bridge's and the fault's overrides, the end clearances
-        if head_mode == HEAD_STATIC:
-            head_speed = 0.0
-        elif head_mode == HEAD_EXPLORE:
-            head_speed = prm[P_HEAD_SPEED] if t[b] < prm[P_HEAD_TRAVEL] else 0.0
-        else:
-            leg = int(np.floor(t[b] / prm[P_HEAD_TRAVEL]))
-            head_speed = prm[P_HEAD_SPEED] if leg % 2 == 0 else -prm[P_HEAD_SPEED]
-        if not np.isnan(external_head[b]):
-            head_speed = external_head[b]
-        if not np.isnan(head_override[b]):
-            head_speed = head_override[b]
-        if s[b, 0] >= length[g] - END_CLEARANCE_M and head_speed > 0:
-            head_speed = 0.0
-        if s[b, 0] <= END_CLEARANCE_M and head_speed < 0:
-            head_speed = 0.0
-        # a static head holds its position unless a fault or the bridge drives it
-        head_held = head_mode == HEAD_STATIC and np.isnan(head_override[b]) and np.isnan(external_head[b])
-        sub_dt, max_dv = prm[P_SUB_DT], prm[P_MAX_DV]
-        # every slot on its own: command, onboard rules, physics sub-steps, centerline point
-        # (slots do not interact within a step's motion, so this is the reference's order per slot)
-        for j in range(n):
-            moving = j == 0 or (j < n - 1 and status[b, j - 1] == FLYING)
-            if not moving:
-                cmd = 0.0  # whatever the rules say (a pure function, so not evaluated)
+    lanes, lane_moving = scratch[9], scratch[10]
+    sub_dt, max_dv = prm[P_SUB_DT], prm[P_MAX_DV]
+    for chunk in range(first, stop, PHYS_BLOCK):
+        chunk_stop = min(chunk + PHYS_BLOCK, stop)
+        for b in range(chunk, chunk_stop):
+            g = b if length.shape[0] > 1 else 0
+            # 1. the head's script speed, the bridge's and the fault's overrides, the end clearances
+            if head_mode == HEAD_STATIC:
+                head_speed = 0.0
+            elif head_mode == HEAD_EXPLORE:
+                head_speed = prm[P_HEAD_SPEED] if t[b] < prm[P_HEAD_TRAVEL] else 0.0
             else:
-                cmd = head_speed if j == 0 else _clip(action[b, j - 1], -1.0, 1.0) * prm[P_MAX_SPEED]
-                # 2. the onboard rules (rules.onboard_rules)
-                cmd = _onboard_rules(cmd, j == 0, init[b, j, FRONT], init[b, j, BACK], est[b, j, FRONT],
-                                     est[b, j, BACK], unheard_s[b, j, FRONT], unheard_s[b, j, BACK], prm)
-                if j == 0 and head_held:
-                    cmd = 0.0
-            if j == 0:
-                head_cmd[b] = cmd
-            elif j < n - 1:
-                relay_cmd[b, j - 1] = cmd
-            if two_d:
-                # 3. physics sub-steps in the plane, with the ToF centering
-                _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, tof_ok[b, j],
-                        speed_limit[b, j], tof_noise, seg_start, seg_tangent, seg_length, seg_mask, cum_s,
-                        nseg, seg_cos, seg_sin, edges, prm)
-                continue
-            # 3. physics sub-steps along the centerline (the base never moves)
-            v, pos, limit = v_along[b, j], s[b, j], speed_limit[b, j]
-            if not moving and substeps > 0:
-                # every sub-step zeroes the speed and clips the position again (a no-op after the first)
-                v, pos = 0.0, _clip(pos, 0.0, length[g])
-            elif moving:
-                for _ in range(substeps):
-                    v = v + _clip(cmd - v, -max_dv, max_dv)
-                    v = _clip(v, -limit, limit)
-                    pos = pos + v * sub_dt
-                    pos = _clip(pos, 0.0, length[g])
-            v_along[b, j], s[b, j], v_body[b, j, 0] = v, pos, v
-            _point_at(seg_start, seg_tangent, cum_s, nseg, seg_heading, g, pos, xy, yaw, b, j)
-        dt = prm[P_DT]
-        t[b] += dt
-        step_count[b] += 1
-        since_launch[b] += dt
-        # 4. take-off
-        any_joined = False
-        for i in range(r):
-            joined[b, i] = False
-            if status[b, i] == ARMING:
-                arm_timer[b, i] = arm_timer[b, i] - dt
-                if arm_timer[b, i] <= ARM_TIMER_SLACK_S:
-                    joined[b, i] = True
-                    any_joined = True
-                    status[b, i] = FLYING
-                    s[b, i + 1] = prm[P_JOIN_M]
-                    _point_at(seg_start, seg_tangent, cum_s, nseg, seg_heading, g, prm[P_JOIN_M],
-                              xy, yaw, b, i + 1)
-            else:
-                arm_timer[b, i] = 0.0
-        if any_joined:
-            since_launch[b] = 0.0
-        if base_raw:
-            signal = raw[b, n - 1, FRONT] if received[b, n - 1, FRONT] else -np.inf
-        else:
-            signal = est[b, n - 1, FRONT] if init[b, n - 1, FRONT] else -np.inf
-        first_ground = -1
-        any_arming = False
-        for i in range(r):
-            if status[b, i] == GROUND and first_ground < 0:
-                first_ground = i
-            any_arming |= status[b, i] == ARMING
-        if (first_ground >= 0 and not any_arming and since_launch[b] >= prm[P_COOLDOWN]
-                and signal > prm[P_TAKEOFF]):
-            status[b, first_ground] = ARMING
-            arm_timer[b, first_ground] = prm[P_DELAY]
-            launches[b] += 1
-            since_launch[b] = 0.0
-        # 5. the step's normal draws (rng.normal): the streams' words and the uniforms with
-        # the block's links (_block_draws), log1p in numpy
-        # 6. chain neighbours (a changed neighbour restarts that side's filters)
-        front = 0
-        for j in range(n):
-            member = j == 0 or j == n - 1 or status[b, j - 1] == FLYING
-            new_front = 0 if j == 0 else front
-            if member:
-                front = j
-            back = n - 1
-            for k in range(j + 1, n):
-                if k == n - 1 or status[b, k - 1] == FLYING:
-                    back = k
-                    break
-            for side in range(2):
-                new = new_front if side == FRONT else back
-                if neighbours[b, j, side] != new:
-                    init[b, j, side] = False
-                    unheard_s[b, j, side] = 0.0
-                    neigh_speed[b, j, side] = 0.0
-                    neighbours[b, j, side] = new
-        # 7. each member's back link: distance and attenuation factor; with one tunnel for
-        # all, in blocks of links (_link_pass), the link's ends and _inside's ray collected here
-        for j in range(n - 1):
-            ratio[b, j], ten_alpha[b, j] = 1.0, 0.0
-            if j == 0 or status[b, j - 1] == FLYING:
-                q = neighbours[b, j, BACK]
-                ox, oy = xy[b, j, 0], xy[b, j, 1]
-                if not single:
-                    hits, inside = _crossings_and_inside(ex0, ey0, ex1, ey1, g, ox, oy, xy[b, q, 0],
-                                                         xy[b, q, 1], t_columns, t_hits)
-                    ratio[b, j], ten_alpha[b, j] = _link_factors(hits, inside, t_hits, xy[b, q, 0] - ox,
-                                                                 xy[b, q, 1] - oy, n_edges, prm, walls_mode,
-                                                                 widths, frames, left)
+                leg = int(np.floor(t[b] / prm[P_HEAD_TRAVEL]))
+                head_speed = prm[P_HEAD_SPEED] if leg % 2 == 0 else -prm[P_HEAD_SPEED]
+            if not np.isnan(external_head[b]):
+                head_speed = external_head[b]
+            if not np.isnan(head_override[b]):
+                head_speed = head_override[b]
+            if s[b, 0] >= length[g] - END_CLEARANCE_M and head_speed > 0:
+                head_speed = 0.0
+            if s[b, 0] <= END_CLEARANCE_M and head_speed < 0:
+                head_speed = 0.0
+            # a static head holds its position unless a fault or the bridge drives it
+            head_held = head_mode == HEAD_STATIC and np.isnan(head_override[b]) and np.isnan(external_head[b])
+            # every slot on its own: command, onboard rules, physics sub-steps, centerline point
+            # (slots do not interact within a step's motion, so this is the reference's order per slot)
+            for j in range(n):
+                moving = j == 0 or (j < n - 1 and status[b, j - 1] == FLYING)
+                if not moving:
+                    cmd = 0.0  # whatever the rules say (a pure function, so not evaluated)
+                else:
+                    cmd = head_speed if j == 0 else _clip(action[b, j - 1], -1.0, 1.0) * prm[P_MAX_SPEED]
+                    # 2. the onboard rules (rules.onboard_rules)
+                    cmd = _onboard_rules(cmd, j == 0, init[b, j, FRONT], init[b, j, BACK], est[b, j, FRONT],
+                                         est[b, j, BACK], unheard_s[b, j, FRONT], unheard_s[b, j, BACK], prm)
+                    if j == 0 and head_held:
+                        cmd = 0.0
+                if j == 0:
+                    head_cmd[b] = cmd
+                elif j < n - 1:
+                    relay_cmd[b, j - 1] = cmd
+                if two_d:
+                    # 3. physics sub-steps in the plane, with the ToF centering
+                    _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, tof_ok[b, j],
+                            speed_limit[b, j], tof_noise, seg_start, seg_tangent, seg_length, seg_mask, cum_s,
+                            nseg, seg_cos, seg_sin, edges, prm)
                     continue
-                k = block_links
-                ints[_L_ENV, k], ints[_L_SLOT, k] = b, j
-                reals[_L_OX, k], reals[_L_OY, k] = ox, oy
-                reals[_L_DX, k], reals[_L_DY, k] = xy[b, q, 0] - ox, xy[b, q, 1] - oy
-                reals[_L_RDX, k] = (ox + _INSIDE_RAY_X_M) - ox
-                reals[_L_RDY, k] = (oy + _INSIDE_RAY_Y_M) - oy
-                block_links += 1
-        if block_links > capacity - (n - 1) or b - block_first + 1 == capacity or b == stop - 1:
-            if block_links:
-                _link_pass(ex0, ey0, ex1, ey1, prm, walls_mode, scratch, block_links, ratio, ten_alpha)
-            _block_draws(keys, step_count, bases, block_first, b + 1, n, neg_u1, phase)
-            block_links = 0
-            block_first = b + 1
+                # 3. the centerline physics of the chunk's slots in one pass, below (the base never moves)
+                lane = (b - chunk) * n + j
+                lanes[_PH_V, lane], lanes[_PH_POS, lane], lanes[_PH_CMD, lane] = v_along[b, j], s[b, j], cmd
+                lanes[_PH_LIMIT, lane], lanes[_PH_LENGTH, lane] = speed_limit[b, j], length[g]
+                lane_moving[lane] = moving
+        if not two_d:
+            _centerline_physics(lanes, lane_moving, (chunk_stop - chunk) * n, substeps, sub_dt, max_dv)
+        for b in range(chunk, chunk_stop):
+            g = b if length.shape[0] > 1 else 0
+            if not two_d:
+                for j in range(n):
+                    lane = (b - chunk) * n + j
+                    v, pos = lanes[_PH_V, lane], lanes[_PH_POS, lane]
+                    v_along[b, j], s[b, j], v_body[b, j, 0] = v, pos, v
+                    _point_at(seg_start, seg_tangent, cum_s, nseg, seg_heading, g, pos, xy, yaw, b, j)
+            dt = prm[P_DT]
+            t[b] += dt
+            step_count[b] += 1
+            since_launch[b] += dt
+            # 4. take-off
+            any_joined = False
+            for i in range(r):
+                joined[b, i] = False
+                if status[b, i] == ARMING:
+                    arm_timer[b, i] = arm_timer[b, i] - dt
+                    if arm_timer[b, i] <= ARM_TIMER_SLACK_S:
+                        joined[b, i] = True
+                        any_joined = True
+                        status[b, i] = FLYING
+                        s[b, i + 1] = prm[P_JOIN_M]
+                        _point_at(seg_start, seg_tangent, cum_s, nseg, seg_heading, g, prm[P_JOIN_M],
+                                  xy, yaw, b, i + 1)
+                else:
+                    arm_timer[b, i] = 0.0
+            if any_joined:
+                since_launch[b] = 0.0
+            if base_raw:
+                signal = raw[b, n - 1, FRONT] if received[b, n - 1, FRONT] else -np.inf
+            else:
+                signal = est[b, n - 1, FRONT] if init[b, n - 1, FRONT] else -np.inf
+            first_ground = -1
+            any_arming = False
+            for i in range(r):
+                if status[b, i] == GROUND and first_ground < 0:
+                    first_ground = i
+                any_arming |= status[b, i] == ARMING
+            if (first_ground >= 0 and not any_arming and since_launch[b] >= prm[P_COOLDOWN]
+                    and signal > prm[P_TAKEOFF]):
+                status[b, first_ground] = ARMING
+                arm_timer[b, first_ground] = prm[P_DELAY]
+                launches[b] += 1
+                since_launch[b] = 0.0
+            # 5. the step's normal draws (rng.normal): the streams' words and the uniforms with
+            # the block's links (_block_draws), log1p in numpy
+            # 6. chain neighbours (a changed neighbour restarts that side's filters)
+            front = 0
+            for j in range(n):
+                member = j == 0 or j == n - 1 or status[b, j - 1] == FLYING
+                new_front = 0 if j == 0 else front
+                if member:
+                    front = j
+                back = n - 1
+                for k in range(j + 1, n):
+                    if k == n - 1 or status[b, k - 1] == FLYING:
+                        back = k
+                        break
+                for side in range(2):
+                    new = new_front if side == FRONT else back
+                    if neighbours[b, j, side] != new:
+                        init[b, j, side] = False
+                        unheard_s[b, j, side] = 0.0
+                        neigh_speed[b, j, side] = 0.0
+                        neighbours[b, j, side] = new
+            # 7. each member's back link: distance and attenuation factor; with one tunnel for
+            # all, in blocks of links (_link_pass), the link's ends and _inside's ray collected here
+            for j in range(n - 1):
+                ratio[b, j], ten_alpha[b, j] = 1.0, 0.0
+                if j == 0 or status[b, j - 1] == FLYING:
+                    q = neighbours[b, j, BACK]
+                    ox, oy = xy[b, j, 0], xy[b, j, 1]
+                    if not single:
+                        hits, inside = _crossings_and_inside(ex0, ey0, ex1, ey1, g, ox, oy, xy[b, q, 0],
+                                                             xy[b, q, 1], t_columns, t_hits)
+                        ratio[b, j], ten_alpha[b, j] = _link_factors(
+                            hits, inside, t_hits, xy[b, q, 0] - ox, xy[b, q, 1] - oy, n_edges, prm,
+                            walls_mode, widths, frames, left)
+                        continue
+                    k = block_links
+                    ints[_L_ENV, k], ints[_L_SLOT, k] = b, j
+                    reals[_L_OX, k], reals[_L_OY, k] = ox, oy
+                    reals[_L_DX, k], reals[_L_DY, k] = xy[b, q, 0] - ox, xy[b, q, 1] - oy
+                    reals[_L_RDX, k] = (ox + _INSIDE_RAY_X_M) - ox
+                    reals[_L_RDY, k] = (oy + _INSIDE_RAY_Y_M) - oy
+                    block_links += 1
+            if block_links > capacity - (n - 1) or b - block_first + 1 == capacity or b == stop - 1:
+                if block_links:
+                    _link_pass(ex0, ey0, ex1, ey1, prm, walls_mode, scratch, block_links, ratio, ten_alpha)
+                _block_draws(keys, step_count, bases, block_first, b + 1, n, neg_u1, phase)
+                block_links = 0
+                block_first = b + 1
 
 
 @nrt_free_kernel
