@@ -1,0 +1,105 @@
+"""Why an annealed gain costs paper-b in 2-D: the drift a relay's own centering gives it at a corner.
+
+Flies relay laws (eval_gain_schedule_study's names: ``uchain-k``, ``anneal-3``,
+``momentum-0.5+anneal-3``, ``ppo``, ...) on one map and, for each relay flying through
+the last 40 % of the episode, prints:
+
+- ``s``: its mean abscissa along the centerline, m;
+- ``vx``: its mean ground speed along its own heading (body x, what the optic flow reads),
+  which follows its command, m/s;
+- ``along``: its mean speed along the centerline, m/s;
+- ``drift``: ``-mean(vy sin(yaw - heading of the tunnel))``, the part of ``along`` that the
+  lateral speed vy gives through the yaw offset (``along = mean(vx cos) + drift``, and the
+  cos is near 1);
+- ``vy sd`` and ``yaw sd``: the lateral speed's and the yaw offset's standard deviations;
+- ``imbalance``: the mean of its front link minus its back link (true RSSI, dB).
+
+A relay whose ``vx`` is not near zero while ``along`` is stands where its command cancels
+the drift: a proportional law holds it there at an imbalance that grows as its gain is
+annealed. In centerline flight there is no lateral speed and no drift.
+
+    .venv/bin/python benchmarks/eval_corner_drift.py [--scenario paper-b] [--laws uchain-k,anneal-3]
+        [--seeds 4] [--first-seed 1000000000] [--dynamics 2d]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+#: the share of the episode, at its end, over which the means are taken
+LATE_SHARE = 0.4
+
+
+def relay_rows(scenario: str, law: str, seed: int, dynamics: str) -> list[dict]:
+    """One dict per relay flying through the whole late window of one episode."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from eval_gain_schedule_study import make_law
+
+    from uchain_marl.runner import run_episode
+    from uchain_marl.sim.core import FLYING
+
+    samples: list[tuple] = []
+
+    def record(sim) -> None:
+        tb = sim.tunnels
+        segments = int(tb.seg_mask[0].sum())
+        for j in range(1, sim.n_slots - 1):
+            s = float(sim.s[0, j])
+            seg = min(int(np.searchsorted(tb.cum_s[0], s, side="right")) - 1, segments - 1)
+            samples.append((float(sim.t[0]), j, int(sim.status[0, j - 1]), s, float(sim.v_body[0, j, 0]),
+                            float(sim.v_body[0, j, 1]), float(sim.yaw[0, j] - tb.seg_heading[0, seg]),
+                            float(sim.v_along[0, j])))
+
+    trace = run_episode(scenario, make_law(law), seed=seed, dynamics=dynamics, on_step=record)
+    links = trace.arrays["link_true_db"][1:]  # the trace's first row is the state before step 1
+    data = np.array(samples)
+    t = data[:, 0]
+    late = t >= t.max() * (1.0 - LATE_SHARE)
+    rows = []
+    for j in range(1, int(data[:, 1].max()) + 1):
+        mine = late & (data[:, 1] == j)
+        if not mine.any() or (data[mine, 2] != FLYING).any():
+            continue
+        s, vx, vy, offset, along = (data[mine, k] for k in range(3, 8))
+        steps = np.flatnonzero(data[data[:, 1] == j, 0] >= t.max() * (1.0 - LATE_SHARE))
+        rows.append({"law": law, "seed": seed, "slot": j, "s": s.mean(), "vx": vx.mean(),
+                     "along": along.mean(), "drift": -np.mean(vy * np.sin(offset)), "vy_sd": vy.std(),
+                     "yaw_sd": offset.std(),
+                     "imbalance": float(np.mean(links[steps, j - 1] - links[steps, j]))})
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default="paper-b")
+    parser.add_argument("--laws", default="uchain-k,anneal-3")
+    parser.add_argument("--seeds", type=int, default=4)
+    parser.add_argument("--first-seed", type=int, default=1_000_000_000)
+    parser.add_argument("--dynamics", default="2d", choices=("2d", "centerline"))
+    args = parser.parse_args(argv)
+    if args.seeds < 1:
+        parser.error("--seeds must be >= 1")
+    laws = [law for law in args.laws.split(",") if law]
+    try:
+        rows = [row for law in laws for seed in range(args.first_seed, args.first_seed + args.seeds)
+                for row in relay_rows(args.scenario, law, seed, args.dynamics)]
+    except (ValueError, KeyError) as exc:
+        print(f"eval_corner_drift: {exc}", file=sys.stderr)
+        return 2
+    print(f"# {args.scenario}, {args.dynamics}, seeds {args.first_seed}..{args.first_seed + args.seeds - 1}; "
+          f"means over the last {LATE_SHARE:.0%} of each episode")
+    print(f"{'law':24s} {'seed':>4s} {'slot':>4s} {'s m':>6s} {'vx':>8s} {'along':>8s} {'drift':>8s} "
+          f"{'vy sd':>6s} {'yaw sd':>6s} {'imbalance dB':>12s}")
+    for r in rows:
+        print(f"{r['law']:24s} {r['seed'] - args.first_seed:4d} {r['slot']:4d} {r['s']:6.1f} {r['vx']:+8.4f} "
+              f"{r['along']:+8.4f} {r['drift']:+8.4f} {r['vy_sd']:6.3f} {r['yaw_sd']:6.3f} "
+              f"{r['imbalance']:+12.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
