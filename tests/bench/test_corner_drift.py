@@ -1,0 +1,33 @@
+"""benchmarks/eval_corner_drift.py: the drift that costs paper-b in 2-D, and none in centerline."""
+
+from __future__ import annotations
+
+from tests.bench.scripts import load_benchmark
+
+
+def _rows(capsys, *args):
+    assert load_benchmark("eval_corner_drift").main(["--laws", "uchain-k", "--seeds", "1", *args]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[1].split()[:3] == ["law", "seed", "slot"]
+    return {int(line.split()[2]): [float(x) for x in line.split()[3:]] for line in lines[2:]}
+
+
+def test_the_relay_past_the_first_turn_drifts_in_2d(capsys):
+    rows = _rows(capsys)  # paper-b, 2-D, seed 1e9: four relays flying
+    assert sorted(rows) == [1, 2, 3, 4]
+    s, vx, along, drift, vy_sd, _, _ = rows[3]
+    assert 8.0 < s < 10.0  # just past the turn at s = 8 m
+    assert drift > 0.01 and vy_sd > 0.1  # the centering's limit cycle carries it forward
+    assert vx < -0.01 and abs(along) < abs(vx) / 2  # its command holds it against the drift
+    assert abs(along - (vx + drift)) < 0.005  # along = vx cos(offset) + drift, the cos near 1
+    assert abs(rows[2][3]) < 1e-3 and rows[2][4] < 0.05  # the relay on the straight leg: none
+
+
+def test_no_drift_in_centerline_flight(capsys):
+    rows = _rows(capsys, "--dynamics", "centerline")
+    assert rows and all(abs(r[3]) < 1e-9 and r[4] == 0.0 for r in rows.values())
+
+
+def test_an_unknown_law_is_refused(capsys):
+    assert load_benchmark("eval_corner_drift").main(["--laws", "nope", "--seeds", "1"]) == 2
+    assert "unknown law 'nope'" in capsys.readouterr().err
