@@ -76,5 +76,8 @@ def _cos_2pi_exact(u: float) -> float:
 def test_cos_2pi_of_the_fast_path_is_bit_identical_to_numpys():
     fastpath = __import__("pytest").importorskip("uchain_marl.sim.fastpath")
     u = crng.uniform(crng.seed_key(np.arange(32)), np.zeros(32, dtype=np.uint64), 4, (256,)).ravel()
+    # and the quarter turns' edges, where the kernel picks the other polynomial
+    eighths = np.arange(8) / 8.0
+    u = np.concatenate([u, eighths, eighths + 2.0**-53, (eighths - 2.0**-53)[1:], [1.0 - 2.0**-53]])
     kernel = np.array([fastpath._cos_2pi(x) for x in u])
     np.testing.assert_array_equal(kernel, crng.cos_2pi(u))
