@@ -36,40 +36,33 @@ LATE_SHARE = 0.4
 
 def relay_rows(scenario: str, law: str, seed: int, dynamics: str) -> list[dict]:
     """One dict per relay flying through the whole late window of one episode."""
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    here = str(Path(__file__).resolve().parent)
+    if here not in sys.path:
+        sys.path.insert(0, here)  # eval_gain_schedule_study, beside this script
     from eval_gain_schedule_study import make_law
 
     from uchain_marl.runner import run_episode
     from uchain_marl.sim.core import FLYING
 
-    samples: list[tuple] = []
+    steps: list[tuple] = []
 
-    def record(sim) -> None:
-        tb = sim.tunnels
-        segments = int(tb.seg_mask[0].sum())
-        for j in range(1, sim.n_slots - 1):
-            s = float(sim.s[0, j])
-            seg = min(int(np.searchsorted(tb.cum_s[0], s, side="right")) - 1, segments - 1)
-            samples.append((float(sim.t[0]), j, int(sim.status[0, j - 1]), s, float(sim.v_body[0, j, 0]),
-                            float(sim.v_body[0, j, 1]), float(sim.yaw[0, j] - tb.seg_heading[0, seg]),
-                            float(sim.v_along[0, j])))
+    def record(sim) -> None:  # after each step: environment 0's slots
+        heading = sim.tunnels.point_at(sim.s)[1][0]  # the centerline's heading at each slot
+        steps.append((sim.t[0], sim.status[0].copy(), sim.s[0].copy(), sim.v_body[0, :, 0].copy(),
+                      sim.v_body[0, :, 1].copy(), sim.yaw[0] - heading, sim.v_along[0].copy()))
 
     trace = run_episode(scenario, make_law(law), seed=seed, dynamics=dynamics, on_step=record)
     links = trace.arrays["link_true_db"][1:]  # the trace's first row is the state before step 1
-    data = np.array(samples)
-    t = data[:, 0]
-    late = t >= t.max() * (1.0 - LATE_SHARE)
+    t, status, s, vx, vy, offset, along = (np.array(column) for column in zip(*steps, strict=True))
+    late = t >= t[-1] * (1.0 - LATE_SHARE)
     rows = []
-    for j in range(1, int(data[:, 1].max()) + 1):
-        mine = late & (data[:, 1] == j)
-        if not mine.any() or (data[mine, 2] != FLYING).any():
+    for j in range(1, s.shape[1] - 1):  # the relays' slots (slot j: relay j - 1)
+        if (status[late, j - 1] != FLYING).any():
             continue
-        s, vx, vy, offset, along = (data[mine, k] for k in range(3, 8))
-        steps = np.flatnonzero(data[data[:, 1] == j, 0] >= t.max() * (1.0 - LATE_SHARE))
-        rows.append({"law": law, "seed": seed, "slot": j, "s": s.mean(), "vx": vx.mean(),
-                     "along": along.mean(), "drift": -np.mean(vy * np.sin(offset)), "vy_sd": vy.std(),
-                     "yaw_sd": offset.std(),
-                     "imbalance": float(np.mean(links[steps, j - 1] - links[steps, j]))})
+        rows.append({"law": law, "seed": seed, "slot": j, "s": s[late, j].mean(), "vx": vx[late, j].mean(),
+                     "along": along[late, j].mean(), "drift": -np.mean(vy[late, j] * np.sin(offset[late, j])),
+                     "vy_sd": vy[late, j].std(), "yaw_sd": offset[late, j].std(),
+                     "imbalance": float(np.mean(links[late, j - 1] - links[late, j]))})
     return rows
 
 
