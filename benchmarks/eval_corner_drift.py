@@ -12,7 +12,10 @@ the last 40 % of the episode, prints:
   lateral speed vy gives through the yaw offset (``along = mean(vx cos) + drift``, and the
   cos is near 1);
 - ``vy sd`` and ``yaw sd``: the lateral speed's and the yaw offset's standard deviations;
-- ``imbalance``: the mean of its front link minus its back link (true RSSI, dB).
+- ``imbalance``: the mean of its front link minus its back link (true RSSI, dB);
+- ``2 walls``: the share of steps its centering saw both walls valid (Eq. 20), and
+  ``switches``: the share of steps whose centering mode (both walls, left, right, none; read
+  from the step's last ToF readings) differs from the step before.
 
 A relay whose ``vx`` is not near zero while ``along`` is stands where its command cancels
 the drift: a proportional law holds it there at an imbalance that grows as its gain is
@@ -42,18 +45,20 @@ def relay_rows(scenario: str, law: str, seed: int, dynamics: str) -> list[dict]:
     from eval_gain_schedule_study import make_law
 
     from uchain_marl.runner import run_episode
-    from uchain_marl.sim.core import FLYING
+    from uchain_marl.sim.core import FLYING, NE, NW, SE, SW, _side_valid
 
     steps: list[tuple] = []
 
     def record(sim) -> None:  # after each step: environment 0's slots
         heading = sim.tunnels.point_at(sim.s)[1][0]  # the centerline's heading at each slot
+        tof, ratio = sim.tof[0], sim.params.wall_invalid_ratio
+        mode = 2 * _side_valid(tof[:, NW], tof[:, SW], ratio) + _side_valid(tof[:, NE], tof[:, SE], ratio)
         steps.append((sim.t[0], sim.status[0].copy(), sim.s[0].copy(), sim.v_body[0, :, 0].copy(),
-                      sim.v_body[0, :, 1].copy(), sim.yaw[0] - heading, sim.v_along[0].copy()))
+                      sim.v_body[0, :, 1].copy(), sim.yaw[0] - heading, sim.v_along[0].copy(), mode))
 
     trace = run_episode(scenario, make_law(law), seed=seed, dynamics=dynamics, on_step=record)
     links = trace.arrays["link_true_db"][1:]  # the trace's first row is the state before step 1
-    t, status, s, vx, vy, offset, along = (np.array(column) for column in zip(*steps, strict=True))
+    t, status, s, vx, vy, offset, along, mode = (np.array(column) for column in zip(*steps, strict=True))
     late = t >= t[-1] * (1.0 - LATE_SHARE)
     rows = []
     for j in range(1, s.shape[1] - 1):  # the relays' slots (slot j: relay j - 1)
@@ -62,7 +67,9 @@ def relay_rows(scenario: str, law: str, seed: int, dynamics: str) -> list[dict]:
         rows.append({"law": law, "seed": seed, "slot": j, "s": s[late, j].mean(), "vx": vx[late, j].mean(),
                      "along": along[late, j].mean(), "drift": -np.mean(vy[late, j] * np.sin(offset[late, j])),
                      "vy_sd": vy[late, j].std(), "yaw_sd": offset[late, j].std(),
-                     "imbalance": float(np.mean(links[late, j - 1] - links[late, j]))})
+                     "imbalance": float(np.mean(links[late, j - 1] - links[late, j])),
+                     "two_walls": np.mean(mode[late, j] == 3),
+                     "switches": np.mean(np.diff(mode[late, j]) != 0)})
     return rows
 
 
@@ -86,11 +93,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"# {args.scenario}, {args.dynamics}, seeds {args.first_seed}..{args.first_seed + args.seeds - 1}; "
           f"means over the last {LATE_SHARE:.0%} of each episode")
     print(f"{'law':24s} {'seed':>4s} {'slot':>4s} {'s m':>6s} {'vx':>8s} {'along':>8s} {'drift':>8s} "
-          f"{'vy sd':>6s} {'yaw sd':>6s} {'imbalance dB':>12s}")
+          f"{'vy sd':>6s} {'yaw sd':>6s} {'imbalance dB':>12s} {'2 walls':>7s} {'switches':>8s}")
     for r in rows:
         print(f"{r['law']:24s} {r['seed'] - args.first_seed:4d} {r['slot']:4d} {r['s']:6.1f} {r['vx']:+8.4f} "
               f"{r['along']:+8.4f} {r['drift']:+8.4f} {r['vy_sd']:6.3f} {r['yaw_sd']:6.3f} "
-              f"{r['imbalance']:+12.2f}")
+              f"{r['imbalance']:+12.2f} {r['two_walls']:7.2f} {r['switches']:8.2f}")
     return 0
 
 

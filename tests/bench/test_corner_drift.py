@@ -15,12 +15,14 @@ def _rows(capsys, *args):
 def test_the_relay_past_the_first_turn_drifts_in_2d(capsys):
     rows = _rows(capsys)  # paper-b, 2-D, seed 1e9: four relays flying
     assert sorted(rows) == [1, 2, 3, 4]
-    s, vx, along, drift, vy_sd, _, _ = rows[3]
+    s, vx, along, drift, vy_sd, _, _, two_walls, switches = rows[3]
     assert 8.0 < s < 10.0  # just past the turn at s = 8 m
     assert drift > 0.01 and vy_sd > 0.1  # the centering's limit cycle carries it forward
+    assert two_walls < 0.8 and switches > 0.1  # its centering keeps changing mode
     assert vx < -0.01 and abs(along) < abs(vx) / 2  # its command holds it against the drift
     assert abs(along - (vx + drift)) < 0.005  # along = vx cos(offset) + drift, the cos near 1
-    assert abs(rows[2][3]) < 1e-3 and rows[2][4] < 0.05  # the relay on the straight leg: none
+    straight = rows[2]  # the relay on the straight leg: no drift, both walls, one mode
+    assert abs(straight[3]) < 1e-3 and straight[4] < 0.05 and straight[7] == 1.0 and straight[8] == 0.0
 
 
 def test_no_drift_in_centerline_flight(capsys):
