@@ -839,8 +839,11 @@ def link_scratch(n_edges, n_columns, n_slots):
 @inline_kernel
 def _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
                   tof_noise, joined, scratch, two_d):
-    """ChainSim.step up to the radio's RSSI for environments first..stop-1 (one slot at a time).
+    """ChainSim.step up to the radio's RSSI for environments first..stop-1.
 
+    Per block of PHYS_BLOCK environments: each slot's command and onboard rules (and, in
+    2-D, its flight), then the block's centerline sub-steps in one SIMD pass
+    (_centerline_physics), then each environment's points, take-off, neighbours and links.
     One call per range, not per environment. ``two_d`` is a constant in each of the
     kernels below, so each compiles only its own dynamics.
 
