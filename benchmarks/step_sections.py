@@ -75,8 +75,8 @@ def main(argv: list[str] | None = None) -> int:
         fp.normals_into(neg_u1.reshape(-1), phase.reshape(-1))
         t4 = clock()
         link_true, bottleneck, connected = np.empty((b, n - 1)), np.empty(b), np.empty(b, dtype=bool)
-        fp._radio_range(0, b, f.slots, f._radio_state(sim), sim.settled_s, f.prm, ten_alpha, ratio, phase,
-                        link_true, bottleneck, connected)
+        fp._radio_range(0, b, f.slots, f._radio_state(sim), sim.settled_s, sim.sway_ms2, f.prm, ten_alpha,
+                        ratio, phase, link_true, bottleneck, connected)
         sim._link_true = link_true
         t5 = clock()
         sim.observations()

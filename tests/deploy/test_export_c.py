@@ -198,3 +198,29 @@ def test_c_float_literals_round_trip() -> None:
     for value in (0.1, 1.0, 65.0, 1e-8, -0.3, 123456.789):
         text = c_float(value)
         assert text.endswith("f") and np.float32(float(text[:-1])) == np.float32(value)
+
+
+@pytest.fixture(scope="module")
+def recorded_2d() -> list[np.ndarray]:
+    """paper-b flown in 2-D: the relay past the first turn sways (its lateral speed swings)."""
+    ep = record_episode(ChainSim(load_scenario("paper-b")), "uchain-k", seed=1_000_000_000, steps=STEPS)
+    return [ep.inputs[:, r] for r in range(ep.inputs.shape[1])]
+
+
+def test_c_step_keeps_the_drift_integral_like_the_reference(recorded_2d, tmp_path: Path) -> None:
+    # the default threshold, 0.1 m/s, falls within 3e-7 of one step's sway in this recording, where
+    # the C's float32 and the reference's float64 decide differently: a threshold off that step
+    drift = {"momentum": 0.5, "anneal_s": 3.0, "reset_db": 4.0, "drift_gain": 0.05, "drift_sway_mps": 0.12}
+    mlp = random_mlp(np.random.default_rng(7), hidden=(16,))
+    mlp.schedule = check_schedule(drift, "test")
+    out = export_policy(mlp, "c", tmp_path / "c", radio="paper")
+    c_out = _run_harness(_build(out), recorded_2d, tmp_path)
+    ref = _reference(RADIO_PRESETS["paper"], mlp, recorded_2d)
+    _compare(c_out, ref)
+    sway = np.concatenate([r[:, 2 + OBS_INDEX["sway"]] for r in ref])
+    assert sway.max() * RADIO_PRESETS["paper"].max_speed_mps ** 2 > 0.12 ** 2, "some relay should sway"
+    plain = random_mlp(np.random.default_rng(7), hidden=(16,))
+    plain.schedule = check_schedule({k: v for k, v in drift.items() if not k.startswith("drift")}, "test")
+    without = _reference(RADIO_PRESETS["paper"], plain, recorded_2d)
+    assert max(np.max(np.abs(a[:, 0] - b[:, 0])) for a, b in zip(ref, without, strict=True)) > 1e-3, \
+        "the integral should change some command"

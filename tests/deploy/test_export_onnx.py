@@ -89,3 +89,25 @@ def test_analytic_policies_have_no_onnx(policy: str, tmp_path: Path) -> None:
     with pytest.raises(ExportError, match="analytic policy has no network"):
         export_policy(policy, "onnx", tmp_path / "onnx")
     assert not (tmp_path / "onnx").exists()
+
+
+def test_onnx_carries_the_drift_integral_as_state(tmp_path: Path) -> None:
+    """paper-b in 2-D, step after step: ``drift`` in, ``drift_next`` out, like MLPPolicy.act."""
+    ep = record_episode(ChainSim(load_scenario("paper-b")), "uchain-k", seed=1_000_000_000, steps=200)
+    steps = ep.observations  # (T, R, OBS_SIZE)
+    mlp = random_mlp(np.random.default_rng(8), hidden=(16,))
+    mlp.schedule = check_schedule({"momentum": 0.5, "anneal_s": 3.0, "drift_gain": 0.05,
+                                   "drift_sway_mps": 0.12}, "test")
+    out = export_policy(mlp, "onnx", tmp_path / "onnx", radio="paper")
+    session = _session(out / "policy.onnx")
+    assert [i.name for i in session.get_inputs()] == ["obs", "drift"]
+    mlp.bind(RADIO_PRESETS["paper"]).reset()
+    drift = np.zeros((steps.shape[1], 1), np.float32)
+    largest = 0.0
+    for obs in steps:
+        got, drift = session.run(["action", "drift_next"], {"obs": obs, "drift": drift})
+        want = mlp.act(obs)
+        np.testing.assert_allclose(got[:, 0], want, rtol=0, atol=1e-5)
+        np.testing.assert_allclose(drift[:, 0], mlp._drift, rtol=0, atol=1e-6)
+        largest = max(largest, float(np.abs(drift).max()))
+    assert largest > 1e-3, "some relay should have swayed and integrated"

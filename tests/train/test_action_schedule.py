@@ -10,7 +10,7 @@ import pytest
 from uchain_marl.cli import main
 from uchain_marl.policies.learned import SCHEDULED_ACTION_RULE, load_policy
 from uchain_marl.policies.registry import PolicyError
-from uchain_marl.policies.uchain import scheduled_speed_mps
+from uchain_marl.policies.uchain import scheduled_action, scheduled_speed_mps
 from uchain_marl.sim.observation import OBS_INDEX, OBS_SIZE
 from uchain_marl.sim.radio import RadioParams
 from uchain_marl.train.config import ConfigError, config_from_dict
@@ -101,3 +101,28 @@ def test_a_policy_file_with_a_bad_schedule_names_it(scheduled, tmp_path):
     bad.write_text(json.dumps(description))
     with pytest.raises(PolicyError, match="schedule.momentum"):
         load_policy(bad)
+
+
+def test_the_training_wrapper_keeps_each_slots_drift_integral():
+    drift_schedule = {**SCHEDULE, "drift_gain": 0.05}
+    config = config_from_dict({**TINY, "dynamics": "2d", "action_schedule": drift_schedule})
+    base = make_vec_env(config)
+    env = schedule_wrapper(base, config.action_schedule)
+    handed: list[np.ndarray] = []
+    step_async = base.step_async
+    base.step_async = lambda actions: (handed.append(np.array(actions)), step_async(actions))[1]
+    obs = env.reset()
+    params = base.groups[0].sim.params
+    mirror = np.zeros(env.num_envs)
+    rng = np.random.default_rng(2)
+    ended = 0
+    for _ in range(150):  # paper-b in 2-D: the relay past the first turn sways
+        actions = rng.uniform(-1, 1, (env.num_envs, 1)).astype(np.float32)
+        expected = scheduled_action(actions[:, 0], obs, params, config.action_schedule, mirror)
+        obs, _, dones, _ = env.step(actions)
+        np.testing.assert_allclose(handed[-1].reshape(-1), np.float32(expected), atol=1e-7)
+        np.testing.assert_allclose(env.drift, np.where(dones, 0.0, mirror))
+        mirror[dones] = 0.0
+        ended += int(dones.sum())
+    assert np.abs(mirror).max() > 1e-3, "some slot should have integrated"
+    assert ended > 0, "episodes should end (and their integrals clear) within the run"

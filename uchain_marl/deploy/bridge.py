@@ -84,11 +84,12 @@ LINK_BLOCK = (
     ("uchain.bRaw", "float"), ("uchain.fSpeed", "float"), ("uchain.bSpeed", "float"),
     ("uchain.ownSpeed", "float"),
 )
-#: the state block: what the trace needs besides; ``uchain.bTrue`` and ``uchain.pos``
-#: only where the drone has them (the software Crazyflie)
+#: the state block: what the trace needs besides, and the lateral speed of the onboard step's
+#: sway average (the link block is full); ``uchain.bTrue`` and ``uchain.pos`` only where the
+#: drone has them (the software Crazyflie)
 STATE_BLOCK = (
     ("uchain.tick", "uint16_t"), ("uchain.role", "uint8_t"), ("uchain.bFilt", "float"),
-    ("stateEstimate.x", "float"), ("stateEstimate.y", "float"),
+    ("stateEstimate.x", "float"), ("stateEstimate.y", "float"), ("uchain.latSpeed", "float"),
 )
 #: what a drone must have reported before the trace starts
 FIRST_ROW_KEYS = ("uchain.state", "uchain.bFilt")
@@ -267,8 +268,10 @@ class _Bridge:
         if drone.slot == 0:
             self.has_truth = len(truth) == len(TRUTH_VARIABLES)
         blocks = [("link", LINK_BLOCK, self.log_period_ms),
-                  ("state", (*STATE_BLOCK, *truth), self.log_period_ms),
+                  ("state", STATE_BLOCK, self.log_period_ms),
                   ("misc", tuple(v for v in MISC_BLOCK if present(v[0])), MISC_LOG_PERIOD_MS)]
+        if truth:  # a block of its own: the state block has no room left (26 bytes)
+            blocks.insert(2, ("truth", (("uchain.tick", "uint16_t"), *truth), self.log_period_ms))
         drone.last_data_s = time.monotonic()
         for name, variables, period in blocks:
             config = LogConfig(name=f"uchain-{name}", period_in_ms=period)
@@ -363,7 +366,10 @@ class _Bridge:
                 gap = 1 if drone.last_stepped is None else tick - drone.last_stepped
                 if gap < 1:  # a sample from a step already run (reordered): skip it
                     continue
-                inputs = _relay_inputs(sample, n)
+                # the state block's lateral speed of the same step, or the latest one
+                lateral = drone.history.get(tick, {}).get("uchain.latSpeed",
+                                                          drone.latest.get("uchain.latSpeed"))
+                inputs = _relay_inputs(sample, n, lateral)
                 # steps the log did not deliver: the onboard filters only predict
                 missed = inputs.copy()
                 missed[INPUT_INDEX["front_received"]] = missed[INPUT_INDEX["back_received"]] = 0
@@ -508,8 +514,9 @@ def _quietly(fn: Callable, *args: object) -> None:
         logger.warning("during shutdown: %s", err)
 
 
-def _relay_inputs(sample: dict, n_slots: int) -> np.ndarray:
-    """One relay's onboard-step inputs from its link block."""
+def _relay_inputs(sample: dict, n_slots: int, lateral_speed_mps: float | None = None) -> np.ndarray:
+    """One relay's onboard-step inputs from its link block (and the state block's lateral
+    speed: 0 if none came)."""
     i = INPUT_INDEX
     x = np.zeros(INPUT_SIZE)
     flags = int(sample["uchain.flags"])
@@ -524,6 +531,8 @@ def _relay_inputs(sample: dict, n_slots: int) -> np.ndarray:
     x[i["front_speed_mps"]] = sample["uchain.fSpeed"]
     x[i["back_speed_mps"]] = sample["uchain.bSpeed"]
     x[i["own_speed_mps"]] = sample["uchain.ownSpeed"]
+    lateral = 0.0 if lateral_speed_mps is None else float(lateral_speed_mps)
+    x[i["lateral_speed_mps"]] = lateral if np.isfinite(lateral) else 0.0
     x[i["front_is_head"]] = front_id == 0
     x[i["back_is_base"]] = back_id == n_slots - 1 and back_id != NO_NEIGHBOUR_ID
     return x

@@ -54,6 +54,7 @@ from ..sim.observation import (
     RSSI_SCALE_DB,
     VAR_SCALE_DB2,
     layout_description,
+    sway_weights,
 )
 from ..sim.radio import RadioParams, radio_preset
 from .onboard import INPUT_FIELDS, INPUT_SIZE, link_timeout_steps
@@ -197,6 +198,9 @@ def _config_header(policy: Policy, params: RadioParams, runtime_thresholds: bool
         f"#define UCHAIN_{name.upper()} {c_float(getattr(params, name))}\n"
         for name in ONBOARD_PARAMS if name not in TUNABLE_PARAMS
     )
+    keep, gain = sway_weights(params.control_dt_s, params.sway_time_s)
+    param_defines += (f"/* the sway average's weights (sway_time_s {params.sway_time_s:g} s) */\n"
+                      f"#define UCHAIN_SWAY_KEEP {c_float(keep)}\n#define UCHAIN_SWAY_GAIN {c_float(gain)}\n")
     tunable_defines = "".join(
         f"#define UCHAIN_DEFAULT_{name.upper()} {c_float(getattr(params, name))}\n"
         f"#if UCHAIN_RUNTIME_THRESHOLDS\n"
@@ -273,9 +277,27 @@ def _schedule_c(schedule: dict | None) -> str:
             f"    speed = speed / (1.0f + settled / (1.0f - settled) * UCHAIN_SETTLE_TIME_SCALE_S / "
             f"{c_float(schedule['anneal_s'])});",
         ]
+    if "drift_gain" in schedule:
+        limit = c_float(schedule["drift_max_mps"])
+        lines += [
+            "    {",
+            "      /* the drift integral: grows while the relay sways, decays otherwise */",
+            "      float drift = state->policy_drift_mps;",
+            f"      if (observation[UCHAIN_OBS_SWAY] * (UCHAIN_MAX_SPEED_MPS * UCHAIN_MAX_SPEED_MPS) > "
+            f"{c_float(schedule['drift_sway_mps'] ** 2)}) {{",
+            f"        drift = drift + {c_float(schedule['drift_gain'])} * speed;",
+            "      } else {",
+            f"        drift = {c_float(schedule['drift_leak'])} * drift;",
+            "      }",
+            f"      drift = drift < -{limit} ? -{limit} : (drift > {limit} ? {limit} : drift);",
+            "      state->policy_drift_mps = observation[UCHAIN_OBS_ACTIVE] > 0.0f ? drift : 0.0f;",
+            "    }",
+        ]
     if schedule["momentum"]:
         lines.append(f"    speed = speed + {c_float(schedule['momentum'])} "
                      "* observation[UCHAIN_OBS_LAST_COMMAND] * UCHAIN_MAX_SPEED_MPS;")
+    if "drift_gain" in schedule:
+        lines.append("    speed = speed + state->policy_drift_mps;")
     lines += ["    mean = speed / UCHAIN_MAX_SPEED_MPS;",
               "    mean = mean < -1.0f ? -1.0f : (mean > 1.0f ? 1.0f : mean);",
               "  }", ""]
@@ -296,6 +318,7 @@ _HARNESS_FIELDS = {
     "own_speed_mps": ("own_speed_mps", "float"),
     "front_is_head": ("front_is_head", "uint8"),
     "back_is_base": ("back_is_base", "uint8"),
+    "lateral_speed_mps": ("lateral_speed_mps", "float"),
 }
 
 
@@ -375,7 +398,9 @@ def onnx_model(mlp: MLPPolicy, params: RadioParams | None = None):
 
     The graph is :meth:`MLPPolicy.act`: normalisation, the layers, the clip to
     [-1, 1], the action schedule if the network has one (it reads ``params``' top
-    speed and settle time scale), times the ``active`` field.
+    speed and settle time scale), times the ``active`` field. A schedule with a drift
+    integral adds an input ``drift`` (N, 1) and an output ``drift_next`` (N, 1): the
+    integral before and after the step, which the caller carries from step to step.
     """
     from onnx import TensorProto, helper, numpy_helper
 
@@ -417,16 +442,20 @@ def onnx_model(mlp: MLPPolicy, params: RadioParams | None = None):
         helper.make_node("Cast", ["is_active"], ["active_gate"], to=TensorProto.FLOAT),
         helper.make_node("Mul", ["clipped", "active_gate"], ["action"]),
     ]
-    graph = helper.make_graph(
-        nodes, "uchain_relay_policy",
-        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", OBS_SIZE])],
-        [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["batch", 1])],
-        inits,
-    )
+    inputs = [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", OBS_SIZE])]
+    outputs = [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["batch", 1])]
+    drift = mlp.schedule is not None and "drift_gain" in mlp.schedule
+    if drift:  # the schedule's drift integral: state in, state out
+        inputs.append(helper.make_tensor_value_info("drift", TensorProto.FLOAT, ["batch", 1]))
+        outputs.append(helper.make_tensor_value_info("drift_next", TensorProto.FLOAT, ["batch", 1]))
+    graph = helper.make_graph(nodes, "uchain_relay_policy", inputs, outputs, inits)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", ONNX_OPSET)],
                               producer_name="uchain-marl")
     model.doc_string = (f"{mlp.name}: relay observation (layout v{OBS_LAYOUT_VERSION}) -> "
                         "action in [-1, 1] (0 when not active)")
+    if drift:
+        model.doc_string += ("; the schedule's drift integral (m/s) is state: feed each relay's "
+                             "drift_next back as its drift on the next step, 0 at the start")
     return model
 
 
@@ -479,6 +508,29 @@ def _schedule_onnx(schedule: dict, params: RadioParams, const, helper) -> list:
             helper.make_node("Div", [speed, "anneal_divisor"], ["speed1"]),
         ]
         speed = "speed1"
+    if "drift_gain" in schedule:
+        const("sway_index", np.array([OBS_INDEX["sway"]], np.int64))
+        const("drift_active_index", np.array([OBS_INDEX["active"]], np.int64))
+        const("top_speed_squared", np.float32(top * top))
+        const("drift_sway_ms2", np.float32(schedule["drift_sway_mps"] ** 2))
+        const("drift_gain", np.float32(schedule["drift_gain"]))
+        const("drift_leak", np.float32(schedule["drift_leak"]))
+        const("drift_low", np.float32(-schedule["drift_max_mps"]))
+        const("drift_high", np.float32(schedule["drift_max_mps"]))
+        const("drift_zero", np.zeros((1, 1), np.float32))
+        nodes += [
+            helper.make_node("Gather", ["obs", "sway_index"], ["sway_field"], axis=1),
+            helper.make_node("Mul", ["sway_field", "top_speed_squared"], ["sway_ms2"]),
+            helper.make_node("Greater", ["sway_ms2", "drift_sway_ms2"], ["swaying"]),
+            helper.make_node("Mul", ["drift_gain", speed], ["drift_step"]),
+            helper.make_node("Add", ["drift", "drift_step"], ["drift_grown"]),
+            helper.make_node("Mul", ["drift_leak", "drift"], ["drift_decayed"]),
+            helper.make_node("Where", ["swaying", "drift_grown", "drift_decayed"], ["drift_raw"]),
+            helper.make_node("Clip", ["drift_raw", "drift_low", "drift_high"], ["drift_clipped"]),
+            helper.make_node("Gather", ["obs", "drift_active_index"], ["drift_active_field"], axis=1),
+            helper.make_node("Greater", ["drift_active_field", "zero"], ["drift_active"]),
+            helper.make_node("Where", ["drift_active", "drift_clipped", "drift_zero"], ["drift_next"]),
+        ]
     if schedule["momentum"]:
         const("last_index", np.array([OBS_INDEX["last_command"]], np.int64))
         const("momentum", np.float32(schedule["momentum"]))
@@ -489,6 +541,9 @@ def _schedule_onnx(schedule: dict, params: RadioParams, const, helper) -> list:
             helper.make_node("Add", [speed, "push"], ["speed2"]),
         ]
         speed = "speed2"
+    if "drift_gain" in schedule:
+        nodes.append(helper.make_node("Add", [speed, "drift_next"], ["speed3"]))
+        speed = "speed3"
     nodes += [helper.make_node("Div", [speed, "top_speed"], ["scheduled_action"]),
               helper.make_node("Clip", ["scheduled_action", "action_low", "action_high"], ["clipped"])]
     return nodes

@@ -11,7 +11,8 @@ then ``observations`` and ``apply_onboard_rules`` at the start of step k + 1):
    last reported speed minus own, front side; own minus neighbour's, back
    side) and updates where a packet arrived; the unheard timer counts up;
    the settled timer counts up while both slow estimates are within
-   ``settle_band_db`` of each other, and restarts from 0 otherwise;
+   ``settle_band_db`` of each other, and restarts from 0 otherwise; the sway
+   average takes in the lateral speed squared (``sway_time_s``);
 2. the observation vector (``uchain_marl.sim.observation``);
 3. the policy: an action in [-1, 1] (fraction of the top speed);
 4. the safety rules (``uchain_marl.sim.rules``): the forward-speed command, m/s.
@@ -34,7 +35,7 @@ import numpy as np
 from ..policies.base import Policy
 from ..policies.registry import make_policy
 from ..sim.kalman import kalman_step
-from ..sim.observation import OBS_INDEX, OBS_SIZE, RSSI_CENTER_DB, RSSI_SCALE_DB, VAR_SCALE_DB2
+from ..sim.observation import OBS_INDEX, OBS_SIZE, RSSI_CENTER_DB, RSSI_SCALE_DB, VAR_SCALE_DB2, sway_weights
 from ..sim.radio import RadioParams
 from ..sim.rules import lost_flags, onboard_rules
 
@@ -56,6 +57,8 @@ INPUT_FIELDS: tuple[tuple[str, str], ...] = (
     ("own_speed_mps", "own optic-flow ground speed along the body x axis, m/s"),
     ("front_is_head", "1 if the front neighbour is the head"),
     ("back_is_base", "1 if the back neighbour is the base"),
+    ("lateral_speed_mps", "own lateral (body y) ground speed, m/s (the flow deck's second axis); "
+                          "0 without one"),
 )
 INPUT_INDEX: dict[str, int] = {name: i for i, (name, _) in enumerate(INPUT_FIELDS)}
 INPUT_SIZE = len(INPUT_FIELDS)
@@ -81,6 +84,8 @@ class RelayState:
     last_command_mps: float = 0.0
     #: seconds the slow estimates have differed by less than ``settle_band_db``
     settled_s: float = 0.0
+    #: exponential average of the lateral speed squared (observation field ``sway``), m^2/s^2
+    sway_ms2: float = 0.0
 
 
 @dataclass
@@ -153,6 +158,9 @@ class OnboardStep:
         near = st.initialised.all() and abs(st.estimate_slow_db[FRONT] - st.estimate_slow_db[BACK]) < (
             prm.settle_band_db)
         st.settled_s = st.settled_s + prm.control_dt_s if near else 0.0
+        keep, gain = sway_weights(prm.control_dt_s, prm.sway_time_s)
+        lateral = float(x[i["lateral_speed_mps"]])
+        st.sway_ms2 = keep * st.sway_ms2 + gain * (lateral * lateral)
         st.neighbour_speed_mps = speed
         st.received = received
         st.raw_db = raw
@@ -186,6 +194,7 @@ class OnboardStep:
             )
         obs[i["last_command"]] = st.last_command_mps / prm.max_speed_mps
         obs[i["settled"]] = st.settled_s / (st.settled_s + prm.settle_time_scale_s)
+        obs[i["sway"]] = st.sway_ms2 / (prm.max_speed_mps * prm.max_speed_mps)
         obs[i["own_speed"]] = self._own_speed_mps / prm.max_speed_mps
         obs[i["front_is_head"]] = x[INPUT_INDEX["front_is_head"]] > 0
         obs[i["back_is_base"]] = x[INPUT_INDEX["back_is_base"]] > 0
@@ -239,6 +248,7 @@ def relay_inputs_from_sim(sim) -> np.ndarray:
     x[..., i["own_speed_mps"]] = sim.flow[:, sl]
     x[..., i["front_is_head"]] = neighbours[..., FRONT] == 0
     x[..., i["back_is_base"]] = neighbours[..., BACK] == sim.n_slots - 1
+    x[..., i["lateral_speed_mps"]] = np.where(sim.flow_ok[:, sl], sim.v_body[:, sl, 1], 0.0)
     return x
 
 

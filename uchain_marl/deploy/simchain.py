@@ -111,7 +111,7 @@ MULTIRANGER_ANGLES_DEG = {"front": 0.0, "left": 90.0, "back": 180.0, "right": -9
 MULTIRANGER_RANGE_M = 4.0
 """VL53L1x reach of the Multi-ranger deck, m (nothing in view reads this)."""
 
-_LINK_FLOATS = ("fRaw", "bRaw", "fSpeed", "bSpeed", "ownSpeed", "fFilt", "bFilt", "bTrue", "pos")
+_LINK_FLOATS = ("fRaw", "bRaw", "fSpeed", "bSpeed", "ownSpeed", "latSpeed", "fFilt", "bFilt", "bTrue", "pos")
 
 SIM_LOG_VARIABLES: tuple[tuple[str, str, str], ...] = (
     (STATE_GROUP, "x", "float"),  # m, world frame
@@ -134,6 +134,7 @@ SIM_LOG_VARIABLES: tuple[tuple[str, str, str], ...] = (
     (LOG_GROUP, "fSpeed", "float"),  # speed the front neighbour reported, m/s
     (LOG_GROUP, "bSpeed", "float"),  # speed the back neighbour reported, m/s
     (LOG_GROUP, "ownSpeed", "float"),  # own optic-flow speed along body x, m/s
+    (LOG_GROUP, "latSpeed", "float"),  # own lateral (body y) speed, m/s (the sway average's input)
     (LOG_GROUP, "fFilt", "float"),  # own Kalman estimate of the front link, dB (NaN: none)
     (LOG_GROUP, "bFilt", "float"),  # own Kalman estimate of the back link, dB (NaN: none)
     (LOG_GROUP, "bTrue", "float"),  # SIMULATOR ONLY: true back-link RSSI, dB (NaN: none)
@@ -346,6 +347,7 @@ class SimChainWorld:
                 (LOG_GROUP, "fSpeed"): sim.neigh_speed[0, slot, FRONT],
                 (LOG_GROUP, "bSpeed"): sim.neigh_speed[0, slot, BACK],
                 (LOG_GROUP, "ownSpeed"): sim.flow[0, slot],
+                (LOG_GROUP, "latSpeed"): sim.v_body[0, slot, 1] if sim.flow_ok[0, slot] else 0.0,
                 (LOG_GROUP, "fFilt"): sim.est[0, slot, FRONT] if sim.init[0, slot, FRONT] else np.nan,
                 (LOG_GROUP, "bFilt"): sim.est[0, slot, BACK] if sim.init[0, slot, BACK] else np.nan,
                 (LOG_GROUP, "bTrue"): true[slot] if member[slot] else np.nan,

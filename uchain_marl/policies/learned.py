@@ -16,7 +16,7 @@ path, or a folder holding ``policy.json``.
       "layers": [{"weight": "w0", "bias": "b0", "activation": "tanh"}, ...,
                  {"weight": "wK", "bias": "bK", "activation": "linear"}],
       "action": "clip(mean, -1, 1) * active",
-      "schedule": {"momentum": 0.5, "anneal_s": 3.0},   # optional, see step 4
+      "schedule": {"momentum": 0.5, "anneal_s": 3.0},   # optional, see step 4 (and drift_* keys)
       "training": {...}                            # free-form provenance
     }
 
@@ -36,11 +36,16 @@ Evaluation of one observation ``obs`` (OBS_SIZE,), in float32:
    ``1 + t / anneal_s``, t the ``settled`` time, plus ``momentum`` x the
    ``last_command`` field; an optional ``reset_db`` keeps t at 0 while the two
    filtered estimates differ by more), then back to [-1, 1]. It reads the radio
-   preset the policy is bound to (top speed, settle time scale).
+   preset the policy is bound to (top speed, settle time scale). A schedule with
+   ``drift_gain`` (and ``drift_sway_mps``, ``drift_leak``, ``drift_max_mps``) also
+   keeps a drift integral per relay, the policy's only memory (cleared by
+   ``reset``): :func:`~uchain_marl.policies.uchain.scheduled_action`.
 
 A description whose observation layout differs from this build's, a missing
 or corrupt file, or arrays of the wrong shapes raise :class:`PolicyError`
-naming what differs.
+naming what differs. One difference loads: a file saved under an older layout
+that this build's only extends at the end (layout 3 before ``sway``); its
+network gets zero weights for the new fields, so it acts as it did.
 """
 
 from __future__ import annotations
@@ -91,6 +96,8 @@ class MLPPolicy(Policy):
         self.obs_epsilon = float(obs_epsilon)
         self.obs_clip = float(obs_clip)
         self.training = dict(training or {})
+        #: the schedule's drift integral per relay, m/s (None: not started, or no integral)
+        self._drift: np.ndarray | None = None
         self._check()
         self._inv_std = (1.0 / np.sqrt(self.obs_var + np.float32(self.obs_epsilon))).astype(np.float32)
 
@@ -138,8 +145,20 @@ class MLPPolicy(Policy):
             params = getattr(self, "params", None)
             if params is None:
                 raise PolicyError(f"{self.name}: a scheduled policy reads its radio preset: bind() it first")
-            action = scheduled_action(action, obs, params, self.schedule)
+            drift = None
+            if "drift_gain" in self.schedule:
+                if self._drift is None or self._drift.shape != action.shape:
+                    self._drift = np.zeros(action.shape)
+                drift = self._drift
+            action = scheduled_action(action, obs, params, self.schedule, drift)
         return (action * (obs[..., OBS_INDEX["active"]] > 0)).astype(float)
+
+    def reset(self, batch_shape: tuple[int, ...] | None = None, mask: np.ndarray | None = None) -> None:
+        """Clear the schedule's drift integral (all relays, or where ``mask`` is true)."""
+        if mask is None or self._drift is None:
+            self._drift = None
+        else:
+            self._drift[np.asarray(mask, dtype=bool)] = 0.0
 
     def describe(self) -> dict:
         out = {"name": self.name, "format": FORMAT_NAME,
@@ -181,14 +200,24 @@ class MLPPolicy(Policy):
         return json_path
 
 
+#: the drift integral's keys in a schedule, with their defaults (scheduled_action)
+DRIFT_DEFAULTS = {"drift_sway_mps": 0.1, "drift_leak": 0.95, "drift_max_mps": 0.05}
+_SCHEDULE_KEYS = {"momentum", "anneal_s", "reset_db", "drift_gain", *DRIFT_DEFAULTS}
+
+
 def check_schedule(schedule: Any, where: str) -> dict | None:
     """A validated action schedule ``{"momentum": [0, 1), "anneal_s": > 0 or None, "reset_db":
-    > 0 or None (needs anneal_s)}``, or None (no schedule, or one that does nothing)."""
+    > 0 or None (needs anneal_s)}``, optionally with a drift integral (``drift_gain`` > 0, and
+    ``drift_sway_mps`` > 0, ``drift_leak`` in [0, 1), ``drift_max_mps`` > 0, defaults in
+    DRIFT_DEFAULTS; see policies.uchain.scheduled_action), or None (no schedule, or one that
+    does nothing)."""
     if schedule is None:
         return None
-    if not isinstance(schedule, dict) or set(schedule) - {"momentum", "anneal_s", "reset_db"}:
+    if not isinstance(schedule, dict) or set(schedule) - _SCHEDULE_KEYS:
+        unknown = sorted(set(schedule) - _SCHEDULE_KEYS) if isinstance(schedule, dict) else None
         raise PolicyError(f"{where}: schedule: expected an object with momentum, anneal_s and "
-                          f"optionally reset_db, got {schedule!r}")
+                          f"optionally reset_db and drift_gain, drift_sway_mps, drift_leak, drift_max_mps, "
+                          f"got {schedule!r}" + (f" (unknown: {', '.join(unknown)})" if unknown else ""))
 
     def number(key: str, default: Any, ok, rule: str) -> float | None:
         value = schedule.get(key, default)
@@ -202,15 +231,25 @@ def check_schedule(schedule: Any, where: str) -> dict | None:
     momentum = number("momentum", 0.0, lambda v: 0.0 <= v < 1.0, "in [0, 1)")
     anneal_s = number("anneal_s", None, lambda v: v > 0, "> 0 or null")
     reset_db = number("reset_db", None, lambda v: v > 0, "> 0 or null")
+    drift_gain = number("drift_gain", None, lambda v: v > 0, "> 0 or null")
     if momentum is None:
         raise PolicyError(f"{where}: schedule.momentum: must be a number in [0, 1), got None")
     if reset_db is not None and anneal_s is None:
         raise PolicyError(f"{where}: schedule.reset_db: resets the annealing, so it needs anneal_s")
-    if momentum == 0.0 and anneal_s is None:
+    if drift_gain is None and set(schedule) & set(DRIFT_DEFAULTS):
+        raise PolicyError(f"{where}: schedule: {', '.join(sorted(set(schedule) & set(DRIFT_DEFAULTS)))} "
+                          "set the drift integral, which needs drift_gain")
+    if momentum == 0.0 and anneal_s is None and drift_gain is None:
         return None
     out = {"momentum": momentum, "anneal_s": anneal_s}
     if reset_db is not None:
         out["reset_db"] = reset_db
+    if drift_gain is not None:
+        out["drift_gain"] = drift_gain
+        for key, ok, rule in (("drift_sway_mps", lambda v: v > 0, "> 0"),
+                              ("drift_leak", lambda v: 0 <= v < 1, "in [0, 1)"),
+                              ("drift_max_mps", lambda v: v > 0, "> 0")):
+            out[key] = number(key, DRIFT_DEFAULTS[key], ok, rule)
     return out
 
 
@@ -243,6 +282,36 @@ def _layout_difference(saved: Any) -> str | None:
     return None
 
 
+def _appended_since(saved: Any) -> int:
+    """How many fields this build's layout appended to a saved older one (0: not such a layout).
+
+    Layouts only ever grew at the end, keeping every scale: a network saved under an older
+    layout reads the same fields in the same places, and ignores the new ones."""
+    current = layout_description()
+    if not isinstance(saved, dict) or not isinstance(saved.get("fields"), list):
+        return 0
+    fields = saved["fields"]
+    if not (0 < len(fields) < len(current["fields"]) and fields == current["fields"][:len(fields)]):
+        return 0
+    if saved.get("size") != len(fields) or not isinstance(saved.get("version"), int) \
+            or saved["version"] >= current["version"]:
+        return 0
+    same = all(saved.get(key) == value for key, value in current.items()
+               if key not in ("version", "size", "fields"))
+    return len(current["fields"]) - len(fields) if same else 0
+
+
+def _with_inputs_appended(layers: list, mean: np.ndarray, var: np.ndarray, count: int) -> tuple:
+    """The network with ``count`` more inputs that it ignores: zero weights, mean 0, var 1."""
+    if not layers or np.ndim(layers[0][0]) != 2 or np.shape(layers[0][0])[1] != len(mean):
+        return layers, mean, var  # MLPPolicy's checks name the mismatch
+    w0, b0, act0 = layers[0]
+    w0 = np.concatenate([np.asarray(w0, np.float32), np.zeros((np.shape(w0)[0], count), np.float32)], axis=1)
+    mean = np.concatenate([mean, np.zeros(count, np.float32)])
+    var = np.concatenate([var, np.ones(count, np.float32)])
+    return [(w0, b0, act0), *layers[1:]], mean, var
+
+
 def load_policy(path: str | Path, name: str | None = None) -> MLPPolicy:
     """Load a learned policy (``.json``, ``.npz`` or a folder); never unpickles."""
     json_path = _description_path(Path(path))
@@ -264,7 +333,8 @@ def load_policy(path: str | Path, name: str | None = None) -> MLPPolicy:
         raise PolicyError(f"{json_path}: format_version: this build reads {FORMAT_VERSION}, "
                           f"the file is {description.get('format_version')!r}")
     diff = _layout_difference(description.get("observation_layout"))
-    if diff is not None:
+    appended = 0 if diff is None else _appended_since(description.get("observation_layout"))
+    if diff is not None and not appended:
         raise PolicyError(f"{json_path}: observation layout does not match: {diff}")
     schedule = check_schedule(description.get("schedule"), str(json_path))
     rule = ACTION_RULE if schedule is None else SCHEDULED_ACTION_RULE
@@ -288,8 +358,11 @@ def load_policy(path: str | Path, name: str | None = None) -> MLPPolicy:
                     raise PolicyError(f"{weights_path}: layers[{k}].{key}: array {layer[key]!r} "
                                       f"is not in the weights file")
             layers.append((arrays[layer["weight"]], arrays[layer["bias"]], layer["activation"]))
+        mean, var = np.asarray(norm["mean"], dtype=np.float32), np.asarray(norm["var"], dtype=np.float32)
+        if appended:
+            layers, mean, var = _with_inputs_appended(layers, mean, var, appended)
         return MLPPolicy(
-            layers, np.asarray(norm["mean"], dtype=np.float32), np.asarray(norm["var"], dtype=np.float32),
+            layers, mean, var,
             float(norm.get("epsilon", 1e-8)), float(norm.get("clip", 10.0)),
             name=name or str(description.get("name", json_path.stem)),
             training=description.get("training"), schedule=schedule,

@@ -162,13 +162,38 @@ def scheduled_speed_mps(speed_mps: np.ndarray, obs: np.ndarray, params: RadioPar
     return speed_mps
 
 
-def scheduled_action(action: np.ndarray, obs: np.ndarray, params: RadioParams, schedule: dict) -> np.ndarray:
+def scheduled_action(action: np.ndarray, obs: np.ndarray, params: RadioParams, schedule: dict,
+                     drift_mps: np.ndarray | None = None) -> np.ndarray:
     """An action in [-1, 1] through a schedule (policies.learned.check_schedule's dict): as a
     speed, scheduled_speed_mps, then back to [-1, 1]. The learned policies' step 4, and what
-    the training wrapper hands the chains."""
+    the training wrapper hands the chains.
+
+    A schedule with ``drift_gain`` also keeps a drift integral per relay, ``drift_mps``
+    (shaped like ``action``, m/s; the caller keeps it between steps and zeroes it at an
+    episode's start), updated in place here: while the relay sways (its lateral speed's rms,
+    from the ``sway`` field, over ``drift_sway_mps``) it adds ``drift_gain`` times the annealed
+    speed, otherwise it decays by ``drift_leak``; it is clipped to +-``drift_max_mps``,
+    zero while the relay is not active, and added to the command. Near a turn a relay's
+    ToF centering can swing it from wall to wall, and the swing pushes it along the tunnel
+    (docs/eval-notes.md, section i): an annealed gain alone holds it away from balance
+    there, the integral holds it against the push."""
     top = params.max_speed_mps
-    speed = scheduled_speed_mps(np.asarray(action, dtype=float) * top, obs, params, schedule["momentum"],
-                                schedule["anneal_s"], schedule.get("reset_db"))
+    speed = np.asarray(action, dtype=float) * top
+    if "drift_gain" not in schedule:
+        speed = scheduled_speed_mps(speed, obs, params, schedule["momentum"], schedule["anneal_s"],
+                                    schedule.get("reset_db"))
+        return np.clip(speed / top, -1.0, 1.0)
+    if drift_mps is None or np.shape(drift_mps) != np.shape(speed):
+        raise ValueError(f"schedule with a drift integral: drift_mps must be an array of shape "
+                         f"{np.shape(speed)}, got {None if drift_mps is None else np.shape(drift_mps)}")
+    i = OBS_INDEX
+    annealed = scheduled_speed_mps(speed, obs, params, 0.0, schedule["anneal_s"], schedule.get("reset_db"))
+    swaying = obs[..., i["sway"]].astype(float) * (top * top) > schedule["drift_sway_mps"] ** 2
+    drift = np.where(swaying, drift_mps + schedule["drift_gain"] * annealed,
+                     schedule["drift_leak"] * drift_mps)
+    drift = np.clip(drift, -schedule["drift_max_mps"], schedule["drift_max_mps"])
+    drift_mps[...] = np.where(obs[..., i["active"]] > 0, drift, 0.0)
+    speed = annealed + schedule["momentum"] * obs[..., i["last_command"]] * top + drift_mps
     return np.clip(speed / top, -1.0, 1.0)
 
 

@@ -41,6 +41,7 @@ from .observation import (
     RSSI_SCALE_DB,
     VAR_SCALE_DB2,
     settled_fraction,
+    sway_weights,
 )
 from .radio import RadioModel, RadioParams
 from .rules import lost_flags, onboard_rules
@@ -172,6 +173,9 @@ class ChainSim:
         #: seconds each member's slow link estimates have differed by less than
         #: settle_band_db (0 without both estimates)
         self.settled_s = np.zeros((b, n))
+        #: each member's exponential average of its lateral speed squared (observation
+        #: field ``sway``), m^2/s^2
+        self.sway_ms2 = np.zeros((b, n))
         self.unheard_s = np.zeros((b, n, 2))
         self.neigh_speed = np.zeros((b, n, 2))
         self.neighbours = np.zeros((b, n, 2), dtype=np.int64)
@@ -237,7 +241,7 @@ class ChainSim:
         self.v_along[idx] = 0.0
         self.relay_cmd[idx] = 0.0
         self.head_cmd[idx] = 0.0
-        for arr, value in ((self.est, 0.0), (self.est_slow, 0.0), (self.settled_s, 0.0),
+        for arr, value in ((self.est, 0.0), (self.est_slow, 0.0), (self.settled_s, 0.0), (self.sway_ms2, 0.0),
                            (self.unheard_s, 0.0), (self.neigh_speed, 0.0), (self.raw, 0.0), (self.flow, 0.0),
                            (self.tof, self.params.tof_range_m)):
             arr[idx] = value
@@ -548,6 +552,13 @@ class ChainSim:
         flow = np.where(self.flow_ok, flow, 0.0)
         flow[:, -1] = 0.0
         self.flow = flow if mask is None else np.where(mask[:, None], flow, self.flow)
+        # the lateral speed the flow deck reads too (noise-free here; its noise, like the
+        # forward one's, is a fifth of what the schedule's sway threshold looks for)
+        keep, gain = sway_weights(prm.control_dt_s, prm.sway_time_s)
+        lateral = np.where(self.flow_ok, self.v_body[..., 1], 0.0)
+        sway = keep * self.sway_ms2 + gain * (lateral * lateral)
+        sway[:, -1] = 0.0
+        self.sway_ms2 = sway if mask is None else np.where(mask[:, None], sway, self.sway_ms2)
 
     def _radio(self, mask: np.ndarray | None) -> None:
         """Packets between neighbours, and every member's Kalman filters."""
@@ -670,6 +681,7 @@ class ChainSim:
             )
         obs[..., i["last_command"]] = self.relay_cmd / prm.max_speed_mps
         obs[..., i["settled"]] = settled_fraction(self.settled_s[:, sl], prm.settle_time_scale_s)
+        obs[..., i["sway"]] = self.sway_ms2[:, sl] / (prm.max_speed_mps * prm.max_speed_mps)
         obs *= active[..., None]
         obs[..., i["active"]] = active
         return np.clip(obs, -30.0, 30.0)

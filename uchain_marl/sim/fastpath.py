@@ -72,7 +72,16 @@ from .core import (
     TOF_ANGLES_RAD,
     StepResult,
 )
-from .observation import OBS_HIGH, OBS_INDEX, OBS_LOW, OBS_SIZE, RSSI_CENTER_DB, RSSI_SCALE_DB, VAR_SCALE_DB2
+from .observation import (
+    OBS_HIGH,
+    OBS_INDEX,
+    OBS_LOW,
+    OBS_SIZE,
+    RSSI_CENTER_DB,
+    RSSI_SCALE_DB,
+    VAR_SCALE_DB2,
+    sway_weights,
+)
 from .radio import RadioParams
 from .rules import TIMER_SLACK_S
 from .scenario import END_CLEARANCE_M, HeadScript
@@ -113,7 +122,9 @@ nrt_free_kernel = njit(cache=True, error_model="numpy", _nrt=False)
  P_HEAD_SPEED, P_HEAD_TRAVEL, P_SETTLE_BAND, P_SETTLE_SCALE,
  # 2-D dynamics
  P_MAX_LATERAL, P_CT, P_CR, P_WALL_FOLLOW, P_WALL_RATIO, P_WALL_PUSH_M, P_WALL_PUSH_SPEED, P_MAX_YAW_RATE,
- P_TOF_RANGE, P_TOF_NOISE, P_SIZE) = range(40)
+ P_TOF_RANGE, P_TOF_NOISE,
+ # the sway average (observation.sway_weights)
+ P_SWAY_KEEP, P_SWAY_GAIN, P_SIZE) = range(42)
 HEAD_STATIC, HEAD_EXPLORE, HEAD_BACK_AND_FORTH = 0, 1, 2
 _HEAD_MODES = {"static": HEAD_STATIC, "explore": HEAD_EXPLORE, "back_and_forth": HEAD_BACK_AND_FORTH}
 
@@ -175,6 +186,7 @@ def param_vector(params: RadioParams, head: HeadScript) -> np.ndarray:
     vec[P_KALMAN_P0] = prm.kalman_p0_db2
     vec[P_SETTLE_BAND] = prm.settle_band_db
     vec[P_SETTLE_SCALE] = prm.settle_time_scale_s
+    vec[P_SWAY_KEEP], vec[P_SWAY_GAIN] = sway_weights(prm.control_dt_s, prm.sway_time_s)
     vec[P_HEAD_SPEED] = head.speed_mps
     vec[P_HEAD_TRAVEL] = head.travel_s
     vec[P_MAX_LATERAL] = prm.max_lateral_mps
@@ -745,7 +757,7 @@ RADIO_ARRAYS = ("keys", "step_count", "v_body", "status", "est", "var", "est_slo
 #: the radio kernel's arrays passed on their own, not in its tuple: with settled_s inside,
 #: traced memory grew by about 200 bytes a call (tests/robust/test_long_flight.py caught
 #: it), the symptom of numba issue 9733 (arguments its dispatcher cannot fingerprint)
-RADIO_EXTRA_ARRAYS = ("settled_s",)
+RADIO_EXTRA_ARRAYS = ("settled_s", "sway_ms2")
 #: every ChainSim array the kernels read or write
 STATE_ARRAYS = tuple(dict.fromkeys(ADVANCE_ARRAYS + RADIO_ARRAYS + RADIO_EXTRA_ARRAYS))
 
@@ -1030,8 +1042,8 @@ def _advance_range_2d(first, stop, slots, action, state, geometry, prm, config, 
 
 
 @nrt_free_kernel
-def _radio_range(first, stop, slots, state, settled_s, prm, ten_alpha, log10_ratio, normals, link_true,
-                 bottleneck, connected):
+def _radio_range(first, stop, slots, state, settled_s, sway_ms2, prm, ten_alpha, log10_ratio, normals,
+                 link_true, bottleneck, connected):
     """The rest of ChainSim.step for environments first..stop-1: optic flow, packets, Kalman filters.
 
     Takes the numpy pass's log10(d / d0) and the step's normals (normals_into), and
@@ -1040,13 +1052,18 @@ def _radio_range(first, stop, slots, state, settled_s, prm, ten_alpha, log10_rat
     (keys, step_count, v_body, status, est, var, est_slow, var_slow, init, unheard_s, neigh_speed,
      neighbours, raw, received, flow, flow_ok, blackout, noise_var, packet_loss) = state
     n = len(slots) if len(slots) > 0 else flow.shape[1]  # a constant where slots has a length (slot_tuple)
+    sway_keep, sway_gain = prm[P_SWAY_KEEP], prm[P_SWAY_GAIN]
     for b in range(first, stop):
         for j in range(n - 1):
             if flow_ok[b, j]:
                 flow[b, j] = v_body[b, j, 0] + normals[j, b] * prm[P_FLOW_NOISE]
+                lateral = v_body[b, j, 1]
             else:
                 flow[b, j] = 0.0
+                lateral = 0.0
+            sway_ms2[b, j] = sway_keep * sway_ms2[b, j] + sway_gain * (lateral * lateral)
         flow[b, n - 1] = 0.0
+        sway_ms2[b, n - 1] = 0.0
         worst = -np.inf
         connected[b] = True
         for j in range(n - 1):
@@ -1209,13 +1226,13 @@ def _advance_parallel(slots, action, state, geometry, prm, config, ratio, ten_al
 
 
 @parallel_kernel
-def _radio_parallel(slots, state, settled_s, prm, ten_alpha, log10_ratio, normals, link_true, bottleneck,
-                    connected):
+def _radio_parallel(slots, state, settled_s, sway_ms2, prm, ten_alpha, log10_ratio, normals, link_true,
+                    bottleneck, connected):
     size = link_true.shape[0]
     for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
         first = np.int64(chunk) * PARALLEL_CHUNK
-        _radio_range(first, min(first + PARALLEL_CHUNK, size), slots, state, settled_s, prm, ten_alpha,
-                     log10_ratio, normals, link_true, bottleneck, connected)
+        _radio_range(first, min(first + PARALLEL_CHUNK, size), slots, state, settled_s, sway_ms2, prm,
+                     ten_alpha, log10_ratio, normals, link_true, bottleneck, connected)
 
 
 # ------------------------------------------------------------------ observation
@@ -1223,13 +1240,14 @@ _I = OBS_INDEX
 (O_ACTIVE, O_FRONT_RAW_VALID, O_FRONT_RAW, O_BACK_RAW_VALID, O_BACK_RAW, O_FRONT_FILT_VALID,
  O_BACK_FILT_VALID, O_FRONT_FILT, O_BACK_FILT, O_FRONT_VAR, O_BACK_VAR, O_OWN_SPEED, O_FRONT_SPEED,
  O_BACK_SPEED, O_FRONT_IS_HEAD, O_BACK_IS_BASE, O_FRONT_TAKEOFF, O_BACK_TAKEOFF, O_FRONT_LOST_MARGIN,
- O_BACK_LOST_MARGIN, O_FRONT_LOST, O_BACK_LOST, O_FRONT_SLOW, O_BACK_SLOW, O_LAST_COMMAND, O_SETTLED) = (
+ O_BACK_LOST_MARGIN, O_FRONT_LOST, O_BACK_LOST, O_FRONT_SLOW, O_BACK_SLOW, O_LAST_COMMAND, O_SETTLED,
+ O_SWAY) = (
     _I["active"], _I["front_raw_valid"], _I["front_raw"], _I["back_raw_valid"], _I["back_raw"],
     _I["front_filtered_valid"], _I["back_filtered_valid"], _I["front_filtered"], _I["back_filtered"],
     _I["front_variance"], _I["back_variance"], _I["own_speed"], _I["front_speed"], _I["back_speed"],
     _I["front_is_head"], _I["back_is_base"], _I["front_margin_takeoff"], _I["back_margin_takeoff"],
     _I["front_margin_lost"], _I["back_margin_lost"], _I["front_lost"], _I["back_lost"], _I["front_slow"],
-    _I["back_slow"], _I["last_command"], _I["settled"])
+    _I["back_slow"], _I["last_command"], _I["settled"], _I["sway"])
 _SIDE_FIELDS = ((O_FRONT_RAW_VALID, O_FRONT_RAW, O_FRONT_FILT_VALID, O_FRONT_FILT, O_FRONT_VAR, O_FRONT_SPEED,
                  O_FRONT_TAKEOFF, O_FRONT_LOST_MARGIN, O_FRONT_LOST, O_FRONT_SLOW),
                 (O_BACK_RAW_VALID, O_BACK_RAW, O_BACK_FILT_VALID, O_BACK_FILT, O_BACK_VAR, O_BACK_SPEED,
@@ -1243,8 +1261,8 @@ def _obs32(value):
 
 
 @inline_kernel
-def _observe_range(first, stop, status, received, raw, init, est, var, est_slow, settled_s, flow, neigh_speed,
-                   neighbours, unheard_s, relay_cmd, prm, obs):
+def _observe_range(first, stop, status, received, raw, init, est, var, est_slow, settled_s, sway_ms2, flow,
+                   neigh_speed, neighbours, unheard_s, relay_cmd, prm, obs):
     """ChainSim.observations of environments first..stop-1: every field computed in
     float64, stored once as float32, clipped (_obs32; the 0/1 flags need no clip; zero
     where the reference leaves its zeros)."""
@@ -1263,6 +1281,7 @@ def _observe_range(first, stop, status, received, raw, init, est, var, est_slow,
             obs[b, i, O_BACK_IS_BASE] = 1.0 if neighbours[b, j, BACK] == n - 1 else 0.0
             obs[b, i, O_LAST_COMMAND] = _obs32(relay_cmd[b, i] / prm[P_MAX_SPEED])
             obs[b, i, O_SETTLED] = _obs32(settled_s[b, j] / (settled_s[b, j] + prm[P_SETTLE_SCALE]))
+            obs[b, i, O_SWAY] = _obs32(sway_ms2[b, j] / (prm[P_MAX_SPEED] * prm[P_MAX_SPEED]))
             for side in range(2):
                 (f_raw_valid, f_raw, f_filt_valid, f_filt, f_var, f_speed, f_takeoff, f_lost_margin,
                  f_lost, f_slow) = _SIDE_FIELDS[side]
@@ -1285,22 +1304,23 @@ def _observe_range(first, stop, status, received, raw, init, est, var, est_slow,
 
 
 @nrt_free_kernel
-def _observe(status, received, raw, init, est, var, est_slow, settled_s, flow, neigh_speed, neighbours,
-             unheard_s, relay_cmd, prm, obs):
+def _observe(status, received, raw, init, est, var, est_slow, settled_s, sway_ms2, flow, neigh_speed,
+             neighbours, unheard_s, relay_cmd, prm, obs):
     """ChainSim.observations (B, R, OBS_SIZE)."""
-    _observe_range(0, status.shape[0], status, received, raw, init, est, var, est_slow, settled_s, flow,
-                   neigh_speed, neighbours, unheard_s, relay_cmd, prm, obs)
+    _observe_range(0, status.shape[0], status, received, raw, init, est, var, est_slow, settled_s, sway_ms2,
+                   flow, neigh_speed, neighbours, unheard_s, relay_cmd, prm, obs)
 
 
 @parallel_kernel
-def _observe_parallel(status, received, raw, init, est, var, est_slow, settled_s, flow, neigh_speed,
+def _observe_parallel(status, received, raw, init, est, var, est_slow, settled_s, sway_ms2, flow, neigh_speed,
                       neighbours, unheard_s, relay_cmd, prm, obs):
     """_observe on numba's thread pool."""
     size = status.shape[0]
     for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
         first = np.int64(chunk) * PARALLEL_CHUNK
         _observe_range(first, min(first + PARALLEL_CHUNK, size), status, received, raw, init, est, var,
-                       est_slow, settled_s, flow, neigh_speed, neighbours, unheard_s, relay_cmd, prm, obs)
+                       est_slow, settled_s, sway_ms2, flow, neigh_speed, neighbours, unheard_s, relay_cmd,
+                       prm, obs)
 
 
 # ----------------------------------------------------------------------- driver
@@ -1425,8 +1445,8 @@ class FastPath:
         bottleneck = np.empty(b)
         connected = np.empty(b, dtype=bool)
         normals = phase
-        args = (self.slots, self._radio_state(sim), sim.settled_s, self.prm, ten_alpha, ratio, normals,
-                link_true, bottleneck, connected)
+        args = (self.slots, self._radio_state(sim), sim.settled_s, sim.sway_ms2, self.prm, ten_alpha, ratio,
+                normals, link_true, bottleneck, connected)
         if parallel:
             _radio_parallel(*args)
         else:
@@ -1442,5 +1462,6 @@ class FastPath:
             numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
         (_observe_parallel if parallel else _observe)(
             sim.status, sim.received, sim.raw, sim.init, sim.est, sim.var, sim.est_slow, sim.settled_s,
-            sim.flow, sim.neigh_speed, sim.neighbours, sim.unheard_s, sim.relay_cmd, self.prm, obs)
+            sim.sway_ms2, sim.flow, sim.neigh_speed, sim.neighbours, sim.unheard_s, sim.relay_cmd, self.prm,
+            obs)
         return obs

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-OBS_LAYOUT_VERSION = 3
+OBS_LAYOUT_VERSION = 4
 RSSI_CENTER_DB = 60.0
 RSSI_SCALE_DB = 10.0
 VAR_SCALE_DB2 = 10.0
@@ -48,6 +48,9 @@ OBS_FIELDS: tuple[tuple[str, str], ...] = (
     # layout 3: what lets a policy lower its gain once the chain has converged
     ("settled", "t / (t + settle_time_scale_s), t the seconds the slow link estimates have differed by "
                 "less than settle_band_db"),
+    # layout 4: what tells a relay that its centering swings it (near a turn)
+    ("sway", "mean square of the own lateral (body y) speed over about sway_time_s (an exponential "
+             "average of vy^2, / top speed^2); 0 in centerline flight"),
 )
 OBS_INDEX: dict[str, int] = {name: i for i, (name, _) in enumerate(OBS_FIELDS)}
 OBS_SIZE = len(OBS_FIELDS)
@@ -76,6 +79,12 @@ def layout_description() -> dict:
         "rssi_scale_db": RSSI_SCALE_DB,
         "var_scale_db2": VAR_SCALE_DB2,
     }
+
+
+def sway_weights(control_dt_s: float, sway_time_s: float) -> tuple[float, float]:
+    """(keep, gain) of the ``sway`` average: ``sway_ms2 = keep * sway_ms2 + gain * vy^2`` per step."""
+    gain = min(1.0, control_dt_s / sway_time_s)
+    return 1.0 - gain, gain
 
 
 def settled_fraction(settled_s: np.ndarray, time_scale_s: float) -> np.ndarray:

@@ -107,6 +107,12 @@ class RadioParams:
     settle_band_db: float = 2.0
     #: time scale of ``settled``: settled_s / (settled_s + this), seconds
     settle_time_scale_s: float = 10.0
+    #: time constant of ``sway``, the mean square of a relay's own lateral (body y) speed:
+    #: an exponential average of vy^2 with weight min(1, control_dt_s / this) per step,
+    #: seconds. Not in the paper: a relay whose ToF centering swings it from wall to wall
+    #: (near a turn) is pushed along the tunnel by that swing, and the learned policies'
+    #: schedule reads ``sway`` to hold such a relay against the push
+    sway_time_s: float = 2.0
     # --- drones ---
     #: top forward speed along the tunnel, m/s
     max_speed_mps: float = 0.3
@@ -171,7 +177,8 @@ class RadioParams:
         if self.shadowing not in SHADOWING_MODES:
             raise ValueError(f"radio.shadowing: must be one of {SHADOWING_MODES}, got {self.shadowing!r}")
         positive = ("control_dt_s", "d0_m", "alpha_los", "kalman_r_db2", "max_speed_mps",
-                    "lipschitz_k_db_per_m", "max_accel_mps2", "shadowing_corr_m", "settle_time_scale_s")
+                    "lipschitz_k_db_per_m", "max_accel_mps2", "shadowing_corr_m", "settle_time_scale_s",
+                    "sway_time_s")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"radio.{name}: must be > 0, got {getattr(self, name)!r}")

@@ -153,7 +153,8 @@ def schedule_wrapper(base_env: UChainVecEnv, schedule: dict):
     policies.uchain.scheduled_action) before the chains fly them, reading each slot's
     last raw observation (settled time, last command) and its group's radio preset: the
     closed loop PPO learns in is the one the saved policy (MLPPolicy with that schedule)
-    flies. Goes under VecNormalize, which hands it the raw observations."""
+    flies. Goes under VecNormalize, which hands it the raw observations. A schedule's drift
+    integral is kept per slot and cleared when the slot's episode ends."""
     from stable_baselines3.common.vec_env import VecEnvWrapper
 
     from ..policies.uchain import scheduled_action
@@ -162,9 +163,12 @@ def schedule_wrapper(base_env: UChainVecEnv, schedule: dict):
         def __init__(self) -> None:
             super().__init__(base_env)
             self.last_obs: np.ndarray | None = None
+            self.drift = np.zeros(base_env.num_envs) if "drift_gain" in schedule else None
 
         def reset(self) -> np.ndarray:
             self.last_obs = self.venv.reset()
+            if self.drift is not None:
+                self.drift[:] = 0.0
             return self.last_obs
 
         def step_async(self, actions: np.ndarray) -> None:
@@ -174,12 +178,15 @@ def schedule_wrapper(base_env: UChainVecEnv, schedule: dict):
             offsets = base_env.slot_offsets
             for g, group in enumerate(base_env.groups):
                 lo, hi = offsets[g], offsets[g + 1]
-                out[lo:hi] = scheduled_action(action[lo:hi], obs[lo:hi], group.sim.params, schedule)
+                drift = None if self.drift is None else self.drift[lo:hi]  # a view: updated in place
+                out[lo:hi] = scheduled_action(action[lo:hi], obs[lo:hi], group.sim.params, schedule, drift)
             self.venv.step_async(out.reshape(np.shape(actions)).astype(np.float32))
 
         def step_wait(self):
             obs, rewards, dones, infos = self.venv.step_wait()
             self.last_obs = obs  # a finished chain's slots hold its reset observation
+            if self.drift is not None:
+                self.drift[np.asarray(dones, dtype=bool)] = 0.0
             return obs, rewards, dones, infos
 
     return ScheduleWrapper()

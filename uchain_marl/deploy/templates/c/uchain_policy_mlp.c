@@ -69,9 +69,9 @@ float uchain_policy_act(uchain_state_t *state, const float observation[UCHAIN_OB
   float a[UCHAIN_MLP_MAX_WIDTH], b[UCHAIN_MLP_MAX_WIDTH];
   float mean;
   int i;
-  (void)state; /* a feed-forward network has no memory */
   if (observation[UCHAIN_OBS_ACTIVE] <= 0.0f) {
-    /* a relay on the ground or gone commands nothing */
+    /* a relay on the ground or gone commands nothing, and forgets its drift integral */
+    state->policy_drift_mps = 0.0f;
     return 0.0f;
   }
   for (i = 0; i < UCHAIN_OBS_SIZE; i++) {

@@ -32,6 +32,8 @@ void uchain_reset(uchain_state_t *state)
   state->own_speed_mps = 0.0f;
   state->last_command_mps = 0.0f;
   state->settled_periods = 0;
+  state->sway_ms2 = 0.0f;
+  state->policy_drift_mps = 0.0f;
 }
 
 uint8_t uchain_side_lost(const uchain_state_t *state, int side)
@@ -118,6 +120,9 @@ static void radio_update(uchain_state_t *state, const uchain_input_t *input)
       state->settled_periods++;
     }
   }
+  /* the sway average: the lateral speed squared, exponentially weighted */
+  state->sway_ms2 = UCHAIN_SWAY_KEEP * state->sway_ms2
+                    + UCHAIN_SWAY_GAIN * (input->lateral_speed_mps * input->lateral_speed_mps);
 }
 
 static float scaled_rssi(float rssi_db)
@@ -165,6 +170,7 @@ static void observe(const uchain_state_t *state, const uchain_input_t *input, fl
     float settled_s = (float)state->settled_periods * UCHAIN_CONTROL_DT_S;
     obs[UCHAIN_OBS_SETTLED] = settled_s / (settled_s + UCHAIN_SETTLE_TIME_SCALE_S);
   }
+  obs[UCHAIN_OBS_SWAY] = state->sway_ms2 / (UCHAIN_MAX_SPEED_MPS * UCHAIN_MAX_SPEED_MPS);
   obs[UCHAIN_OBS_OWN_SPEED] = state->own_speed_mps / UCHAIN_MAX_SPEED_MPS;
   obs[UCHAIN_OBS_FRONT_IS_HEAD] = input->front_is_head ? 1.0f : 0.0f;
   obs[UCHAIN_OBS_BACK_IS_BASE] = input->back_is_base ? 1.0f : 0.0f;

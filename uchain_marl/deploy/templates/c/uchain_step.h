@@ -42,6 +42,7 @@ typedef struct {
   float own_speed_mps;        /* own optic-flow speed along the body x axis, m/s */
   uint8_t front_is_head;      /* 1 if the front neighbour is the head */
   uint8_t back_is_base;       /* 1 if the back neighbour is the base */
+  float lateral_speed_mps;    /* own lateral (body y) ground speed, m/s; 0 without one */
 } uchain_input_t;
 
 /* What a relay remembers between periods. */
@@ -59,6 +60,9 @@ typedef struct {
   float own_speed_mps;
   float last_command_mps;     /* the command sent last period, after the rules, m/s */
   uint32_t settled_periods;   /* periods the slow estimates have stayed within UCHAIN_SETTLE_BAND_DB */
+  float sway_ms2;             /* exponential average of the lateral speed squared, m^2/s^2 */
+  /* policy memory: the schedule's drift integral (learned policies with drift_gain), m/s */
+  float policy_drift_mps;
   /* policy memory: the last raw RSSI heard per side (raw-signal U-Chain) */
   float policy_last_raw[2];
   uint8_t policy_last_valid[2];

@@ -121,6 +121,7 @@ static uint8_t log_neighbour[2];
 static float log_rssi_raw[2];
 static float log_neighbour_speed_mps[2];
 static float log_own_speed_mps;
+static float log_lateral_speed_mps;
 static float log_rssi_filtered[2];
 static uint8_t log_lost[2];
 static float log_command_mps;
@@ -225,7 +226,7 @@ static void stop_setpoint(void)
 }
 
 /* The radio update, observation, policy and rules of this period (every role). */
-static void link_period(float own_speed_mps)
+static void link_period(float own_speed_mps, float lateral_speed_mps)
 {
   int16_t neighbour[2];
   int side;
@@ -239,6 +240,7 @@ static void link_period(float own_speed_mps)
     step_input.neighbour_speed_mps[side] = peer != NULL ? peer->speed_mps : 0.0f;
   }
   step_input.own_speed_mps = own_speed_mps;
+  step_input.lateral_speed_mps = lateral_speed_mps;
   step_input.front_is_head = (uint8_t)(neighbour[UCHAIN_FRONT] == UCHAIN_APP_HEAD_ID);
   step_input.back_is_base = (uint8_t)(neighbour[UCHAIN_BACK] == base_id());
   uchain_step(&step_state, &step_input, &step_output);
@@ -253,6 +255,7 @@ static void link_period(float own_speed_mps)
     log_lost[side] = uchain_side_lost(&step_state, side);
   }
   log_own_speed_mps = own_speed_mps;
+  log_lateral_speed_mps = lateral_speed_mps;
   log_command_mps = step_output.command_mps;
 }
 
@@ -328,6 +331,8 @@ void appMain(void)
   int id;
   /* body-frame forward speed of the state estimator (optic flow fused) */
   logVarId_t speed_id = logGetVarId("kalman", "statePX");
+  /* and its lateral (body y) speed, which the observation's sway average reads */
+  logVarId_t lateral_id = logGetVarId("kalman", "statePY");
   my_id = (uint8_t)(configblockGetRadioAddress() & UCHAIN_APP_ID_MASK);
   heard_queue = xQueueCreate(UCHAIN_APP_QUEUE_LENGTH, sizeof(uchain_app_heard_t));
   uchain_reset(&step_state);
@@ -341,7 +346,7 @@ void appMain(void)
     vTaskDelayUntil(&last_wake, M2T(UCHAIN_APP_PERIOD_MS));
     my_role = role_of(my_id);
     drain_heard_queue();
-    link_period(logGetFloat(speed_id));
+    link_period(logGetFloat(speed_id), logGetFloat(lateral_id));
     if (my_role == UCHAIN_APP_ROLE_RELAY) {
       relay_flight();
     }
@@ -365,6 +370,7 @@ LOG_ADD(LOG_FLOAT, bRaw, &log_rssi_raw[UCHAIN_BACK])
 LOG_ADD(LOG_FLOAT, fSpeed, &log_neighbour_speed_mps[UCHAIN_FRONT])
 LOG_ADD(LOG_FLOAT, bSpeed, &log_neighbour_speed_mps[UCHAIN_BACK])
 LOG_ADD(LOG_FLOAT, ownSpeed, &log_own_speed_mps)
+LOG_ADD(LOG_FLOAT, latSpeed, &log_lateral_speed_mps)
 LOG_ADD(LOG_FLOAT, fFilt, &log_rssi_filtered[UCHAIN_FRONT])
 LOG_ADD(LOG_FLOAT, bFilt, &log_rssi_filtered[UCHAIN_BACK])
 LOG_ADD(LOG_UINT8, fLost, &log_lost[UCHAIN_FRONT])
