@@ -12,7 +12,7 @@ from uchain_marl.cli import main
 from uchain_marl.envs.vec_env import ChainGroup, UChainVecEnv
 from uchain_marl.policies.learned import load_policy, shipped_policy_path
 from uchain_marl.policies.registry import PolicyError, make_policy
-from uchain_marl.sim.observation import OBS_SIZE
+from uchain_marl.sim.observation import OBS_INDEX, OBS_SIZE
 from uchain_marl.sim.radio import RadioParams
 from uchain_marl.train.config import ConfigError, config_from_dict
 from uchain_marl.train.ppo import train
@@ -170,3 +170,17 @@ def test_shipped_policy_loads_acts_and_is_small():
     action = policy.act(obs)
     assert action.shape == (5,)
     assert np.all(np.abs(action) <= 1.0) and np.all(action[3:] == 0.0)
+
+
+def test_a_field_constant_in_training_is_ignored_by_the_saved_network(trained):
+    """Centerline training never sways: the saved network must not read sway in 2-D flight."""
+    description = json.loads((trained / "final" / "policy.json").read_text())
+    assert "sway" in description["training"]["constant_fields"]
+    policy = load_policy(trained / "final" / "policy.json")
+    k = OBS_INDEX["sway"]
+    np.testing.assert_array_equal(policy.layers[0][0][:, k], 0.0)
+    assert policy.obs_var[k] == 1.0
+    obs = np.random.default_rng(4).uniform(-1, 1, (40, OBS_SIZE)).astype(np.float32)
+    swayed = obs.copy()
+    swayed[:, k] = 3.0
+    np.testing.assert_array_equal(policy.mean_action(obs), policy.mean_action(swayed))

@@ -35,12 +35,16 @@ import numpy as np
 from ..envs.vec_env import ChainGroup, UChainVecEnv
 from ..errors import UChainError
 from ..policies.learned import MLPPolicy
+from ..sim.observation import OBS_FIELDS
 from .config import TrainConfig
 
 #: the evaluation score of a chain that loses its link: dB added per missing fraction
 DISCONNECTION_PENALTY_DB = 20.0
 #: dB added per excess relay in the evaluation score
 EXCESS_RELAY_PENALTY_DB = 5.0
+#: an observation field whose running variance in training stayed under this counts as
+#: constant, and the saved network ignores it (policy_from_model)
+CONSTANT_FIELD_VAR = 1e-8
 
 
 def make_vec_env(config: TrainConfig, seed: int | None = None) -> UChainVecEnv:
@@ -144,8 +148,20 @@ def policy_from_model(model, obs_rms, clip_obs: float, epsilon: float, name: str
         layers.append((linear.weight.detach().cpu().numpy(), linear.bias.detach().cpu().numpy(), "tanh"))
     head = model.policy.action_net
     layers.append((head.weight.detach().cpu().numpy(), head.bias.detach().cpu().numpy(), "linear"))
-    return MLPPolicy(layers, obs_rms.mean.astype(np.float32), obs_rms.var.astype(np.float32),
-                     epsilon, clip_obs, name=name, training=training, schedule=schedule)
+    mean, var = obs_rms.mean.astype(np.float32), obs_rms.var.astype(np.float32)
+    # a field that never varied in training (sway in centerline flight) read 0 after
+    # VecNormalize all along, and its weights never learned anything: with its variance
+    # near 0, any other value at flight time would reach the network multiplied by up to
+    # 1 / sqrt(epsilon). The saved network ignores it instead, as in training.
+    constant = var < CONSTANT_FIELD_VAR
+    if constant.any():
+        w0 = layers[0][0].copy()
+        w0[:, constant] = 0.0
+        layers[0] = (w0, *layers[0][1:])
+        var = np.where(constant, np.float32(1.0), var)
+        training = {**(training or {}),
+                    "constant_fields": [OBS_FIELDS[k][0] for k in np.flatnonzero(constant)]}
+    return MLPPolicy(layers, mean, var, epsilon, clip_obs, name=name, training=training, schedule=schedule)
 
 
 def schedule_wrapper(base_env: UChainVecEnv, schedule: dict):
