@@ -13,6 +13,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 from uchain_marl.cli import main
 from uchain_marl.policies.learned import load_policy
 from uchain_marl.policies.registry import make_policy
+from uchain_marl.sim.observation import OBS_INDEX
 from uchain_marl.train.config import ConfigError, TeacherConfig, config_from_dict
 from uchain_marl.train.ppo import clone_teacher, make_vec_env, train
 
@@ -88,9 +89,17 @@ def test_the_saved_policy_acts_like_the_teacher_and_names_it(warm_started):
     policy = load_policy(out / "final" / "policy.json")
     assert policy.training["teacher"] == TEACHER
     cloned = load_policy(out / "cloned" / "policy.json")  # written before PPO
+    # centerline training: sway never varies, and the saved network ignores it
+    constant = cloned.training.pop("constant_fields")
+    assert "sway" in constant
     assert cloned.training == {"timesteps": 0, "seed": TINY["seed"], "teacher": TEACHER}
-    for (w, b, _), (w0, b0, _) in zip(policy.layers, cloned.layers, strict=True):
-        np.testing.assert_array_equal(w, w0)  # frozen through the warm-up
+    # frozen through the warm-up (but for the inputs either run saw constant, which it ignores)
+    ignored = [OBS_INDEX[name] for name in {*policy.training.get("constant_fields", []),
+                                            *constant}]
+    for k, ((w, b, _), (w0, b0, _)) in enumerate(zip(policy.layers, cloned.layers, strict=True)):
+        if k == 0:
+            w, w0 = np.delete(w, ignored, axis=1), np.delete(w0, ignored, axis=1)
+        np.testing.assert_array_equal(w, w0)
         np.testing.assert_array_equal(b, b0)
     untrained = load_policy(out / "final" / "policy.json")
     for w, b, _ in untrained.layers:  # the same shapes, weights of nothing learned

@@ -42,9 +42,12 @@ from .config import TrainConfig
 DISCONNECTION_PENALTY_DB = 20.0
 #: dB added per excess relay in the evaluation score
 EXCESS_RELAY_PENALTY_DB = 5.0
-#: an observation field whose running variance in training stayed under this counts as
-#: constant, and the saved network ignores it (policy_from_model)
-CONSTANT_FIELD_VAR = 1e-8
+#: an observation field counts as constant in training, and the saved network ignores it
+#: (policy_from_model), when VecNormalize's running variance times its sample count stays
+#: under this times (1 + mean^2): the mass of the running statistics' prior (variance 1
+#: over a count of 1e-4) is all such a field's variance is made of, while a field that
+#: varies by sigma has a variance times count of sigma^2 times the samples
+CONSTANT_FIELD_MASS = 1e-3
 
 
 def make_vec_env(config: TrainConfig, seed: int | None = None) -> UChainVecEnv:
@@ -152,8 +155,10 @@ def policy_from_model(model, obs_rms, clip_obs: float, epsilon: float, name: str
     # a field that never varied in training (sway in centerline flight) read 0 after
     # VecNormalize all along, and its weights never learned anything: with its variance
     # near 0, any other value at flight time would reach the network multiplied by up to
-    # 1 / sqrt(epsilon). The saved network ignores it instead, as in training.
-    constant = var < CONSTANT_FIELD_VAR
+    # 1 / sqrt(var + epsilon). The saved network ignores it instead, as in training.
+    count = getattr(obs_rms, "count", None)  # statistics without a count (an imported zip's): none
+    mass = var.astype(float) * (np.inf if count is None else float(count))
+    constant = mass < CONSTANT_FIELD_MASS * (1.0 + mean.astype(float) ** 2)
     if constant.any():
         w0 = layers[0][0].copy()
         w0[:, constant] = 0.0
