@@ -35,7 +35,15 @@ import numpy as np
 from ..policies.base import Policy
 from ..policies.registry import make_policy
 from ..sim.kalman import kalman_step
-from ..sim.observation import OBS_INDEX, OBS_SIZE, RSSI_CENTER_DB, RSSI_SCALE_DB, VAR_SCALE_DB2, sway_weights
+from ..sim.observation import (
+    OBS_INDEX,
+    OBS_SIZE,
+    RSSI_CENTER_DB,
+    RSSI_SCALE_DB,
+    VAR_SCALE_DB2,
+    sway_average,
+    sway_field,
+)
 from ..sim.radio import RadioParams
 from ..sim.rules import lost_flags, onboard_rules
 
@@ -158,9 +166,7 @@ class OnboardStep:
         near = st.initialised.all() and abs(st.estimate_slow_db[FRONT] - st.estimate_slow_db[BACK]) < (
             prm.settle_band_db)
         st.settled_s = st.settled_s + prm.control_dt_s if near else 0.0
-        keep, gain = sway_weights(prm.control_dt_s, prm.sway_time_s)
-        lateral = float(x[i["lateral_speed_mps"]])
-        st.sway_ms2 = keep * st.sway_ms2 + gain * (lateral * lateral)
+        st.sway_ms2 = float(sway_average(st.sway_ms2, float(x[i["lateral_speed_mps"]]), prm))
         st.neighbour_speed_mps = speed
         st.received = received
         st.raw_db = raw
@@ -194,7 +200,7 @@ class OnboardStep:
             )
         obs[i["last_command"]] = st.last_command_mps / prm.max_speed_mps
         obs[i["settled"]] = st.settled_s / (st.settled_s + prm.settle_time_scale_s)
-        obs[i["sway"]] = st.sway_ms2 / (prm.max_speed_mps * prm.max_speed_mps)
+        obs[i["sway"]] = sway_field(st.sway_ms2, prm.max_speed_mps)
         obs[i["own_speed"]] = self._own_speed_mps / prm.max_speed_mps
         obs[i["front_is_head"]] = x[INPUT_INDEX["front_is_head"]] > 0
         obs[i["back_is_base"]] = x[INPUT_INDEX["back_is_base"]] > 0
@@ -248,7 +254,7 @@ def relay_inputs_from_sim(sim) -> np.ndarray:
     x[..., i["own_speed_mps"]] = sim.flow[:, sl]
     x[..., i["front_is_head"]] = neighbours[..., FRONT] == 0
     x[..., i["back_is_base"]] = neighbours[..., BACK] == sim.n_slots - 1
-    x[..., i["lateral_speed_mps"]] = np.where(sim.flow_ok[:, sl], sim.v_body[:, sl, 1], 0.0)
+    x[..., i["lateral_speed_mps"]] = sim.lateral_flow_mps()[:, sl]
     return x
 
 

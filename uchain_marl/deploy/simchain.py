@@ -316,6 +316,7 @@ class SimChainWorld:
         true[:-1] = sim.link_true_db()[0]
         airborne = self._airborne()
         member = sim.members[0]
+        lateral = sim.lateral_flow_mps()[0]
         values: list[dict[tuple[str, str], float]] = []
         for slot in range(n):
             state = self._state(slot)
@@ -347,7 +348,7 @@ class SimChainWorld:
                 (LOG_GROUP, "fSpeed"): sim.neigh_speed[0, slot, FRONT],
                 (LOG_GROUP, "bSpeed"): sim.neigh_speed[0, slot, BACK],
                 (LOG_GROUP, "ownSpeed"): sim.flow[0, slot],
-                (LOG_GROUP, "latSpeed"): sim.v_body[0, slot, 1] if sim.flow_ok[0, slot] else 0.0,
+                (LOG_GROUP, "latSpeed"): lateral[slot],
                 (LOG_GROUP, "fFilt"): sim.est[0, slot, FRONT] if sim.init[0, slot, FRONT] else np.nan,
                 (LOG_GROUP, "bFilt"): sim.est[0, slot, BACK] if sim.init[0, slot, BACK] else np.nan,
                 (LOG_GROUP, "bTrue"): true[slot] if member[slot] else np.nan,

@@ -301,15 +301,26 @@ def _appended_since(saved: Any) -> int:
     return len(current["fields"]) - len(fields) if same else 0
 
 
+def ignoring_inputs(layers: list, var: np.ndarray, ignored: np.ndarray) -> tuple[list, np.ndarray]:
+    """(layers, var) of the network cut off from the inputs where ``ignored`` is true: zero
+    first-layer weights, and variance 1 so that the normalisation stays finite; it then acts
+    the same whatever those inputs read."""
+    w0 = np.array(layers[0][0], np.float32)
+    w0[:, ignored] = 0.0
+    return [(w0, *layers[0][1:]), *layers[1:]], np.where(ignored, np.float32(1.0), var).astype(np.float32)
+
+
 def _with_inputs_appended(layers: list, mean: np.ndarray, var: np.ndarray, count: int) -> tuple:
-    """The network with ``count`` more inputs that it ignores: zero weights, mean 0, var 1."""
+    """The network with ``count`` more inputs that it ignores (mean 0)."""
     if not layers or np.ndim(layers[0][0]) != 2 or np.shape(layers[0][0])[1] != len(mean):
         return layers, mean, var  # MLPPolicy's checks name the mismatch
-    w0, b0, act0 = layers[0]
-    w0 = np.concatenate([np.asarray(w0, np.float32), np.zeros((np.shape(w0)[0], count), np.float32)], axis=1)
+    w0 = np.concatenate([np.asarray(layers[0][0], np.float32),
+                         np.zeros((np.shape(layers[0][0])[0], count), np.float32)], axis=1)
     mean = np.concatenate([mean, np.zeros(count, np.float32)])
-    var = np.concatenate([var, np.ones(count, np.float32)])
-    return [(w0, b0, act0), *layers[1:]], mean, var
+    ignored = np.arange(len(mean)) >= len(mean) - count
+    layers, var = ignoring_inputs([(w0, *layers[0][1:]), *layers[1:]], np.concatenate([var, np.ones(count)]),
+                                  ignored)
+    return layers, mean, var
 
 
 def load_policy(path: str | Path, name: str | None = None) -> MLPPolicy:

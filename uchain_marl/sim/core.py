@@ -41,7 +41,8 @@ from .observation import (
     RSSI_SCALE_DB,
     VAR_SCALE_DB2,
     settled_fraction,
-    sway_weights,
+    sway_average,
+    sway_field,
 )
 from .radio import RadioModel, RadioParams
 from .rules import lost_flags, onboard_rules
@@ -554,11 +555,14 @@ class ChainSim:
         self.flow = flow if mask is None else np.where(mask[:, None], flow, self.flow)
         # the lateral speed the flow deck reads too (noise-free here; its noise, like the
         # forward one's, is a fifth of what the schedule's sway threshold looks for)
-        keep, gain = sway_weights(prm.control_dt_s, prm.sway_time_s)
-        lateral = np.where(self.flow_ok, self.v_body[..., 1], 0.0)
-        sway = keep * self.sway_ms2 + gain * (lateral * lateral)
+        sway = sway_average(self.sway_ms2, self.lateral_flow_mps(), prm)
         sway[:, -1] = 0.0
         self.sway_ms2 = sway if mask is None else np.where(mask[:, None], sway, self.sway_ms2)
+
+    def lateral_flow_mps(self) -> np.ndarray:
+        """(B, slots): each drone's lateral (body y) speed as its flow deck reads it, noise-free
+        (0 where the optic flow failed): the ``sway`` average's input."""
+        return np.where(self.flow_ok, self.v_body[..., 1], 0.0)
 
     def _radio(self, mask: np.ndarray | None) -> None:
         """Packets between neighbours, and every member's Kalman filters."""
@@ -681,7 +685,7 @@ class ChainSim:
             )
         obs[..., i["last_command"]] = self.relay_cmd / prm.max_speed_mps
         obs[..., i["settled"]] = settled_fraction(self.settled_s[:, sl], prm.settle_time_scale_s)
-        obs[..., i["sway"]] = self.sway_ms2[:, sl] / (prm.max_speed_mps * prm.max_speed_mps)
+        obs[..., i["sway"]] = sway_field(self.sway_ms2[:, sl], prm.max_speed_mps)
         obs *= active[..., None]
         obs[..., i["active"]] = active
         return np.clip(obs, -30.0, 30.0)

@@ -87,6 +87,18 @@ def sway_weights(control_dt_s: float, sway_time_s: float) -> tuple[float, float]
     return 1.0 - gain, gain
 
 
+def sway_average(sway_ms2, lateral_mps, params):
+    """One step of the ``sway`` average (m^2/s^2) with lateral speeds ``lateral_mps`` (m/s):
+    the core's and the onboard step's (the kernels and the C repeat these operations)."""
+    keep, gain = sway_weights(params.control_dt_s, params.sway_time_s)
+    return keep * sway_ms2 + gain * (lateral_mps * lateral_mps)
+
+
+def sway_field(sway_ms2, max_speed_mps: float):
+    """The ``sway`` field of sway averages (m^2/s^2): over the top speed squared."""
+    return sway_ms2 / (max_speed_mps * max_speed_mps)
+
+
 def settled_fraction(settled_s: np.ndarray, time_scale_s: float) -> np.ndarray:
     """The ``settled`` field, t / (t + time_scale_s), of settle timers t in seconds."""
     return settled_s / (settled_s + time_scale_s)

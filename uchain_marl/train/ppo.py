@@ -34,7 +34,7 @@ import numpy as np
 
 from ..envs.vec_env import ChainGroup, UChainVecEnv
 from ..errors import UChainError
-from ..policies.learned import MLPPolicy
+from ..policies.learned import MLPPolicy, ignoring_inputs
 from ..sim.observation import OBS_FIELDS
 from .config import TrainConfig
 
@@ -160,10 +160,7 @@ def policy_from_model(model, obs_rms, clip_obs: float, epsilon: float, name: str
     mass = var.astype(float) * (np.inf if count is None else float(count))
     constant = mass < CONSTANT_FIELD_MASS * (1.0 + mean.astype(float) ** 2)
     if constant.any():
-        w0 = layers[0][0].copy()
-        w0[:, constant] = 0.0
-        layers[0] = (w0, *layers[0][1:])
-        var = np.where(constant, np.float32(1.0), var)
+        layers, var = ignoring_inputs(layers, var, constant)
         training = {**(training or {}),
                     "constant_fields": [OBS_FIELDS[k][0] for k in np.flatnonzero(constant)]}
     return MLPPolicy(layers, mean, var, epsilon, clip_obs, name=name, training=training, schedule=schedule)
