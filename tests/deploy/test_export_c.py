@@ -224,3 +224,30 @@ def test_c_step_keeps_the_drift_integral_like_the_reference(recorded_2d, tmp_pat
     without = _reference(RADIO_PRESETS["paper"], plain, recorded_2d)
     assert max(np.max(np.abs(a[:, 0] - b[:, 0])) for a, b in zip(ref, without, strict=True)) > 1e-3, \
         "the integral should change some command"
+
+
+def test_c_step_leans_next_to_the_base_like_the_reference(tmp_path: Path) -> None:
+    """One relay between the base and a head 19 m out: balanced, both links read about 59.6 dB,
+    within the lean's band under s_min 60."""
+    scenario = load_scenario({
+        "name": "export-c-lean", "tunnel": {"centerline": [[0, 0], [40, 0]], "width_m": 1.2},
+        "head": {"mode": "static", "position_m": 19.0}, "relays": 2, "start": "base", "duration_s": 60,
+        "seed": 0, "radio": {"preset": "paper", "takeoff_cooldown_s": 2.0, "takeoff_delay_s": 1.0},
+        "dynamics": "centerline",
+    })
+    ep = record_episode(ChainSim(scenario), "uchain-k", seed=2, steps=STEPS)
+    sequences = [ep.inputs[:, r] for r in range(ep.inputs.shape[1])]
+    lean = {"momentum": 0.5, "anneal_s": 3.0, "reset_db": 4.0, "base_lean_db": 1.5, "base_lean_band_db": 2.5}
+    mlp = random_mlp(np.random.default_rng(11), hidden=(16,))
+    mlp.schedule = check_schedule(lean, "test")
+    out = export_policy(mlp, "c", tmp_path / "c", radio="paper")
+    c_out = _run_harness(_build(out), sequences, tmp_path)
+    ref = _reference(RADIO_PRESETS["paper"], mlp, sequences)
+    _compare(c_out, ref)
+    back = np.concatenate([r[:, 2 + OBS_INDEX["back_filtered"]] for r in ref]) * 10.0 + 60.0
+    assert ((back > 57.5) & (back < 60.0)).sum() > 25, "the relay next to the base should reach the band"
+    plain = random_mlp(np.random.default_rng(11), hidden=(16,))
+    plain.schedule = check_schedule({k: v for k, v in lean.items() if not k.startswith("base_lean")}, "test")
+    without = _reference(RADIO_PRESETS["paper"], plain, sequences)
+    assert max(np.max(np.abs(a[:, 0] - b[:, 0])) for a, b in zip(ref, without, strict=True)) > 1e-3, \
+        "the lean should change some command"

@@ -111,3 +111,37 @@ def test_onnx_carries_the_drift_integral_as_state(tmp_path: Path) -> None:
         np.testing.assert_allclose(drift[:, 0], mlp._drift, rtol=0, atol=1e-6)
         largest = max(largest, float(np.abs(drift).max()))
     assert largest > 1e-3, "some relay should have swayed and integrated"
+
+
+def _near_the_base(observations: np.ndarray) -> np.ndarray:
+    """The recorded observations as if each relay were next to the base, its back link spread
+    over 55-62 dB (around s_min 60), packets lost on a third of them."""
+    from uchain_marl.sim.observation import RSSI_CENTER_DB, RSSI_SCALE_DB
+
+    obs = observations.copy()
+    n = len(obs)
+    back_db = np.linspace(55.0, 62.0, n, dtype=np.float32)
+    obs[:, OBS_INDEX["back_is_base"]] = 1.0
+    obs[:, OBS_INDEX["back_filtered_valid"]] = 1.0
+    for field in ("back_filtered", "back_slow", "back_raw"):
+        obs[:, OBS_INDEX[field]] = (back_db - RSSI_CENTER_DB) / RSSI_SCALE_DB
+    obs[:, OBS_INDEX["back_raw_valid"]] = (np.arange(n) % 3 != 0).astype(np.float32)
+    obs[:, OBS_INDEX["back_raw"]] *= obs[:, OBS_INDEX["back_raw_valid"]]
+    obs[:, OBS_INDEX["back_margin_takeoff"]] = (60.0 - back_db) / RSSI_SCALE_DB
+    obs[:, OBS_INDEX["back_margin_lost"]] = (70.0 - back_db) / RSSI_SCALE_DB
+    return obs
+
+
+def test_onnx_applies_the_base_margin_lean(observations, tmp_path: Path) -> None:
+    obs = _near_the_base(observations)
+    mlp = random_mlp(np.random.default_rng(9), hidden=(16,))
+    lean = {"momentum": 0.5, "anneal_s": 3.0, "reset_db": 4.0, "base_lean_db": 1.5, "base_lean_band_db": 2.5}
+    mlp.schedule = check_schedule(lean, "test")
+    out = export_policy(mlp, "onnx", tmp_path / "onnx", radio="paper")
+    onnx.checker.check_model(onnx.load(str(out / "policy.onnx")))
+    got = _session(out / "policy.onnx").run(["action"], {"obs": obs})[0][:, 0]
+    want = mlp.bind(RADIO_PRESETS["paper"]).act(obs)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
+    # the lean is in the graph: without it the same network acts otherwise near s_min
+    mlp.schedule = check_schedule({k: v for k, v in lean.items() if not k.startswith("base_lean")}, "test")
+    assert np.max(np.abs(want - mlp.act(obs))) > 0.01

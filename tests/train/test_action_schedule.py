@@ -126,3 +126,40 @@ def test_the_training_wrapper_keeps_each_slots_drift_integral():
         ended += int(dones.sum())
     assert np.abs(mirror).max() > 1e-3, "some slot should have integrated"
     assert ended > 0, "episodes should end (and their integrals clear) within the run"
+
+
+def test_the_training_wrapper_hands_up_leaned_observations():
+    """A lean in the schedule: PPO (through VecNormalize) reads what the saved policy's network
+    reads, terminal observations included, and the schedule after it reads them too."""
+    from uchain_marl.policies.learned import leaned_observation
+
+    lean = {**SCHEDULE, "base_lean_db": 1.5, "base_lean_band_db": 30.0}  # a band that every link is in
+    config = config_from_dict({**TINY, "action_schedule": lean})
+    base = make_vec_env(config)
+    env = schedule_wrapper(base, config.action_schedule)
+    seen: list[tuple] = []
+    step_wait = base.step_wait
+
+    def recorded_step_wait():
+        out = step_wait()  # the wrapper leans the infos' terminal observations in place: keep copies
+        terminals = [info.get("terminal_observation", np.zeros(0)).copy() for info in out[3]]
+        seen.append((out[0].copy(), terminals))
+        return out
+
+    base.step_wait = recorded_step_wait
+    params = base.groups[0].sim.params
+    obs = env.reset()
+    rng = np.random.default_rng(3)
+    leaned = terminal = 0
+    for _ in range(150):
+        actions = rng.uniform(-1, 1, (env.num_envs, 1)).astype(np.float32)
+        obs, _, dones, infos = env.step(actions)
+        raw_obs, raw_terminals = seen[-1]
+        np.testing.assert_array_equal(obs, leaned_observation(raw_obs, params, config.action_schedule))
+        leaned += int((obs != raw_obs).any(axis=1).sum())
+        for slot in np.flatnonzero(dones):
+            want = leaned_observation(raw_terminals[slot], params, config.action_schedule)
+            np.testing.assert_array_equal(infos[slot]["terminal_observation"], want)
+            terminal += 1
+    assert leaned > 0, "relays next to the base should have leaned"
+    assert terminal > 0, "episodes should end within the run"

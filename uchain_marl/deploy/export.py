@@ -40,7 +40,7 @@ import numpy as np
 
 from ..errors import UChainError
 from ..policies.base import Policy
-from ..policies.learned import MLPPolicy
+from ..policies.learned import LEAN_LOWERED, LEAN_RAISED, MLPPolicy
 from ..policies.registry import make_policy
 from ..policies.uchain import FirmwarePolicy, ScheduledUChainPolicy, UChainPolicy
 from ..sim.observation import (
@@ -242,7 +242,36 @@ def _mlp_source(policy: Policy, mlp: MLPPolicy) -> str:
         max_width=max(widths), obs_mean=_c_array(mlp.obs_mean),
         obs_inv_std=_c_array(normalisation_inv_std(mlp)),
         layer_arrays="".join(arrays), layer_calls="\n".join(calls), schedule_code=_schedule_c(mlp.schedule),
+        lean_code=_lean_c(mlp.schedule),
     )
+
+
+def _lean_c(schedule: dict | None) -> str:
+    """MLPPolicy's step 0 (policies.learned.leaned_observation) into a local copy, in float."""
+    if schedule is None or "base_lean_db" not in schedule:
+        return ""
+    band = c_float(schedule["base_lean_band_db"])
+    lines = [
+        "  /* the base-margin lean (uchain_marl.policies.learned.leaned_observation, step 0): next to",
+        "     the base, the back link reads worse by up to the lean within the band under s_min */",
+        "  float leaned[UCHAIN_OBS_SIZE];",
+        "  for (i = 0; i < UCHAIN_OBS_SIZE; i++) {",
+        "    leaned[i] = observation_in[i];",
+        "  }",
+        "  if (leaned[UCHAIN_OBS_BACK_IS_BASE] > 0.5f && leaned[UCHAIN_OBS_BACK_FILTERED_VALID] > 0.5f) {",
+        "    float back = leaned[UCHAIN_OBS_BACK_FILTERED] * UCHAIN_RSSI_SCALE_DB + UCHAIN_RSSI_CENTER_DB;",
+        f"    float ramp = (back - (UCHAIN_RSSI_TAKEOFF_DB - {band})) / {band};",
+        "    float shift;",
+        "    ramp = ramp < 0.0f ? 0.0f : (ramp > 1.0f ? 1.0f : ramp);",
+        f"    shift = {c_float(schedule['base_lean_db'] / RSSI_SCALE_DB)} * ramp;",
+    ]
+    lines += [f"    leaned[UCHAIN_OBS_{name.upper()}] += shift;" for name in LEAN_RAISED]
+    lines += ["    if (leaned[UCHAIN_OBS_BACK_RAW_VALID] > 0.5f) {",
+              "      leaned[UCHAIN_OBS_BACK_RAW] += shift;",
+              "    }"]
+    lines += [f"    leaned[UCHAIN_OBS_{name.upper()}] -= shift;" for name in LEAN_LOWERED]
+    lines += ["  }", "  observation = leaned;", ""]
+    return "\n".join(lines)
 
 
 #: the largest ``settled`` field the schedule reads (float32: 1 - 1e-9 would round to 1)
@@ -396,9 +425,10 @@ def _app_files(policy: Policy, params: RadioParams) -> dict[str, str]:
 def onnx_model(mlp: MLPPolicy, params: RadioParams | None = None):
     """The network as an ONNX ModelProto: obs (N, OBS_SIZE) float32 -> action (N, 1).
 
-    The graph is :meth:`MLPPolicy.act`: normalisation, the layers, the clip to
-    [-1, 1], the action schedule if the network has one (it reads ``params``' top
-    speed and settle time scale), times the ``active`` field. A schedule with a drift
+    The graph is :meth:`MLPPolicy.act`: the base-margin lean if the schedule has one,
+    normalisation, the layers, the clip to [-1, 1], the action schedule if the network has
+    one (it reads ``params``' top speed, settle time scale and s_min), times the ``active``
+    field. A schedule with a drift
     integral adds an input ``drift`` (N, 1) and an output ``drift_next`` (N, 1): the
     integral before and after the step, which the caller carries from step to step.
     """
@@ -444,6 +474,10 @@ def onnx_model(mlp: MLPPolicy, params: RadioParams | None = None):
     ]
     inputs = [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", OBS_SIZE])]
     outputs = [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["batch", 1])]
+    if mlp.schedule is not None and "base_lean_db" in mlp.schedule:
+        for node in nodes:  # every step reads the leaned observation
+            node.input[:] = ["obs_leaned" if name == "obs" else name for name in node.input]
+        nodes = _lean_onnx(mlp.schedule, params, const, helper) + nodes
     drift = mlp.schedule is not None and "drift_gain" in mlp.schedule
     if drift:  # the schedule's drift integral: state in, state out
         inputs.append(helper.make_tensor_value_info("drift", TensorProto.FLOAT, ["batch", 1]))
@@ -457,6 +491,58 @@ def onnx_model(mlp: MLPPolicy, params: RadioParams | None = None):
         model.doc_string += ("; the schedule's drift integral (m/s) is state: feed each relay's "
                              "drift_next back as its drift on the next step, 0 at the start")
     return model
+
+
+def _lean_onnx(schedule: dict, params: RadioParams, const, helper) -> list:
+    """MLPPolicy's step 0 (policies.learned.leaned_observation) as ONNX nodes, from ``obs`` to
+    ``obs_leaned``."""
+    from onnx import TensorProto
+
+    band = schedule["base_lean_band_db"]
+    for field in ("back_filtered", "back_is_base", "back_filtered_valid", "back_raw_valid"):
+        const(f"lean_{field}_index", np.array([OBS_INDEX[field]], np.int64))
+    const("lean_rssi_scale", np.float32(RSSI_SCALE_DB))
+    const("lean_rssi_center", np.float32(RSSI_CENTER_DB))
+    const("lean_band_low", np.float32(params.rssi_takeoff_db - band))
+    const("lean_band", np.float32(band))
+    const("lean_zero", np.float32(0.0))
+    const("lean_one", np.float32(1.0))
+    const("lean_half", np.float32(0.5))
+    const("lean_size", np.float32(schedule["base_lean_db"] / RSSI_SCALE_DB))
+    direction = np.zeros((1, OBS_SIZE), np.float32)
+    direction[0, [OBS_INDEX[name] for name in LEAN_RAISED]] = 1.0
+    direction[0, [OBS_INDEX[name] for name in LEAN_LOWERED]] = -1.0
+    raw = np.zeros((1, OBS_SIZE), np.float32)
+    raw[0, OBS_INDEX["back_raw"]] = 1.0
+    const("lean_direction", direction)
+    const("lean_raw_direction", raw)
+
+    def flag(field: str) -> list:
+        return [helper.make_node("Gather", ["obs", f"lean_{field}_index"], [f"lean_{field}"], axis=1),
+                helper.make_node("Greater", [f"lean_{field}", "lean_half"], [f"lean_{field}_set"])]
+
+    return [
+        helper.make_node("Gather", ["obs", "lean_back_filtered_index"], ["lean_back_scaled"], axis=1),
+        helper.make_node("Mul", ["lean_back_scaled", "lean_rssi_scale"], ["lean_back_spread"]),
+        helper.make_node("Add", ["lean_back_spread", "lean_rssi_center"], ["lean_back_db"]),
+        helper.make_node("Sub", ["lean_back_db", "lean_band_low"], ["lean_over"]),
+        helper.make_node("Div", ["lean_over", "lean_band"], ["lean_ramp_raw"]),
+        helper.make_node("Clip", ["lean_ramp_raw", "lean_zero", "lean_one"], ["lean_ramp"]),
+        helper.make_node("Mul", ["lean_size", "lean_ramp"], ["lean_full"]),
+        *flag("back_is_base"), *flag("back_filtered_valid"), *flag("back_raw_valid"),
+        helper.make_node("Gather", ["obs", "active_index"], ["lean_active"], axis=1),
+        helper.make_node("Greater", ["lean_active", "zero"], ["lean_active_set"]),
+        helper.make_node("And", ["lean_back_is_base_set", "lean_back_filtered_valid_set"],
+                         ["lean_next_to_base"]),
+        helper.make_node("And", ["lean_next_to_base", "lean_active_set"], ["leaning"]),
+        helper.make_node("Where", ["leaning", "lean_full", "lean_zero"], ["lean_shift"]),
+        helper.make_node("Mul", ["lean_shift", "lean_direction"], ["lean_fields"]),
+        helper.make_node("Cast", ["lean_back_raw_valid_set"], ["lean_raw_gate"], to=TensorProto.FLOAT),
+        helper.make_node("Mul", ["lean_shift", "lean_raw_gate"], ["lean_raw_shift"]),
+        helper.make_node("Mul", ["lean_raw_shift", "lean_raw_direction"], ["lean_raw_field"]),
+        helper.make_node("Add", ["obs", "lean_fields"], ["obs_lean_partial"]),
+        helper.make_node("Add", ["obs_lean_partial", "lean_raw_field"], ["obs_leaned"]),
+    ]
 
 
 def _schedule_onnx(schedule: dict, params: RadioParams, const, helper) -> list:

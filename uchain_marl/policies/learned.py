@@ -16,12 +16,16 @@ path, or a folder holding ``policy.json``.
       "layers": [{"weight": "w0", "bias": "b0", "activation": "tanh"}, ...,
                  {"weight": "wK", "bias": "bK", "activation": "linear"}],
       "action": "clip(mean, -1, 1) * active",
-      "schedule": {"momentum": 0.5, "anneal_s": 3.0},   # optional, see step 4 (and drift_* keys)
+      "schedule": {"momentum": 0.5, "anneal_s": 3.0},   # optional, steps 0 and 4 (drift_*, base_lean_*)
       "training": {...}                            # free-form provenance
     }
 
 Evaluation of one observation ``obs`` (OBS_SIZE,), in float32:
 
+0. with a ``schedule`` that has ``base_lean_db`` (and ``base_lean_band_db``), the
+   observation is first leaned (:func:`leaned_observation`: the relay next to the
+   base reads its back link up to that much worse near s_min); every later step
+   reads the leaned observation;
 1. ``x = clip((obs - mean) / sqrt(var + epsilon), -clip, clip)``
    (stable-baselines3's VecNormalize);
 2. for every layer: ``x = activation(W @ x + b)`` with ``W`` of shape
@@ -39,7 +43,8 @@ Evaluation of one observation ``obs`` (OBS_SIZE,), in float32:
    preset the policy is bound to (top speed, settle time scale). A schedule with
    ``drift_gain`` (and ``drift_sway_mps``, ``drift_leak``, ``drift_max_mps``) also
    keeps a drift integral per relay, the policy's only memory (cleared by
-   ``reset``): :func:`~uchain_marl.policies.uchain.scheduled_action`.
+   ``reset``): :func:`~uchain_marl.policies.uchain.scheduled_action`. A schedule
+   with only ``base_lean_db`` leans (step 0) and clips.
 
 A description whose observation layout differs from this build's, a missing
 or corrupt file, or arrays of the wrong shapes raise :class:`PolicyError`
@@ -58,7 +63,7 @@ from typing import Any
 
 import numpy as np
 
-from ..sim.observation import OBS_INDEX, OBS_SIZE, layout_description
+from ..sim.observation import OBS_INDEX, OBS_SIZE, RSSI_CENTER_DB, RSSI_SCALE_DB, layout_description
 from .base import Policy
 from .registry import PolicyError, register_policy
 
@@ -138,13 +143,15 @@ class MLPPolicy(Policy):
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, np.float32)
+        params = getattr(self, "params", None)
+        if self.schedule is not None:
+            if params is None:
+                raise PolicyError(f"{self.name}: a scheduled policy reads its radio preset: bind() it first")
+            obs = leaned_observation(obs, params, self.schedule)
         action = np.clip(self.mean_action(obs), -1.0, 1.0)
         if self.schedule is not None:
             from .uchain import scheduled_action
 
-            params = getattr(self, "params", None)
-            if params is None:
-                raise PolicyError(f"{self.name}: a scheduled policy reads its radio preset: bind() it first")
             drift = None
             if "drift_gain" in self.schedule:
                 if self._drift is None or self._drift.shape != action.shape:
@@ -202,21 +209,61 @@ class MLPPolicy(Policy):
 
 #: the drift integral's keys in a schedule, with their defaults (scheduled_action)
 DRIFT_DEFAULTS = {"drift_sway_mps": 0.1, "drift_leak": 0.95, "drift_max_mps": 0.05}
-_SCHEDULE_KEYS = {"momentum", "anneal_s", "reset_db", "drift_gain", *DRIFT_DEFAULTS}
+#: the base-margin lean's keys in a schedule, with their defaults (leaned_observation)
+LEAN_DEFAULTS = {"base_lean_band_db": 2.0}
+_SCHEDULE_KEYS = {"momentum", "anneal_s", "reset_db", "drift_gain", *DRIFT_DEFAULTS, "base_lean_db",
+                  *LEAN_DEFAULTS}
+#: the back-link fields the lean raises, and the margins it lowers (leaned_observation)
+LEAN_RAISED = ("back_filtered", "back_slow")
+LEAN_LOWERED = ("back_margin_takeoff", "back_margin_lost")
+
+
+def leaned_observation(obs: np.ndarray, params: Any, schedule: dict | None) -> np.ndarray:
+    """The observation a policy with a base-margin lean (``schedule["base_lean_db"]``) reads,
+    float32; ``obs`` itself when the schedule has none.
+
+    The relay whose back neighbour is the base reads its back link worse by up to
+    ``base_lean_db`` once its back estimate is within ``base_lean_band_db`` of the take-off
+    threshold s_min: the shift ramps from 0 at s_min - band to the whole lean at s_min and
+    beyond (``back_raw`` where a packet arrived, ``back_filtered``, ``back_slow`` raised; the
+    back margins lowered by as much). Near s_min that relay so balances with the base's link
+    a little stronger than its front one. The base launches a relay on its own noisy
+    estimate of that link: a chain balanced right at the level the head's position needs
+    keeps it within noise of s_min, and noise launched relays the chain never needed
+    (docs/eval-notes.md, section k)."""
+    if schedule is None or "base_lean_db" not in schedule:
+        return obs
+    i = OBS_INDEX
+    x = np.array(obs, dtype=np.float32)
+    band = np.float32(schedule["base_lean_band_db"])
+    back_db = x[..., i["back_filtered"]] * np.float32(RSSI_SCALE_DB) + np.float32(RSSI_CENTER_DB)
+    ramp = np.clip((back_db - np.float32(params.rssi_takeoff_db - schedule["base_lean_band_db"])) / band,
+                   np.float32(0.0), np.float32(1.0))
+    leaning = (x[..., i["active"]] > 0) & (x[..., i["back_is_base"]] > 0.5) \
+        & (x[..., i["back_filtered_valid"]] > 0.5)
+    shift = np.where(leaning, np.float32(schedule["base_lean_db"] / RSSI_SCALE_DB) * ramp, np.float32(0.0))
+    for name in LEAN_RAISED:
+        x[..., i[name]] += shift
+    x[..., i["back_raw"]] += np.where(x[..., i["back_raw_valid"]] > 0.5, shift, np.float32(0.0))
+    for name in LEAN_LOWERED:
+        x[..., i[name]] -= shift
+    return x
 
 
 def check_schedule(schedule: Any, where: str) -> dict | None:
     """A validated action schedule ``{"momentum": [0, 1), "anneal_s": > 0 or None, "reset_db":
     > 0 or None (needs anneal_s)}``, optionally with a drift integral (``drift_gain`` > 0, and
     ``drift_sway_mps`` > 0, ``drift_leak`` in [0, 1), ``drift_max_mps`` > 0, defaults in
-    DRIFT_DEFAULTS; see policies.uchain.scheduled_action), or None (no schedule, or one that
-    does nothing)."""
+    DRIFT_DEFAULTS; see policies.uchain.scheduled_action) and a base-margin lean
+    (``base_lean_db`` > 0, and ``base_lean_band_db`` > 0, default in LEAN_DEFAULTS; see
+    leaned_observation), or None (no schedule, or one that does nothing)."""
     if schedule is None:
         return None
     if not isinstance(schedule, dict) or set(schedule) - _SCHEDULE_KEYS:
         unknown = sorted(set(schedule) - _SCHEDULE_KEYS) if isinstance(schedule, dict) else None
         raise PolicyError(f"{where}: schedule: expected an object with momentum, anneal_s and "
-                          f"optionally reset_db and drift_gain, drift_sway_mps, drift_leak, drift_max_mps, "
+                          f"optionally reset_db, drift_gain, drift_sway_mps, drift_leak, drift_max_mps, "
+                          f"base_lean_db and base_lean_band_db, "
                           f"got {schedule!r}" + (f" (unknown: {', '.join(unknown)})" if unknown else ""))
 
     def number(key: str, default: Any, ok, rule: str) -> float | None:
@@ -232,6 +279,7 @@ def check_schedule(schedule: Any, where: str) -> dict | None:
     anneal_s = number("anneal_s", None, lambda v: v > 0, "> 0 or null")
     reset_db = number("reset_db", None, lambda v: v > 0, "> 0 or null")
     drift_gain = number("drift_gain", None, lambda v: v > 0, "> 0 or null")
+    base_lean = number("base_lean_db", None, lambda v: v > 0, "> 0 or null")
     if momentum is None:
         raise PolicyError(f"{where}: schedule.momentum: must be a number in [0, 1), got None")
     if reset_db is not None and anneal_s is None:
@@ -239,7 +287,10 @@ def check_schedule(schedule: Any, where: str) -> dict | None:
     if drift_gain is None and set(schedule) & set(DRIFT_DEFAULTS):
         raise PolicyError(f"{where}: schedule: {', '.join(sorted(set(schedule) & set(DRIFT_DEFAULTS)))} "
                           "set the drift integral, which needs drift_gain")
-    if momentum == 0.0 and anneal_s is None and drift_gain is None:
+    if base_lean is None and set(schedule) & set(LEAN_DEFAULTS):
+        raise PolicyError(f"{where}: schedule: {', '.join(sorted(set(schedule) & set(LEAN_DEFAULTS)))} "
+                          "set the base-margin lean, which needs base_lean_db")
+    if momentum == 0.0 and anneal_s is None and drift_gain is None and base_lean is None:
         return None
     out = {"momentum": momentum, "anneal_s": anneal_s}
     if reset_db is not None:
@@ -250,6 +301,10 @@ def check_schedule(schedule: Any, where: str) -> dict | None:
                               ("drift_leak", lambda v: 0 <= v < 1, "in [0, 1)"),
                               ("drift_max_mps", lambda v: v > 0, "> 0")):
             out[key] = number(key, DRIFT_DEFAULTS[key], ok, rule)
+    if base_lean is not None:
+        out["base_lean_db"] = base_lean
+        out["base_lean_band_db"] = number("base_lean_band_db", LEAN_DEFAULTS["base_lean_band_db"],
+                                          lambda v: v > 0, "> 0")
     return out
 
 

@@ -172,10 +172,15 @@ def schedule_wrapper(base_env: UChainVecEnv, schedule: dict):
     last raw observation (settled time, last command) and its group's radio preset: the
     closed loop PPO learns in is the one the saved policy (MLPPolicy with that schedule)
     flies. Goes under VecNormalize, which hands it the raw observations. A schedule's drift
-    integral is kept per slot and cleared when the slot's episode ends."""
+    integral is kept per slot and cleared when the slot's episode ends. A schedule with a
+    base-margin lean leans the observations it hands up (terminal ones included), as the
+    saved policy does before its network."""
     from stable_baselines3.common.vec_env import VecEnvWrapper
 
+    from ..policies.learned import leaned_observation
     from ..policies.uchain import scheduled_action
+
+    lean = "base_lean_db" in schedule
 
     class ScheduleWrapper(VecEnvWrapper):
         def __init__(self) -> None:
@@ -183,8 +188,18 @@ def schedule_wrapper(base_env: UChainVecEnv, schedule: dict):
             self.last_obs: np.ndarray | None = None
             self.drift = np.zeros(base_env.num_envs) if "drift_gain" in schedule else None
 
+        def _leaned(self, obs: np.ndarray) -> np.ndarray:
+            if not lean:
+                return obs
+            out = np.empty_like(obs)
+            offsets = base_env.slot_offsets
+            for g, group in enumerate(base_env.groups):
+                lo, hi = offsets[g], offsets[g + 1]
+                out[lo:hi] = leaned_observation(obs[lo:hi], group.sim.params, schedule)
+            return out
+
         def reset(self) -> np.ndarray:
-            self.last_obs = self.venv.reset()
+            self.last_obs = self._leaned(self.venv.reset())
             if self.drift is not None:
                 self.drift[:] = 0.0
             return self.last_obs
@@ -202,6 +217,15 @@ def schedule_wrapper(base_env: UChainVecEnv, schedule: dict):
 
         def step_wait(self):
             obs, rewards, dones, infos = self.venv.step_wait()
+            obs = self._leaned(obs)
+            if lean:
+                offsets = base_env.slot_offsets
+                for slot in np.flatnonzero(dones):
+                    terminal = infos[slot].get("terminal_observation")
+                    if terminal is not None:
+                        g = int(np.searchsorted(offsets, slot, side="right")) - 1
+                        infos[slot]["terminal_observation"] = leaned_observation(
+                            terminal, base_env.groups[g].sim.params, schedule)
             self.last_obs = obs  # a finished chain's slots hold its reset observation
             if self.drift is not None:
                 self.drift[np.asarray(dones, dtype=bool)] = 0.0
