@@ -243,6 +243,7 @@ def _mlp_source(policy: Policy, mlp: MLPPolicy) -> str:
         obs_inv_std=_c_array(normalisation_inv_std(mlp)),
         layer_arrays="".join(arrays), layer_calls="\n".join(calls), schedule_code=_schedule_c(mlp.schedule),
         lean_code=_lean_c(mlp.schedule),
+        lean_declaration="  float leaned[UCHAIN_OBS_SIZE];\n" if _lean_c(mlp.schedule) else "",
     )
 
 
@@ -254,7 +255,6 @@ def _lean_c(schedule: dict | None) -> str:
     lines = [
         "  /* the base-margin lean (uchain_marl.policies.learned.leaned_observation, step 0): next to",
         "     the base, the back link reads worse by up to the lean within the band under s_min */",
-        "  float leaned[UCHAIN_OBS_SIZE];",
         "  for (i = 0; i < UCHAIN_OBS_SIZE; i++) {",
         "    leaned[i] = observation_in[i];",
         "  }",

@@ -210,7 +210,7 @@ class MLPPolicy(Policy):
 #: the drift integral's keys in a schedule, with their defaults (scheduled_action)
 DRIFT_DEFAULTS = {"drift_sway_mps": 0.1, "drift_leak": 0.95, "drift_max_mps": 0.05}
 #: the base-margin lean's keys in a schedule, with their defaults (leaned_observation)
-LEAN_DEFAULTS = {"base_lean_band_db": 2.0}
+LEAN_DEFAULTS = {"base_lean_band_db": 3.0}
 _SCHEDULE_KEYS = {"momentum", "anneal_s", "reset_db", "drift_gain", *DRIFT_DEFAULTS, "base_lean_db",
                   *LEAN_DEFAULTS}
 #: the back-link fields the lean raises, and the margins it lowers (leaned_observation)

@@ -69,7 +69,7 @@ float uchain_policy_act(uchain_state_t *state, const float observation_in[UCHAIN
 {
   float a[UCHAIN_MLP_MAX_WIDTH], b[UCHAIN_MLP_MAX_WIDTH];
   const float *observation = observation_in;
-  float mean;
+${lean_declaration}  float mean;
   int i;
   if (observation[UCHAIN_OBS_ACTIVE] <= 0.0f) {
     /* a relay on the ground or gone commands nothing, and forgets its drift integral */
