@@ -211,19 +211,25 @@ def test_c_step_keeps_the_drift_integral_like_the_reference(recorded_2d, tmp_pat
     # the default threshold, 0.1 m/s, falls within 3e-7 of one step's sway in this recording, where
     # the C's float32 and the reference's float64 decide differently: a threshold off that step
     drift = {"momentum": 0.5, "anneal_s": 3.0, "reset_db": 4.0, "drift_gain": 0.05, "drift_sway_mps": 0.12}
-    mlp = random_mlp(np.random.default_rng(7), hidden=(16,))
-    mlp.schedule = check_schedule(drift, "test")
-    out = export_policy(mlp, "c", tmp_path / "c", radio="paper")
-    c_out = _run_harness(_build(out), recorded_2d, tmp_path)
-    ref = _reference(RADIO_PRESETS["paper"], mlp, recorded_2d)
-    _compare(c_out, ref)
+    ref = _compare_schedule_option(7, drift, "drift", recorded_2d, tmp_path)
     sway = np.concatenate([r[:, 2 + OBS_INDEX["sway"]] for r in ref])
     assert sway.max() * RADIO_PRESETS["paper"].max_speed_mps ** 2 > 0.12 ** 2, "some relay should sway"
-    plain = random_mlp(np.random.default_rng(7), hidden=(16,))
-    plain.schedule = check_schedule({k: v for k, v in drift.items() if not k.startswith("drift")}, "test")
-    without = _reference(RADIO_PRESETS["paper"], plain, recorded_2d)
+
+
+def _compare_schedule_option(seed: int, schedule: dict, option: str, sequences: list[np.ndarray],
+                             tmp_path: Path) -> list[np.ndarray]:
+    """A random network with ``schedule``: its C step against the reference, and the schedule's
+    keys starting with ``option`` must change some command. Returns the reference's rows."""
+    mlp = random_mlp(np.random.default_rng(seed), hidden=(16,))
+    mlp.schedule = check_schedule(schedule, "test")
+    out = export_policy(mlp, "c", tmp_path / "c", radio="paper")
+    ref = _reference(RADIO_PRESETS["paper"], mlp, sequences)
+    _compare(_run_harness(_build(out), sequences, tmp_path), ref)
+    mlp.schedule = check_schedule({k: v for k, v in schedule.items() if not k.startswith(option)}, "test")
+    without = _reference(RADIO_PRESETS["paper"], mlp, sequences)
     assert max(np.max(np.abs(a[:, 0] - b[:, 0])) for a, b in zip(ref, without, strict=True)) > 1e-3, \
-        "the integral should change some command"
+        f"the schedule's {option} keys should change some command"
+    return ref
 
 
 def test_c_step_leans_next_to_the_base_like_the_reference(tmp_path: Path) -> None:
@@ -238,16 +244,6 @@ def test_c_step_leans_next_to_the_base_like_the_reference(tmp_path: Path) -> Non
     ep = record_episode(ChainSim(scenario), "uchain-k", seed=2, steps=STEPS)
     sequences = [ep.inputs[:, r] for r in range(ep.inputs.shape[1])]
     lean = {"momentum": 0.5, "anneal_s": 3.0, "reset_db": 4.0, "base_lean_db": 1.5, "base_lean_band_db": 2.5}
-    mlp = random_mlp(np.random.default_rng(11), hidden=(16,))
-    mlp.schedule = check_schedule(lean, "test")
-    out = export_policy(mlp, "c", tmp_path / "c", radio="paper")
-    c_out = _run_harness(_build(out), sequences, tmp_path)
-    ref = _reference(RADIO_PRESETS["paper"], mlp, sequences)
-    _compare(c_out, ref)
+    ref = _compare_schedule_option(11, lean, "base_lean", sequences, tmp_path)
     back = np.concatenate([r[:, 2 + OBS_INDEX["back_filtered"]] for r in ref]) * 10.0 + 60.0
     assert ((back > 57.5) & (back < 60.0)).sum() > 25, "the relay next to the base should reach the band"
-    plain = random_mlp(np.random.default_rng(11), hidden=(16,))
-    plain.schedule = check_schedule({k: v for k, v in lean.items() if not k.startswith("base_lean")}, "test")
-    without = _reference(RADIO_PRESETS["paper"], plain, sequences)
-    assert max(np.max(np.abs(a[:, 0] - b[:, 0])) for a, b in zip(ref, without, strict=True)) > 1e-3, \
-        "the lean should change some command"
