@@ -77,6 +77,8 @@ def test_the_chains_fly_the_scheduled_actions():
     ({"mometum": 0.5}, "action_schedule"),
     ({"momentum": 0.5, "anneal_s": 3.0, "reset_db": -1}, "action_schedule.reset_db"),
     ({"momentum": 0.5, "reset_db": 2.0}, "action_schedule.reset_db"),
+    ({"momentum": 0.5, "base_lean_db": -1}, "action_schedule.base_lean_db"),
+    ({"momentum": 0.5, "base_lean_band_db": 2.0}, "base_lean_band_db set the base-margin lean"),
     ([0.5, 3.0], "action_schedule"),
 ])
 def test_bad_schedules_exit_2_naming_the_key(schedule, named, tmp_path):
