@@ -237,13 +237,13 @@ def _mlp_source(policy: Policy, mlp: MLPPolicy) -> str:
                      f"{int(activation == 'tanh')}); /* {activation} */")
     calls.append(f"  mean = {buffers[len(mlp.layers) % 2]}[0];")
     widths = [OBS_SIZE] + [w.shape[0] for w, _, _ in mlp.layers]
+    lean = _lean_c(mlp.schedule)
     return _template("c", "uchain_policy_mlp.c").substitute(
         policy_name=policy.name, n_layers=len(mlp.layers), obs_clip=c_float(mlp.obs_clip),
         max_width=max(widths), obs_mean=_c_array(mlp.obs_mean),
         obs_inv_std=_c_array(normalisation_inv_std(mlp)),
         layer_arrays="".join(arrays), layer_calls="\n".join(calls), schedule_code=_schedule_c(mlp.schedule),
-        lean_code=_lean_c(mlp.schedule),
-        lean_declaration="  float leaned[UCHAIN_OBS_SIZE];\n" if _lean_c(mlp.schedule) else "",
+        lean_code=lean, lean_declaration="  float leaned[UCHAIN_OBS_SIZE];\n" if lean else "",
     )
 
 
@@ -505,7 +505,6 @@ def _lean_onnx(schedule: dict, params: RadioParams, const, helper) -> list:
     const("lean_rssi_center", np.float32(RSSI_CENTER_DB))
     const("lean_band_low", np.float32(params.rssi_takeoff_db - band))
     const("lean_band", np.float32(band))
-    const("lean_zero", np.float32(0.0))
     const("lean_one", np.float32(1.0))
     const("lean_half", np.float32(0.5))
     const("lean_size", np.float32(schedule["base_lean_db"] / RSSI_SCALE_DB))
@@ -527,7 +526,7 @@ def _lean_onnx(schedule: dict, params: RadioParams, const, helper) -> list:
         helper.make_node("Add", ["lean_back_spread", "lean_rssi_center"], ["lean_back_db"]),
         helper.make_node("Sub", ["lean_back_db", "lean_band_low"], ["lean_over"]),
         helper.make_node("Div", ["lean_over", "lean_band"], ["lean_ramp_raw"]),
-        helper.make_node("Clip", ["lean_ramp_raw", "lean_zero", "lean_one"], ["lean_ramp"]),
+        helper.make_node("Clip", ["lean_ramp_raw", "zero", "lean_one"], ["lean_ramp"]),
         helper.make_node("Mul", ["lean_size", "lean_ramp"], ["lean_full"]),
         *flag("back_is_base"), *flag("back_filtered_valid"), *flag("back_raw_valid"),
         helper.make_node("Gather", ["obs", "active_index"], ["lean_active"], axis=1),
@@ -535,7 +534,7 @@ def _lean_onnx(schedule: dict, params: RadioParams, const, helper) -> list:
         helper.make_node("And", ["lean_back_is_base_set", "lean_back_filtered_valid_set"],
                          ["lean_next_to_base"]),
         helper.make_node("And", ["lean_next_to_base", "lean_active_set"], ["leaning"]),
-        helper.make_node("Where", ["leaning", "lean_full", "lean_zero"], ["lean_shift"]),
+        helper.make_node("Where", ["leaning", "lean_full", "zero"], ["lean_shift"]),
         helper.make_node("Mul", ["lean_shift", "lean_direction"], ["lean_fields"]),
         helper.make_node("Cast", ["lean_back_raw_valid_set"], ["lean_raw_gate"], to=TensorProto.FLOAT),
         helper.make_node("Mul", ["lean_shift", "lean_raw_gate"], ["lean_raw_shift"]),
