@@ -5,7 +5,8 @@ of :class:`TrainConfig` (nested ``ppo``, ``reward``, ``groups``, ``eval`` and
 ``teacher`` objects, and ``action_schedule``, an object or null); missing keys keep their
 defaults, unknown keys are an error naming the closest valid key.
 ``TrainConfig().to_json()`` is a complete example; ``configs/ppo-train.json`` trained
-the shipped ``ppo``.
+the shipped ``ppo``'s network (its schedule has since gained the drift integral and the
+base-margin lean, which the shipped policy got after training).
 
 The default scenario distribution (domain randomisation): procedural tunnels
 (the ``random`` preset's recipe: 3-6 runs, turns up to 90 degrees, widths
@@ -163,7 +164,10 @@ class TrainConfig:
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
     #: uchain-ma's schedule after the network, in the training loop and in the saved
     #: policy (policies.learned, step 4): {"momentum": [0, 1), "anneal_s": > 0 or null,
-    #: optionally "reset_db": > 0}; null = none (the default)
+    #: optionally "reset_db": > 0, the drift integral's "drift_gain" (and drift_sway_mps,
+    #: drift_leak, drift_max_mps) and the base-margin lean's "base_lean_db" (and
+    #: base_lean_band_db, step 0)}; null = none (the default). policies.learned.check_schedule
+    #: validates it
     action_schedule: dict | None = None
     #: save a checkpoint every this many timesteps
     checkpoint_every: int = 5_000_000
