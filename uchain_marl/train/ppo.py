@@ -181,6 +181,10 @@ def schedule_wrapper(base_env: UChainVecEnv, schedule: dict):
     from ..policies.uchain import scheduled_action
 
     lean = "base_lean_db" in schedule
+    offsets = base_env.slot_offsets
+    #: each group's slots and radio preset, and each slot's group
+    spans = [(offsets[g], offsets[g + 1], group.sim.params) for g, group in enumerate(base_env.groups)]
+    slot_group = np.repeat(np.arange(len(spans)), np.diff(offsets))
 
     class ScheduleWrapper(VecEnvWrapper):
         def __init__(self) -> None:
@@ -192,10 +196,8 @@ def schedule_wrapper(base_env: UChainVecEnv, schedule: dict):
             if not lean:
                 return obs
             out = np.empty_like(obs)
-            offsets = base_env.slot_offsets
-            for g, group in enumerate(base_env.groups):
-                lo, hi = offsets[g], offsets[g + 1]
-                out[lo:hi] = leaned_observation(obs[lo:hi], group.sim.params, schedule)
+            for lo, hi, params in spans:
+                out[lo:hi] = leaned_observation(obs[lo:hi], params, schedule)
             return out
 
         def reset(self) -> np.ndarray:
@@ -208,24 +210,20 @@ def schedule_wrapper(base_env: UChainVecEnv, schedule: dict):
             obs = self.last_obs
             action = np.clip(np.asarray(actions, dtype=float).reshape(-1), -1.0, 1.0)
             out = np.empty_like(action)
-            offsets = base_env.slot_offsets
-            for g, group in enumerate(base_env.groups):
-                lo, hi = offsets[g], offsets[g + 1]
+            for lo, hi, params in spans:
                 drift = None if self.drift is None else self.drift[lo:hi]  # a view: updated in place
-                out[lo:hi] = scheduled_action(action[lo:hi], obs[lo:hi], group.sim.params, schedule, drift)
+                out[lo:hi] = scheduled_action(action[lo:hi], obs[lo:hi], params, schedule, drift)
             self.venv.step_async(out.reshape(np.shape(actions)).astype(np.float32))
 
         def step_wait(self):
             obs, rewards, dones, infos = self.venv.step_wait()
             obs = self._leaned(obs)
             if lean:
-                offsets = base_env.slot_offsets
                 for slot in np.flatnonzero(dones):
                     terminal = infos[slot].get("terminal_observation")
                     if terminal is not None:
-                        g = int(np.searchsorted(offsets, slot, side="right")) - 1
                         infos[slot]["terminal_observation"] = leaned_observation(
-                            terminal, base_env.groups[g].sim.params, schedule)
+                            terminal, spans[slot_group[slot]][2], schedule)
             self.last_obs = obs  # a finished chain's slots hold its reset observation
             if self.drift is not None:
                 self.drift[np.asarray(dones, dtype=bool)] = 0.0
