@@ -1,11 +1,12 @@
 """Where a fast-path step spends its time: each section of FastPath.step timed in the step loop.
 
 Runs the numba core on one thread (centerline dynamics) under random actions and times,
-step after step, the same calls that FastPath.step makes: the advance kernel, numpy's
-log10 and log1p passes, the Box-Muller pass, the radio kernel and the observations. The
-sections are timed in the running loop, not one at a time on a frozen state: a kernel
-called again and again on the same arrays drifts to other branches (timers and filters
-run on) and can read several times faster or slower than it does inside a step.
+step after step, the same calls that FastPath.step makes: the advance kernel, the log10
+pass (log10_into), the normals' pass (their logarithm and Box-Muller, normals_into), the
+radio kernel and the observations. The sections are timed in the running loop, not one
+at a time on a frozen state: a kernel called again and again on the same arrays drifts
+to other branches (timers and filters run on) and can read several times faster or
+slower than it does inside a step.
 
     .venv/bin/python benchmarks/step_sections.py [--scenario paper-explore] [--batch 1024] [--steps 3000]
 
@@ -56,32 +57,31 @@ def main(argv: list[str] | None = None) -> int:
             chain.step(actions[k % 16])
             chain.observations()
     f, n = sim._fast, sim.n_slots
-    names = ("advance", "log10", "log1p", "normals", "radio", "observations", "total")
+    names = ("advance", "log10", "normals", "radio", "observations", "total")
     times: dict[str, list[float]] = {name: [] for name in names}
     clock = time.perf_counter
     for k in range(args.steps):
         action = actions[k % 16]
         t0 = clock()
         geometry = f._geometry(sim.tunnels)
-        ratio, ten_alpha, neg_u1, phase = f._scratch
+        ratio, ten_alpha, one_minus_u1, phase = f._scratch
         joined = np.empty((b, n - 2), dtype=bool)
         fp._advance_range_centerline(0, b, f.slots, action, f._advance_state(sim), geometry, f.prm, f.config,
-                                     ratio, ten_alpha, neg_u1, phase, f._tof_noise, joined, f._link_scratch)
+                                     ratio, ten_alpha, one_minus_u1, phase, f._tof_noise, joined,
+                                     f._link_scratch)
         t1 = clock()
-        np.log10(ratio, out=ratio)
+        fp.log10_into(ratio.reshape(-1), f._exponents[:ratio.size])
         t2 = clock()
-        np.log1p(neg_u1, out=neg_u1)
+        fp.normals_into(one_minus_u1.reshape(-1), phase.reshape(-1), f._exponents[:phase.size])
         t3 = clock()
-        fp.normals_into(neg_u1.reshape(-1), phase.reshape(-1))
-        t4 = clock()
         link_true, bottleneck, connected = np.empty((b, n - 1)), np.empty(b), np.empty(b, dtype=bool)
         fp._radio_range(0, b, f.slots, f._radio_state(sim), sim.settled_s, sim.sway_ms2, f.prm, ten_alpha,
                         ratio, phase, link_true, bottleneck, connected)
         sim._link_true = link_true
-        t5 = clock()
+        t4 = clock()
         sim.observations()
-        t6 = clock()
-        spans = (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t6 - t0)
+        t5 = clock()
+        spans = (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t5 - t0)
         for name, dt in zip(names, spans, strict=True):
             times[name].append(dt)
         twin.step(action)

@@ -2,8 +2,9 @@
 
 Both backends run the same scenario side by side under the same actions; every
 state array, every StepResult field and the observations must agree bit for bit
-(the fast path evaluates log10, log1p and cos with the same numpy calls as the
-reference, so nothing is left to rounding).
+(the fast path evaluates its logarithms and the Box-Muller cosine with the same IEEE
+operations as the reference's rng.ln, rng.log10 and rng.cos_2pi, so nothing is left
+to rounding).
 """
 
 from __future__ import annotations

@@ -81,3 +81,61 @@ def test_cos_2pi_of_the_fast_path_is_bit_identical_to_numpys():
     u = np.concatenate([u, eighths, eighths + 2.0**-53, (eighths - 2.0**-53)[1:], [1.0 - 2.0**-53]])
     kernel = np.array([fastpath._cos_2pi(x) for x in u])
     np.testing.assert_array_equal(kernel, crng.cos_2pi(u))
+
+
+def _log_inputs() -> np.ndarray:
+    """Positive normal floats for the logarithms: Box-Muller's 1 - u1 (multiples of 2^-53 in
+    (0, 1]), values spread over the whole exponent range, RSSI distance ratios, and the
+    reduction's edges (powers of two, sqrt(1/2) and its neighbours, 1 and its neighbours)."""
+    rng = np.random.default_rng(3)
+    u1 = crng.uniform(crng.seed_key(np.arange(8)), np.zeros(8, dtype=np.uint64), 5, (100,)).ravel()
+    one_minus_u1 = 1.0 - u1
+    spread = np.exp(rng.uniform(np.log(1e-300), np.log(1e300), 400))
+    ratios = rng.uniform(1.0, 5000.0, 300)
+    edges = np.array([crng.SQRT_HALF, 2 * crng.SQRT_HALF, 1.0, 2.0**-53, 2.0**-1022, 2.0**1000, 10.0, 100.0,
+                      1e-3])
+    return np.concatenate([one_minus_u1, spread, ratios, edges, np.nextafter(edges, 0),
+                           np.nextafter(edges, 3)])
+
+
+def _ulp_error(got: np.ndarray, x: np.ndarray, base10: bool) -> np.ndarray:
+    """|got - log(x)| in ulp of the result, against 40-digit decimal logarithms."""
+    from decimal import Decimal, localcontext
+
+    with localcontext() as ctx:
+        ctx.prec = 40
+        exact = [Decimal(float(v)).log10() if base10 else Decimal(float(v)).ln() for v in x]
+        err = [abs(Decimal(float(g)) - e) for g, e in zip(got, exact, strict=True)]
+    ulp = np.spacing(np.maximum(np.abs(got), 2.0**-1000))
+    return np.array([float(e) for e in err]) / ulp
+
+
+def test_ln_and_log10_are_within_an_ulp_or_two_of_the_true_value():
+    x = _log_inputs()
+    # fdlibm's bounds: log below 1 ulp, log10 from it below 2
+    assert np.max(_ulp_error(crng.ln(x), x, base10=False)) < 1.0
+    assert np.max(_ulp_error(crng.log10(x), x, base10=True)) < 2.0
+    # and they agree with the C library's (or numpy's SIMD) logarithms to an ulp or two
+    np.testing.assert_allclose(crng.ln(x), np.log(x), rtol=5e-16, atol=0)
+    np.testing.assert_allclose(crng.log10(x), np.log10(x), rtol=5e-16, atol=0)
+
+
+def test_ln_and_log10_of_special_inputs_are_numpys():
+    special = np.array([0.0, -0.0, -1.0, -np.inf, np.inf, np.nan, 5e-324, 1e-310])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        np.testing.assert_array_equal(crng.ln(special), np.log(special))
+        np.testing.assert_array_equal(crng.log10(special), np.log10(special))
+
+
+def test_ln_and_log10_of_the_fast_path_are_bit_identical_to_numpys():
+    fastpath = __import__("pytest").importorskip("uchain_marl.sim.fastpath")
+    x = np.concatenate([_log_inputs(), [0.0, -0.0, -2.5, -np.inf, np.inf, np.nan, 1e-310, 5e-324]])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for kernel, reference in ((fastpath.ln_into, crng.ln), (fastpath.log10_into, crng.log10)):
+            got = x.copy()
+            kernel(got, np.empty_like(got))
+            want = reference(x)
+            # bits, where the value is a number (a nan's sign and payload are the C library's)
+            np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+            number = ~np.isnan(want)
+            np.testing.assert_array_equal(got[number].view(np.uint64), want[number].view(np.uint64))

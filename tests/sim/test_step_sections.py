@@ -17,7 +17,7 @@ def test_step_sections_prints_each_section(capsys):
     assert "paper-a, centerline, 3 envs, 5 slots, 1 thread, kernels slot count read from the arrays" in out
     assert "(state checked against FastPath.step)" in out
     rows = {line.split()[0]: line.split() for line in out.splitlines()[1:]}
-    assert set(rows) == {"advance", "log10", "log1p", "normals", "radio", "observations", "total"}
+    assert set(rows) == {"advance", "log10", "normals", "radio", "observations", "total"}
     assert all(float(row[2]) > 0 and float(row[4]) > 0 for row in rows.values())
 
 

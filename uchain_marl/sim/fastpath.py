@@ -20,13 +20,15 @@ in the same order, for both dynamics modes:
 The fault injector keeps running in Python before each step: it only writes
 arrays the kernels read (status, blackouts, sensor flags, loss, speed limits).
 
-Floating point: the result is bit-identical to the reference. numpy's ``log10``
-and ``log1p`` are its own SIMD routines (SVML on AVX-512), which round differently
-from the C library's on some inputs, so a step is two kernel calls (three in 2-D)
-with those numpy calls in between, on scratch arrays; everything else is the same
-IEEE operation in the same order. The Box-Muller cosine is rng.cos_2pi, a
-polynomial of additions and multiplications (the C library's scalar cos cost about
-a fifth of a step). ``sin`` and ``cos`` of the 2-D headings and ToF rays are the C
+Floating point: the result is bit-identical to the reference: the same IEEE
+operation in the same order. The logarithms (the RSSI's log10, Box-Muller's log) are
+rng.ln and rng.log10, fdlibm's algorithm from additions, multiplications and one
+division, which the kernels ln_into and log10_into run on SIMD lanes between the
+advance and radio kernels (numpy's own float64 log10 and log1p, which the reference
+used before, are the C library's scalar routines on AVX2 machines, 15-18 ns per
+element, and SVML on AVX-512 ones, which round differently). The Box-Muller cosine
+is rng.cos_2pi, a polynomial of additions and multiplications (the C library's
+scalar cos cost about a fifth of a step). ``sin`` and ``cos`` of the 2-D headings and ToF rays are the C
 library's, which is what numpy's float64 sin/cos compute on x86-64
 (tests/sim/test_fastpath.py would show a machine where they do not).
 The link pass tests the polygon edges (as padded columns, edge_columns) without
@@ -138,6 +140,12 @@ _INV_2_53 = crng._INV_2_53
 _NORMAL_BASE = crng._NORMAL_STREAM_BASE
 (_C0, _C1, _C2, _C3, _C4, _C5, _C6, _C7, _C8) = crng.COS_2PI_COEFFS
 (_S0, _S1, _S2, _S3, _S4, _S5, _S6, _S7, _S8) = crng.SIN_2PI_COEFFS
+(_LG1, _LG2, _LG3, _LG4, _LG5, _LG6, _LG7) = crng.LN_COEFFS
+_LN2_HI, _LN2_LO, _SQRT_HALF = crng.LN2_HI, crng.LN2_LO, crng.SQRT_HALF
+_INV_LN10, _LOG10_2_HI, _LOG10_2_LO = crng.INV_LN10, crng.LOG10_2_HI, crng.LOG10_2_LO
+#: a float64's fraction bits, and the exponent field of [0.5, 1)
+_FRACTION_BITS = np.uint64(0x000FFFFFFFFFFFFF)
+_HALF_EXPONENT_BITS = np.uint64(1022 << 52)
 #: the ToF rays' body-frame directions, as ChainSim._centering computes them
 _TOF_COS = np.cos(TOF_ANGLES_RAD)
 _TOF_SIN = np.sin(TOF_ANGLES_RAD)
@@ -709,14 +717,14 @@ def _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, to
 @kernel
 def _tof_draws(keys, step_count, substeps, n_slots, out):
     """The uniforms of this step's ToF noise (rng.normal, stream _S_TOF, counted per
-    sub-step): out[0] = -u1, out[1] = u2, (B, sub-steps, 4 slots) each."""
+    sub-step): out[0] = 1 - u1 (exact), out[1] = u2, (B, sub-steps, 4 slots) each."""
     for b in range(keys.shape[0]):
         for sub in range(substeps):
             counter = step_count[b] * _MAX_SUBSTEPS + sub + 1
             base1 = stream_base(keys[b], counter, _NORMAL_BASE + 2 * _S_TOF)
             base2 = stream_base(keys[b], counter, _NORMAL_BASE + 2 * _S_TOF + 1)
             for e in range(4 * n_slots):
-                out[0, b, sub, e] = -uniform_at(base1, e)
+                out[0, b, sub, e] = 1.0 - uniform_at(base1, e)
                 out[1, b, sub, e] = uniform_at(base2, e)
 
 
@@ -763,8 +771,8 @@ STATE_ARRAYS = tuple(dict.fromkeys(ADVANCE_ARRAYS + RADIO_ARRAYS + RADIO_EXTRA_A
 
 
 @inline_kernel
-def _block_draws(keys, step_count, bases, first, stop, n, neg_u1, phase):
-    """rng.normal's uniforms -u1 and u2 of environments first..stop-1 from their stream words
+def _block_draws(keys, step_count, bases, first, stop, n, one_minus_u1, phase):
+    """rng.normal's 1 - u1 and u2 of environments first..stop-1 from their stream words
     (bases[:, b - first], drawn first): the flow's of slots 0..n-2 (rows 0..n-2) and the measurement
     noise's of elements 1..2 n-2 (element 2 slot + side in row n - 2 + element),
     environments along each row (SIMD lanes).
@@ -788,7 +796,7 @@ def _block_draws(keys, step_count, bases, first, stop, n, neg_u1, phase):
         for k in range(stop - first):
             u = np.uint64(k)  # unsigned: no wrap-around checks, so the loop vectorises
             b = np.uint64(first + k)
-            neg_u1[row, b] = -uniform_at(words_u1[u], element)
+            one_minus_u1[row, b] = 1.0 - uniform_at(words_u1[u], element)
             phase[row, b] = uniform_at(words_u2[u], element)
 
 
@@ -849,8 +857,8 @@ def link_scratch(n_edges, n_columns, n_slots):
 
 
 @inline_kernel
-def _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
-                  tof_noise, joined, scratch, two_d):
+def _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, one_minus_u1,
+                  phase, tof_noise, joined, scratch, two_d):
     """ChainSim.step up to the radio's RSSI for environments first..stop-1.
 
     Per block of PHYS_BLOCK environments: each slot's command and onboard rules (and, in
@@ -859,9 +867,9 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
     One call per range, not per environment. ``two_d`` is a constant in each of the
     kernels below, so each compiles only its own dynamics.
 
-    Leaves, for the numpy pass between the kernels (see FastPath.step), each link's
+    Leaves, for the logarithm passes between the kernels (see FastPath.step), each link's
     ``d / d0`` and ``10 alpha`` (RSSI = 10 alpha log10(d / d0)) and the Box-Muller
-    arguments ``-u1`` and ``u2`` of this step's optic-flow (rows 0..slots-2) and
+    arguments ``1 - u1`` and ``u2`` of this step's optic-flow (rows 0..slots-2) and
     measurement noise (row slots - 2 + 2 slot + side) normals, one column per environment
     (_block_draws).
     """
@@ -976,7 +984,7 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
                 launches[b] += 1
                 since_launch[b] = 0.0
             # 5. the step's normal draws (rng.normal): the streams' words and the uniforms with
-            # the block's links (_block_draws), log1p in numpy
+            # the block's links (_block_draws), their logarithm after the kernel (ln_into)
             # 6. chain neighbours (a changed neighbour restarts that side's filters)
             front = 0
             for j in range(n):
@@ -1020,25 +1028,25 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
             if block_links > capacity - (n - 1) or b - block_first + 1 == capacity or b == stop - 1:
                 if block_links:
                     _link_pass(ex0, ey0, ex1, ey1, prm, walls_mode, scratch, block_links, ratio, ten_alpha)
-                _block_draws(keys, step_count, bases, block_first, b + 1, n, neg_u1, phase)
+                _block_draws(keys, step_count, bases, block_first, b + 1, n, one_minus_u1, phase)
                 block_links = 0
                 block_first = b + 1
 
 
 @nrt_free_kernel
 def _advance_range_centerline(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha,
-                              neg_u1, phase, tof_noise, joined, scratch):
+                              one_minus_u1, phase, tof_noise, joined, scratch):
     """_advance_envs along the centerline."""
-    _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
-                  tof_noise, joined, scratch, False)
+    _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, one_minus_u1,
+                  phase, tof_noise, joined, scratch, False)
 
 
 @nrt_free_kernel
-def _advance_range_2d(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1,
-                      phase, tof_noise, joined, scratch):
+def _advance_range_2d(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha,
+                      one_minus_u1, phase, tof_noise, joined, scratch):
     """_advance_envs in the plane."""
-    _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase,
-                  tof_noise, joined, scratch, True)
+    _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, one_minus_u1,
+                  phase, tof_noise, joined, scratch, True)
 
 
 @nrt_free_kernel
@@ -1046,7 +1054,7 @@ def _radio_range(first, stop, slots, state, settled_s, sway_ms2, prm, ten_alpha,
                  link_true, bottleneck, connected):
     """The rest of ChainSim.step for environments first..stop-1: optic flow, packets, Kalman filters.
 
-    Takes the numpy pass's log10(d / d0) and the step's normals (normals_into), and
+    Takes log10_into's log10(d / d0) and the step's normals (normals_into), and
     finishes the RSSI with the reference's own operations.
     """
     (keys, step_count, v_body, status, est, var, est_slow, var_slow, init, unheard_s, neigh_speed,
@@ -1145,6 +1153,69 @@ def _radio_range(first, stop, slots, state, settled_s, sway_ms2, prm, ten_alpha,
 
 
 @inline_kernel
+def _split_range(x, exponent, first, stop):
+    """np.frexp of x[first:stop] in place: x[i] becomes its mantissa m in [0.5, 1) and
+    exponent[i] its exponent (as a float), by the bits (so the loop runs on SIMD lanes).
+    A value that is not a positive normal float (rng._special) is left as it is, its
+    exponent NaN. Returns how many there were."""
+    bits = x.view(np.uint64)
+    specials = 0
+    for i in range(first, stop):
+        word = bits[i]
+        field = word >> np.uint64(52)  # the sign bit too: a negative x reads >= 2048
+        special = field - np.uint64(1) >= np.uint64(2046)  # 0 (zero, subnormal), 2047 and up
+        exponent[i] = np.nan if special else np.float64(np.int64(field) - 1022)
+        bits[i] = word if special else (word & _FRACTION_BITS) | _HALF_EXPONENT_BITS
+        specials += special
+    return specials
+
+
+@inline_kernel
+def _log_terms(m, e):
+    """rng._reduced_log of one number from frexp's m and e: (k, f, f^2 / 2, s (f^2 / 2 + R))."""
+    low = m < _SQRT_HALF
+    m = 2.0 * m if low else m
+    k = e - 1.0 if low else e
+    f = m - 1.0
+    s = f / (2.0 + f)
+    z = s * s
+    w = z * z
+    r = z * (_LG1 + w * (_LG3 + w * (_LG5 + w * _LG7))) + w * (_LG2 + w * (_LG4 + w * _LG6))
+    half_f2 = 0.5 * f * f
+    return k, f, half_f2, s * (half_f2 + r)
+
+
+@kernel
+def ln_into(x, exponent):
+    """x = rng.ln(x) in place, flat arrays (exponent: scratch of x's size), bit-identical."""
+    n = x.shape[0]
+    specials = _split_range(x, exponent, 0, n)
+    for i in range(n):
+        e = exponent[i]
+        k, f, half_f2, s_r = _log_terms(x[i], e)
+        value = k * _LN2_HI - ((half_f2 - (s_r + k * _LN2_LO)) - f)
+        x[i] = x[i] if np.isnan(e) else value
+    for i in range(n if specials else 0):
+        if np.isnan(exponent[i]):  # rng.ln's special inputs, as they were (_split_range)
+            x[i] = math.log(x[i])
+
+
+@kernel
+def log10_into(x, exponent):
+    """x = rng.log10(x) in place, flat arrays (exponent: scratch of x's size), bit-identical."""
+    n = x.shape[0]
+    specials = _split_range(x, exponent, 0, n)
+    for i in range(n):
+        e = exponent[i]
+        k, f, half_f2, s_r = _log_terms(x[i], e)
+        value = (k * _LOG10_2_LO + _INV_LN10 * (f - (half_f2 - s_r))) + k * _LOG10_2_HI
+        x[i] = x[i] if np.isnan(e) else value
+    for i in range(n if specials else 0):
+        if np.isnan(exponent[i]):
+            x[i] = math.log10(x[i])
+
+
+@inline_kernel
 def _cos_2pi(u):
     """rng.cos_2pi of one number: the same operations in the same order."""
     q = math.floor(4.0 * u + 0.5)
@@ -1158,27 +1229,33 @@ def _cos_2pi(u):
 
 
 @inline_kernel
-def _normals_range(log1p_neg_u1, u2, first, stop):
-    for i in range(first, stop):
-        u2[i] = _box_muller(log1p_neg_u1[i], u2[i])
+def _ln_normal(m, e, u2):
+    """rng.normal's sqrt(-2 ln(1 - u1)) cos_2pi(u2) from frexp's split of 1 - u1 (m, e)."""
+    k, f, half_f2, s_r = _log_terms(m, e)
+    return _box_muller(k * _LN2_HI - ((half_f2 - (s_r + k * _LN2_LO)) - f), u2)
 
 
 @kernel
-def normals_into(log1p_neg_u1, u2):
-    """_box_muller of flat arrays, written over ``u2``: one loop without branches over
-    every draw of the step, which LLVM runs on SIMD lanes (the normals no reading uses
-    come out too, and are never read).
+def normals_into(one_minus_u1, u2, exponent):
+    """rng.normal's normals of flat arrays, written over ``u2``, 1 - u1 overwritten
+    (exponent: scratch of their size): frexp's split (_split_range), then ln_into's
+    logarithm and _box_muller in one loop without branches, on SIMD lanes. Every 1 - u1
+    is a multiple of 2^-53 in (0, 1], so none is special (the normals no reading uses come
+    out too, and are never read).
 
     A serial call of its own, in the parallel path too: at 1,024 envs on the 2-core
     development machine, inlined into the radio kernel it cost about 150 us more per
     step, and on numba's thread pool about 50 us more (not investigated further)."""
-    _normals_range(log1p_neg_u1, u2, 0, u2.shape[0])
+    n = u2.shape[0]
+    _split_range(one_minus_u1, exponent, 0, n)
+    for i in range(n):
+        u2[i] = _ln_normal(one_minus_u1[i], exponent[i], u2[i])
 
 
 @inline_kernel
-def _box_muller(log1p_neg_u1, u2):
-    """rng.normal's sqrt(-2 log1p(-u1)) cos_2pi(u2) from the numpy pass's log1p(-u1)."""
-    return math.sqrt(-2.0 * log1p_neg_u1) * _cos_2pi(u2)
+def _box_muller(ln_u, u2):
+    """rng.normal's sqrt(-2 ln(1 - u1)) cos_2pi(u2) from ln(1 - u1)."""
+    return math.sqrt(-2.0 * ln_u) * _cos_2pi(u2)
 
 
 @inline_kernel
@@ -1209,8 +1286,8 @@ def _kalman(estimate, variance, initialised, ok, measurement, separation, kalman
 
 
 @parallel_kernel
-def _advance_parallel(slots, action, state, geometry, prm, config, ratio, ten_alpha, neg_u1, phase, tof_noise,
-                      joined):
+def _advance_parallel(slots, action, state, geometry, prm, config, ratio, ten_alpha, one_minus_u1, phase,
+                      tof_noise, joined):
     size = action.shape[0]
     n_edges, n_columns = geometry[5].shape[1], geometry[11].shape[1]
     for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
@@ -1219,10 +1296,10 @@ def _advance_parallel(slots, action, state, geometry, prm, config, ratio, ten_al
         scratch = link_scratch(n_edges, n_columns, state[3].shape[1])
         if config[4]:  # two_d
             _advance_range_2d(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha,
-                              neg_u1, phase, tof_noise, joined, scratch)
+                              one_minus_u1, phase, tof_noise, joined, scratch)
         else:
             _advance_range_centerline(first, stop, slots, action, state, geometry, prm, config, ratio,
-                                      ten_alpha, neg_u1, phase, tof_noise, joined, scratch)
+                                      ten_alpha, one_minus_u1, phase, tof_noise, joined, scratch)
 
 
 @parallel_kernel
@@ -1378,12 +1455,14 @@ class FastPath:
         self._advance_state = operator.attrgetter(*ADVANCE_ARRAYS)
         self._radio_state = operator.attrgetter(*RADIO_ARRAYS)
         b, n = sim.batch_size, sim.n_slots
-        #: d / d0 (then its log10), 10 alpha, -u1 (then its log1p) and the Box-Muller phases
+        #: d / d0 (then its log10), 10 alpha, 1 - u1 (then its log) and the Box-Muller phases
         #: (rows: the step's 3 n - 3 usable normals; columns: environments; see _block_draws)
         self._scratch = (np.empty((b, n - 1)), np.empty((b, n - 1)), np.empty((3 * n - 3, b)),
                          np.empty((3 * n - 3, b)))
-        #: the ToF noise's -u1 (then its log1p) and phases, per sub-step (2-D only)
+        #: the ToF noise's 1 - u1 (then its log) and phases, per sub-step (2-D only)
         self._tof_noise = np.empty((2, b, self.substeps, 4 * n) if self.two_d else (2, 1, 1, 1))
+        #: the exponents of the logarithm passes (ln_into, log10_into), as long as the largest
+        self._exponents = np.empty(max(self._scratch[2].size, self._tof_noise[0].size))
         #: threads that step a batch of at least PARALLEL_MIN_BATCH environments
         self.threads = _threads_from_env()
 
@@ -1422,25 +1501,24 @@ class FastPath:
         parallel = self.threads > 1 and b >= PARALLEL_MIN_BATCH
         if parallel:
             numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
-        ratio, ten_alpha, neg_u1, phase = self._scratch
+        ratio, ten_alpha, one_minus_u1, phase = self._scratch
         joined = np.empty((b, n - 2), dtype=bool)
         tof_noise = self._tof_noise
         if self.two_d:
             _tof_draws(sim.keys, sim.step_count, self.substeps, n, tof_noise)
-            np.log1p(tof_noise[0], out=tof_noise[0])
+            ln_into(tof_noise[0].reshape(-1), self._exponents[:tof_noise[0].size])
         args = (self.slots, action, self._advance_state(sim), geometry, self.prm, self.config, ratio,
-                ten_alpha, neg_u1, phase, tof_noise, joined)
+                ten_alpha, one_minus_u1, phase, tof_noise, joined)
         if parallel:
             _advance_parallel(*args)
         elif self.two_d:
             _advance_range_2d(0, b, *args, self._link_scratch)
         else:
             _advance_range_centerline(0, b, *args, self._link_scratch)
-        # log10 and log1p run in numpy, as in the reference: numpy's SIMD versions round
-        # differently from the C library's on some inputs
-        np.log10(ratio, out=ratio)
-        np.log1p(neg_u1, out=neg_u1)
-        normals_into(neg_u1.reshape(-1), phase.reshape(-1))  # in place: phase holds the normals
+        # the logarithms on SIMD lanes, from IEEE operations (rng.log10, rng.ln)
+        log10_into(ratio.reshape(-1), self._exponents[:ratio.size])
+        # in place: phase holds the normals
+        normals_into(one_minus_u1.reshape(-1), phase.reshape(-1), self._exponents[:phase.size])
         link_true = np.empty((b, n - 1))
         bottleneck = np.empty(b)
         connected = np.empty(b, dtype=bool)

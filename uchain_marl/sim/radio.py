@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from .rng import log10
 from .tunnel import TunnelBatch
 
 SHADOWING_MODES = ("walls", "continuous")
@@ -277,10 +278,10 @@ class RadioModel:
         if prm.breakpoint_m > 0:
             near = np.minimum(d, prm.breakpoint_m)
             far = np.maximum(d / prm.breakpoint_m, 1.0)
-            rssi = 10 * alpha * np.log10(near / prm.d0_m)
-            rssi += 10 * np.maximum(alpha, prm.alpha_far) * np.log10(far)
+            rssi = 10 * alpha * log10(near / prm.d0_m)
+            rssi += 10 * np.maximum(alpha, prm.alpha_far) * log10(far)
         else:
-            rssi = 10 * alpha * np.log10(d / prm.d0_m)
+            rssi = 10 * alpha * log10(d / prm.d0_m)
         if prm.corner_loss_db > 0:
             rssi = rssi + prm.corner_loss_db * (walls // 2)
         if prm.antenna_loss_db > 0 and yaw_p is not None and yaw_q is not None:

@@ -27,6 +27,19 @@ COS_2PI_COEFFS = (1.0, -19.739208802178716, 64.9393940226683, -85.45681720669373
 SIN_2PI_COEFFS = (6.283185307179586, -41.34170224039976, 81.60524927607506, -76.70585975306139,
                   42.058693944897655, -15.09464257682299, 3.819952584848282, -0.7181223017785006,
                   0.10422916220813984)
+#: fdlibm's (e_log.c) coefficients of log(1 + f) = 2 s + s R(s^2), s = f / (2 + f), and ln 2 split
+#: in a head whose multiples by an exponent are exact and a tail
+LN_COEFFS = (6.666666666666735130e-01, 3.999999999940941908e-01, 2.857142874366239149e-01,
+             2.222219843214978396e-01, 1.818357216161805012e-01, 1.531383769920937332e-01,
+             1.479819860511658591e-01)
+LN2_HI, LN2_LO = 6.93147180369123816490e-01, 1.90821492927058770002e-10
+#: fdlibm's (e_log10.c) 1 / ln 10 and log10(2) split the same way
+INV_LN10 = 4.34294481903251816668e-01
+LOG10_2_HI, LOG10_2_LO = 3.01029995663611771306e-01, 3.69423907715893078616e-13
+#: the mantissa's reduction bound: m in [sqrt(1/2), sqrt(2))
+SQRT_HALF = 0.7071067811865476
+#: the smallest and largest positive normal float64
+_NORMAL_MIN, _NORMAL_MAX = np.finfo(np.float64).tiny, np.finfo(np.float64).max
 
 
 def _mix(z: np.ndarray) -> np.ndarray:
@@ -79,6 +92,57 @@ def cos_2pi(u: np.ndarray) -> np.ndarray:
     return np.where((q == 1.0) | (q == 2.0), -value, value)
 
 
+def _reduced_log(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """x = (1 + f) 2^k with 1 + f in [sqrt(1/2), sqrt(2)): fdlibm's reduction and polynomial,
+    the same IEEE operations as the fast path's (fastpath._log_terms). Returns k (as a
+    float), f, f^2 / 2 and s (f^2 / 2 + R(s^2)), from which log(1 + f) = f - (f^2 / 2 - that)."""
+    m, e = np.frexp(x)  # exact: m in [0.5, 1)
+    low = m < SQRT_HALF
+    m = np.where(low, 2.0 * m, m)
+    k = (e - low).astype(np.float64)
+    f = m - 1.0  # exact (Sterbenz)
+    s = f / (2.0 + f)
+    z = s * s
+    w = z * z
+    lg1, lg2, lg3, lg4, lg5, lg6, lg7 = LN_COEFFS
+    r = z * (lg1 + w * (lg3 + w * (lg5 + w * lg7))) + w * (lg2 + w * (lg4 + w * lg6))
+    half_f2 = 0.5 * f * f
+    return k, f, half_f2, s * (half_f2 + r)
+
+
+def _special(x: np.ndarray) -> np.ndarray:
+    """Where x is not a positive normal float64 (zero, subnormal, negative, inf, nan)."""
+    return ~((x >= _NORMAL_MIN) & (x <= _NORMAL_MAX))
+
+
+def ln(x: np.ndarray | float) -> np.ndarray:
+    """The natural logarithm within 1 ulp, from additions, multiplications and one division.
+
+    fdlibm's algorithm (the C library's log before glibc 2.28). The reason over ``np.log``
+    is the one of cos_2pi: numpy's float64 logarithms are the C library's scalar routines
+    on some machines and its own SIMD ones (SVML on AVX-512) on others, which round
+    differently on some inputs and cost 15-18 ns per element on an AVX2 machine against
+    about 2 for this one in the numba fast path, which runs the same IEEE operations in
+    the same order (bit-identical on any machine). Zero, subnormal, negative, infinite
+    and nan inputs go to ``np.log``.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    k, f, half_f2, s_r = _reduced_log(x)
+    value = k * LN2_HI - ((half_f2 - (s_r + k * LN2_LO)) - f)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(_special(x), np.log(x), value)
+
+
+def log10(x: np.ndarray | float) -> np.ndarray:
+    """log10 within 2 ulp (fdlibm's e_log10.c on ln's reduction), bit-identical to the
+    fast path's; the same special inputs go to ``np.log10``."""
+    x = np.asarray(x, dtype=np.float64)
+    k, f, half_f2, s_r = _reduced_log(x)
+    value = (k * LOG10_2_LO + INV_LN10 * (f - (half_f2 - s_r))) + k * LOG10_2_HI
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(_special(x), np.log10(x), value)
+
+
 def normal(keys: np.ndarray, step: np.ndarray, stream: int, shape: tuple[int, ...]) -> np.ndarray:
     """Standard normal numbers (Box-Muller on two uniform streams).
 
@@ -88,4 +152,4 @@ def normal(keys: np.ndarray, step: np.ndarray, stream: int, shape: tuple[int, ..
     """
     u1 = uniform(keys, step, _NORMAL_STREAM_BASE + 2 * stream, shape)
     u2 = uniform(keys, step, _NORMAL_STREAM_BASE + 2 * stream + 1, shape)
-    return np.sqrt(-2.0 * np.log1p(-u1)) * cos_2pi(u2)
+    return np.sqrt(-2.0 * ln(1.0 - u1)) * cos_2pi(u2)  # 1 - u1: exact (u1 is a multiple of 2^-53)
