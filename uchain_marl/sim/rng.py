@@ -124,12 +124,13 @@ def ln(x: np.ndarray | float) -> np.ndarray:
     differently on some inputs and cost 15-18 ns per element on an AVX2 machine against
     about 2 for this one in the numba fast path, which runs the same IEEE operations in
     the same order (bit-identical on any machine). Zero, subnormal, negative, infinite
-    and nan inputs go to ``np.log``.
+    and nan inputs go to ``np.log`` (the fast path's to the C library's ``log``: the same
+    special values; a subnormal could differ by an ulp where numpy has its own).
     """
     x = np.asarray(x, dtype=np.float64)
-    k, f, half_f2, s_r = _reduced_log(x)
-    value = k * LN2_HI - ((half_f2 - (s_r + k * LN2_LO)) - f)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"):  # only special inputs raise them
+        k, f, half_f2, s_r = _reduced_log(x)
+        value = k * LN2_HI - ((half_f2 - (s_r + k * LN2_LO)) - f)
         return np.where(_special(x), np.log(x), value)
 
 
@@ -137,9 +138,9 @@ def log10(x: np.ndarray | float) -> np.ndarray:
     """log10 within 2 ulp (fdlibm's e_log10.c on ln's reduction), bit-identical to the
     fast path's; the same special inputs go to ``np.log10``."""
     x = np.asarray(x, dtype=np.float64)
-    k, f, half_f2, s_r = _reduced_log(x)
-    value = (k * LOG10_2_LO + INV_LN10 * (f - (half_f2 - s_r))) + k * LOG10_2_HI
     with np.errstate(divide="ignore", invalid="ignore"):
+        k, f, half_f2, s_r = _reduced_log(x)
+        value = (k * LOG10_2_LO + INV_LN10 * (f - (half_f2 - s_r))) + k * LOG10_2_HI
         return np.where(_special(x), np.log10(x), value)
 
 
