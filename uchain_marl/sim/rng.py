@@ -128,20 +128,34 @@ def ln(x: np.ndarray | float) -> np.ndarray:
     special values; a subnormal could differ by an ulp where numpy has its own).
     """
     x = np.asarray(x, dtype=np.float64)
-    with np.errstate(divide="ignore", invalid="ignore"):  # only special inputs raise them
-        k, f, half_f2, s_r = _reduced_log(x)
-        value = k * LN2_HI - ((half_f2 - (s_r + k * LN2_LO)) - f)
-        return np.where(_special(x), np.log(x), value)
+    return _with_specials(x, _ln_of_normal, np.log)
+
+
+def _ln_of_normal(x: np.ndarray) -> np.ndarray:
+    k, f, half_f2, s_r = _reduced_log(x)
+    return k * LN2_HI - ((half_f2 - (s_r + k * LN2_LO)) - f)
+
+
+def _log10_of_normal(x: np.ndarray) -> np.ndarray:
+    k, f, half_f2, s_r = _reduced_log(x)
+    return (k * LOG10_2_LO + INV_LN10 * (f - (half_f2 - s_r))) + k * LOG10_2_HI
+
+
+def _with_specials(x: np.ndarray, of_normal, numpy_log) -> np.ndarray:
+    """of_normal(x), with numpy_log's value where x is special (computed only if one is:
+    the C library's log of every element is what these functions save)."""
+    special = _special(x)
+    if not special.any():
+        return of_normal(x)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return np.where(special, numpy_log(x), of_normal(x))
 
 
 def log10(x: np.ndarray | float) -> np.ndarray:
     """log10 within 2 ulp (fdlibm's e_log10.c on ln's reduction), bit-identical to the
     fast path's; the same special inputs go to ``np.log10``."""
     x = np.asarray(x, dtype=np.float64)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        k, f, half_f2, s_r = _reduced_log(x)
-        value = (k * LOG10_2_LO + INV_LN10 * (f - (half_f2 - s_r))) + k * LOG10_2_HI
-        return np.where(_special(x), np.log10(x), value)
+    return _with_specials(x, _log10_of_normal, np.log10)
 
 
 def normal(keys: np.ndarray, step: np.ndarray, stream: int, shape: tuple[int, ...]) -> np.ndarray:
