@@ -28,8 +28,8 @@ advance and radio kernels (numpy's own float64 log10 and log1p, which the refere
 used before, are the C library's scalar routines on AVX2 machines, 15-18 ns per
 element, and SVML on AVX-512 ones, which round differently). The Box-Muller cosine
 is rng.cos_2pi, a polynomial of additions and multiplications (the C library's
-scalar cos cost about a fifth of a step). ``sin`` and ``cos`` of the 2-D headings and ToF rays are the C
-library's, which is what numpy's float64 sin/cos compute on x86-64
+scalar cos cost about a fifth of a step). ``sin`` and ``cos`` of the 2-D headings and
+ToF rays are the C library's, which is what numpy's float64 sin/cos compute on x86-64
 (tests/sim/test_fastpath.py would show a machine where they do not).
 The link pass tests the polygon edges (as padded columns, edge_columns) without
 branches: against a whole block of links when all environments share one tunnel
@@ -1185,34 +1185,44 @@ def _log_terms(m, e):
     return k, f, half_f2, s * (half_f2 + r)
 
 
-@kernel
-def ln_into(x, exponent):
-    """x = rng.ln(x) in place, flat arrays (exponent: scratch of x's size), bit-identical."""
+@inline_kernel
+def _ln_of(m, e):
+    """rng.ln of one number from frexp's split (m, e)."""
+    k, f, half_f2, s_r = _log_terms(m, e)
+    return k * _LN2_HI - ((half_f2 - (s_r + k * _LN2_LO)) - f)
+
+
+@inline_kernel
+def _log10_of(m, e):
+    """rng.log10 of one number from frexp's split (m, e)."""
+    k, f, half_f2, s_r = _log_terms(m, e)
+    return (k * _LOG10_2_LO + _INV_LN10 * (f - (half_f2 - s_r))) + k * _LOG10_2_HI
+
+
+@inline_kernel
+def _log_pass(x, exponent, base10):
+    """rng.log10 (base10) or rng.ln of x in place; ``base10`` is a constant in each caller."""
     n = x.shape[0]
     specials = _split_range(x, exponent, 0, n)
     for i in range(n):
         e = exponent[i]
-        k, f, half_f2, s_r = _log_terms(x[i], e)
-        value = k * _LN2_HI - ((half_f2 - (s_r + k * _LN2_LO)) - f)
+        value = _log10_of(x[i], e) if base10 else _ln_of(x[i], e)
         x[i] = x[i] if np.isnan(e) else value
     for i in range(n if specials else 0):
-        if np.isnan(exponent[i]):  # rng.ln's special inputs, as they were (_split_range)
-            x[i] = math.log(x[i])
+        if np.isnan(exponent[i]):  # the special inputs, as they were (_split_range)
+            x[i] = math.log10(x[i]) if base10 else math.log(x[i])
+
+
+@kernel
+def ln_into(x, exponent):
+    """x = rng.ln(x) in place, flat arrays (exponent: scratch of x's size), bit-identical."""
+    _log_pass(x, exponent, False)
 
 
 @kernel
 def log10_into(x, exponent):
     """x = rng.log10(x) in place, flat arrays (exponent: scratch of x's size), bit-identical."""
-    n = x.shape[0]
-    specials = _split_range(x, exponent, 0, n)
-    for i in range(n):
-        e = exponent[i]
-        k, f, half_f2, s_r = _log_terms(x[i], e)
-        value = (k * _LOG10_2_LO + _INV_LN10 * (f - (half_f2 - s_r))) + k * _LOG10_2_HI
-        x[i] = x[i] if np.isnan(e) else value
-    for i in range(n if specials else 0):
-        if np.isnan(exponent[i]):
-            x[i] = math.log10(x[i])
+    _log_pass(x, exponent, True)
 
 
 @inline_kernel
@@ -1226,13 +1236,6 @@ def _cos_2pi(u):
     s = s * w
     value = s if (q == 1.0) | (q == 3.0) else c
     return -value if (q == 1.0) | (q == 2.0) else value
-
-
-@inline_kernel
-def _ln_normal(m, e, u2):
-    """rng.normal's sqrt(-2 ln(1 - u1)) cos_2pi(u2) from frexp's split of 1 - u1 (m, e)."""
-    k, f, half_f2, s_r = _log_terms(m, e)
-    return _box_muller(k * _LN2_HI - ((half_f2 - (s_r + k * _LN2_LO)) - f), u2)
 
 
 @kernel
@@ -1249,7 +1252,7 @@ def normals_into(one_minus_u1, u2, exponent):
     n = u2.shape[0]
     _split_range(one_minus_u1, exponent, 0, n)
     for i in range(n):
-        u2[i] = _ln_normal(one_minus_u1[i], exponent[i], u2[i])
+        u2[i] = _box_muller(_ln_of(one_minus_u1[i], exponent[i]), u2[i])
 
 
 @inline_kernel
