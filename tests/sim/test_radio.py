@@ -116,8 +116,12 @@ def _static_link_sim(head_m: float, batch: int, **radio) -> ChainSim:
     return ChainSim(scenario, batch)
 
 
-def test_chain_measurements_have_the_preset_noise_and_loss():
+def test_chain_measurements_have_the_preset_noise_and_loss(monkeypatch):
     """The core's own path: a static head-base link in 1000 environments for 50 steps."""
+    # the kernels that read the slot count from the arrays: compiling a set for this test's
+    # two slots alone took about 50 s of a cold-cache suite (tests/sim/test_fastpath.py checks
+    # the compiled-for-the-count ones against the reference)
+    monkeypatch.setenv("UCHAIN_SIM_SPECIALIZE", "0")
     sim = _static_link_sim(head_m=5.0, batch=1000)
     sim.reset(seed=100)
     noise, sides, lost = [], 0, 0
