@@ -25,7 +25,7 @@ operation in the same order. The logarithms (the RSSI's log10, Box-Muller's log)
 rng.ln and rng.log10, fdlibm's algorithm from additions, multiplications and one
 division, which the kernels ln_into and log10_into run on SIMD lanes between the
 advance and radio kernels (numpy's own float64 log10 and log1p, which the reference
-used before, are the C library's scalar routines on AVX2 machines, 15-18 ns per
+used before, are the C library's scalar routines on AVX2 machines, 12-18 ns per
 element, and SVML on AVX-512 ones, which round differently). The Box-Muller cosine
 is rng.cos_2pi, a polynomial of additions and multiplications (the C library's
 scalar cos cost about a fifth of a step). ``sin`` and ``cos`` of the 2-D headings and
@@ -1241,7 +1241,7 @@ def _cos_2pi(u):
 @kernel
 def normals_into(one_minus_u1, u2, exponent):
     """rng.normal's normals of flat arrays, written over ``u2``, 1 - u1 overwritten
-    (exponent: scratch of their size): frexp's split (_split_range), then ln_into's
+    (exponent: scratch of their size): frexp's split (_split_range), then rng.ln's
     logarithm and _box_muller in one loop without branches, on SIMD lanes. Every 1 - u1
     is a multiple of 2^-53 in (0, 1], so none is special (the normals no reading uses come
     out too, and are never read).

@@ -121,8 +121,8 @@ def ln(x: np.ndarray | float) -> np.ndarray:
     fdlibm's algorithm (the C library's log before glibc 2.28). The reason over ``np.log``
     is the one of cos_2pi: numpy's float64 logarithms are the C library's scalar routines
     on some machines and its own SIMD ones (SVML on AVX-512) on others, which round
-    differently on some inputs and cost 15-18 ns per element on an AVX2 machine against
-    about 2 for this one in the numba fast path, which runs the same IEEE operations in
+    differently on some inputs and cost 12-18 ns per element on an AVX2 machine against
+    about 3 for this one in the numba fast path, which runs the same IEEE operations in
     the same order (bit-identical on any machine). Zero, subnormal, negative, infinite
     and nan inputs go to ``np.log`` (the fast path's to the C library's ``log``: the same
     special values; a subnormal could differ by an ulp where numpy has its own).
