@@ -59,15 +59,11 @@ def make_law(name: str):
     if name in ("uchain-k", "uchain-ma", "ppo"):
         return make_policy(name)
     if name.startswith("ppo+"):
-        from uchain_marl.policies.learned import check_schedule
-        from uchain_marl.policies.registry import PolicyError
+        from uchain_marl.schedule import ActionSchedule
 
         options = _schedule_options(name, name.removeprefix("ppo+"), ("momentum", "anneal_s"))
         policy = make_policy("ppo")  # a fresh copy of the shipped network
-        try:
-            policy.schedule = check_schedule(options, name)
-        except PolicyError as exc:
-            raise ValueError(str(exc)) from None
+        policy.schedule = ActionSchedule.from_json(options, name)
         policy.name = name
         return policy
     if name == "slow":

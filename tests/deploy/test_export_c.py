@@ -18,7 +18,8 @@ from uchain_marl.deploy.export import (
     random_mlp,
 )
 from uchain_marl.deploy.onboard import INPUT_SIZE, OnboardStep, link_timeout_steps, record_episode
-from uchain_marl.policies.learned import MLPPolicy, check_schedule
+from uchain_marl.policies.learned import MLPPolicy
+from uchain_marl.schedule import ActionSchedule
 from uchain_marl.sim.core import ChainSim
 from uchain_marl.sim.observation import OBS_FIELDS, OBS_INDEX, OBS_SIZE
 from uchain_marl.sim.radio import RADIO_PRESETS
@@ -120,7 +121,7 @@ def test_c_step_matches_the_reference(policy: str, radio: str, recorded, tmp_pat
                                               ((16,), {"momentum": 0.5, "anneal_s": 3.0, "reset_db": 1.0})])
 def test_c_step_with_an_mlp_matches_the_reference(hidden, schedule, recorded, tmp_path: Path) -> None:
     mlp = random_mlp(np.random.default_rng(len(hidden)), hidden=hidden)
-    mlp.schedule = check_schedule(schedule, "test")
+    mlp.schedule = ActionSchedule.from_json(schedule, "test")
     out = export_policy(mlp, "c", tmp_path / "c", radio="paper")
     c_out = _run_harness(_build(out), recorded["paper"], tmp_path)
     ref = _reference(RADIO_PRESETS["paper"], mlp, recorded["paper"])
@@ -221,11 +222,12 @@ def _compare_schedule_option(seed: int, schedule: dict, option: str, sequences: 
     """A random network with ``schedule``: its C step against the reference, and the schedule's
     keys starting with ``option`` must change some command. Returns the reference's rows."""
     mlp = random_mlp(np.random.default_rng(seed), hidden=(16,))
-    mlp.schedule = check_schedule(schedule, "test")
+    mlp.schedule = ActionSchedule.from_json(schedule, "test")
     out = export_policy(mlp, "c", tmp_path / "c", radio="paper")
     ref = _reference(RADIO_PRESETS["paper"], mlp, sequences)
     _compare(_run_harness(_build(out), sequences, tmp_path), ref)
-    mlp.schedule = check_schedule({k: v for k, v in schedule.items() if not k.startswith(option)}, "test")
+    mlp.schedule = ActionSchedule.from_json({k: v for k, v in schedule.items() if not k.startswith(option)},
+                                            "test")
     without = _reference(RADIO_PRESETS["paper"], mlp, sequences)
     assert max(np.max(np.abs(a[:, 0] - b[:, 0])) for a, b in zip(ref, without, strict=True)) > 1e-3, \
         f"the schedule's {option} keys should change some command"

@@ -11,7 +11,7 @@ import pytest
 
 from uchain_marl.deploy.export import ExportError, export_policy, random_mlp
 from uchain_marl.deploy.onboard import record_episode
-from uchain_marl.policies.learned import check_schedule
+from uchain_marl.schedule import ActionSchedule
 from uchain_marl.sim.core import ChainSim
 from uchain_marl.sim.observation import OBS_INDEX, OBS_SIZE
 from uchain_marl.sim.radio import RADIO_PRESETS
@@ -49,7 +49,7 @@ def test_onnx_matches_the_network(hidden, observations, tmp_path: Path) -> None:
                                       {"momentum": 0.5, "anneal_s": 3.0, "reset_db": 1.0}])
 def test_onnx_applies_the_action_schedule(schedule, observations, tmp_path: Path) -> None:
     mlp = random_mlp(np.random.default_rng(4), hidden=(16,))
-    mlp.schedule = check_schedule(schedule, "test")
+    mlp.schedule = ActionSchedule.from_json(schedule, "test")
     out = export_policy(mlp, "onnx", tmp_path / "onnx", radio="paper")
     got = _session(out / "policy.onnx").run(["action"], {"obs": observations})[0][:, 0]
     want = mlp.bind(RADIO_PRESETS["paper"]).act(observations)
@@ -96,7 +96,7 @@ def test_onnx_carries_the_drift_integral_as_state(tmp_path: Path) -> None:
     ep = record_episode(ChainSim(load_scenario("paper-b")), "uchain-k", seed=1_000_000_000, steps=200)
     steps = ep.observations  # (T, R, OBS_SIZE)
     mlp = random_mlp(np.random.default_rng(8), hidden=(16,))
-    mlp.schedule = check_schedule({"momentum": 0.5, "anneal_s": 3.0, "drift_gain": 0.05,
+    mlp.schedule = ActionSchedule.from_json({"momentum": 0.5, "anneal_s": 3.0, "drift_gain": 0.05,
                                    "drift_sway_mps": 0.12}, "test")
     out = export_policy(mlp, "onnx", tmp_path / "onnx", radio="paper")
     session = _session(out / "policy.onnx")
@@ -108,7 +108,7 @@ def test_onnx_carries_the_drift_integral_as_state(tmp_path: Path) -> None:
         got, drift = session.run(["action", "drift_next"], {"obs": obs, "drift": drift})
         want = mlp.act(obs)
         np.testing.assert_allclose(got[:, 0], want, rtol=0, atol=1e-5)
-        np.testing.assert_allclose(drift[:, 0], mlp._drift, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(drift[:, 0], mlp._state["drift"], rtol=0, atol=1e-6)
         largest = max(largest, float(np.abs(drift).max()))
     assert largest > 1e-3, "some relay should have swayed and integrated"
 
@@ -136,12 +136,13 @@ def test_onnx_applies_the_base_margin_lean(observations, tmp_path: Path) -> None
     obs = _near_the_base(observations)
     mlp = random_mlp(np.random.default_rng(9), hidden=(16,))
     lean = {"momentum": 0.5, "anneal_s": 3.0, "reset_db": 4.0, "base_lean_db": 1.5, "base_lean_band_db": 2.5}
-    mlp.schedule = check_schedule(lean, "test")
+    mlp.schedule = ActionSchedule.from_json(lean, "test")
     out = export_policy(mlp, "onnx", tmp_path / "onnx", radio="paper")
     onnx.checker.check_model(onnx.load(str(out / "policy.onnx")))
     got = _session(out / "policy.onnx").run(["action"], {"obs": obs})[0][:, 0]
     want = mlp.bind(RADIO_PRESETS["paper"]).act(obs)
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
     # the lean is in the graph: without it the same network acts otherwise near s_min
-    mlp.schedule = check_schedule({k: v for k, v in lean.items() if not k.startswith("base_lean")}, "test")
+    mlp.schedule = ActionSchedule.from_json({k: v for k, v in lean.items() if not k.startswith("base_lean")},
+                                            "test")
     assert np.max(np.abs(want - mlp.act(obs))) > 0.01

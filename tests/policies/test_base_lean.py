@@ -6,19 +6,20 @@ import numpy as np
 import pytest
 
 from uchain_marl.deploy.export import random_mlp
-from uchain_marl.policies.learned import (
-    LEAN_DEFAULTS,
-    LEAN_LOWERED,
-    LEAN_RAISED,
-    check_schedule,
-    leaned_observation,
-)
-from uchain_marl.policies.registry import PolicyError, make_policy
+from uchain_marl.policies.registry import make_policy
+from uchain_marl.schedule import ActionSchedule, BaseLean, ScheduleError
+from uchain_marl.schedule.lean import BAND_DB_DEFAULT
+from uchain_marl.schedule.lean import LOWERED as LEAN_LOWERED
+from uchain_marl.schedule.lean import RAISED as LEAN_RAISED
 from uchain_marl.sim.observation import OBS_INDEX, OBS_SIZE, RSSI_CENTER_DB, RSSI_SCALE_DB
 from uchain_marl.sim.radio import RadioParams
 
 LEAN = {"momentum": 0.5, "anneal_s": 3.0, "base_lean_db": 1.2, "base_lean_band_db": 3.0}
 I = OBS_INDEX
+
+
+def check(schedule: dict) -> ActionSchedule:
+    return ActionSchedule.from_json(schedule, "test: schedule")
 
 
 def _scaled(db: float) -> float:
@@ -58,9 +59,9 @@ def _shift_db(before: np.ndarray, after: np.ndarray) -> float:
 @pytest.mark.parametrize("back_db, want_db", [(55.0, 0.0), (57.0, 0.0), (57.75, 0.3), (58.5, 0.6),
                                               (60.0, 1.2), (63.0, 1.2)])
 def test_the_lean_ramps_over_the_band_under_s_min(back_db: float, want_db: float) -> None:
-    schedule = check_schedule(LEAN, "test")
+    schedule = check(LEAN)
     obs = _relay(back_db, 58.0)
-    got = leaned_observation(obs, RadioParams(), schedule)
+    got = schedule.observe(obs, RadioParams())
     assert got is not obs and got.dtype == np.float32
     assert _shift_db(obs, got) == pytest.approx(want_db, abs=1e-4)
     raw_shift = float(got[I["back_raw"]] - obs[I["back_raw"]]) * RSSI_SCALE_DB
@@ -68,57 +69,58 @@ def test_the_lean_ramps_over_the_band_under_s_min(back_db: float, want_db: float
 
 
 def test_the_lean_follows_the_presets_threshold() -> None:
-    schedule = check_schedule(LEAN, "test")
+    schedule = check(LEAN)
     params = RadioParams(rssi_takeoff_db=55.0, rssi_too_close_db=35.0)
     obs = _relay(53.5, 50.0, s_min=55.0)
-    assert _shift_db(obs, leaned_observation(obs, params, schedule)) == pytest.approx(0.6, abs=1e-4)
-    assert _shift_db(obs, leaned_observation(obs, RadioParams(), schedule)) == 0.0
+    assert _shift_db(obs, schedule.observe(obs, params)) == pytest.approx(0.6, abs=1e-4)
+    assert _shift_db(obs, schedule.observe(obs, RadioParams())) == 0.0
 
 
 @pytest.mark.parametrize("case", ["not next to the base", "no estimate", "not flying"])
 def test_only_a_flying_relay_next_to_the_base_with_an_estimate_leans(case: str) -> None:
-    schedule = check_schedule(LEAN, "test")
+    schedule = check(LEAN)
     kwargs = {"not next to the base": {"back_is_base": 0.0}, "no estimate": {"filtered_valid": 0.0},
               "not flying": {"active": 0.0}}[case]
     obs = _relay(59.5, 59.5, **kwargs)
-    np.testing.assert_array_equal(leaned_observation(obs, RadioParams(), schedule), obs)
+    np.testing.assert_array_equal(schedule.observe(obs, RadioParams()), obs)
 
 
 def test_a_lost_packet_leaves_the_raw_field_at_zero() -> None:
     obs = _relay(59.0, 59.0, raw_valid=0.0)
-    got = leaned_observation(obs, RadioParams(), check_schedule(LEAN, "test"))
+    got = check(LEAN).observe(obs, RadioParams())
     assert got[I["back_raw"]] == 0.0
     assert _shift_db(obs, got) == pytest.approx(0.8, abs=1e-4)
 
 
 def test_without_a_lean_the_observation_is_untouched() -> None:
     obs = _relay(59.5, 59.5)
-    schedule = check_schedule({"momentum": 0.5, "anneal_s": 3.0}, "test")
-    assert leaned_observation(obs, RadioParams(), schedule) is obs
-    assert leaned_observation(obs, RadioParams(), None) is obs
+    schedule = check({"momentum": 0.5, "anneal_s": 3.0})
+    assert schedule.observe(obs, RadioParams()) is obs
+    assert ActionSchedule().observe(obs, RadioParams()) is obs
 
 
 def test_schedule_checks_the_lean_keys() -> None:
-    out = check_schedule({"momentum": 0.0, "base_lean_db": 1.0}, "test")
-    assert out == {"momentum": 0.0, "anneal_s": None, "base_lean_db": 1.0, **LEAN_DEFAULTS}
-    with pytest.raises(PolicyError, match="base_lean_band_db set the base-margin lean"):
-        check_schedule({"momentum": 0.5, "base_lean_band_db": 2.0}, "test")
+    out = check({"momentum": 0.0, "base_lean_db": 1.0})
+    assert out.to_json() == {"momentum": 0.0, "anneal_s": None, "base_lean_db": 1.0,
+                             "base_lean_band_db": BAND_DB_DEFAULT}
+    with pytest.raises(ScheduleError, match="base_lean_band_db set the base-margin lean"):
+        check({"momentum": 0.5, "base_lean_band_db": 2.0})
     for bad in (-1.0, 0.0, float("nan"), True, "1"):
-        with pytest.raises(PolicyError, match="schedule.base_lean_db: must be a number > 0"):
-            check_schedule({"momentum": 0.5, "base_lean_db": bad}, "test")
-    with pytest.raises(PolicyError, match="schedule.base_lean_band_db: must be a number > 0"):
-        check_schedule({"momentum": 0.5, "base_lean_db": 1.0, "base_lean_band_db": -2.0}, "test")
+        with pytest.raises(ScheduleError, match="schedule.base_lean_db: must be a number > 0"):
+            check({"momentum": 0.5, "base_lean_db": bad})
+    with pytest.raises(ScheduleError, match="schedule.base_lean_band_db: must be a number > 0"):
+        check({"momentum": 0.5, "base_lean_db": 1.0, "base_lean_band_db": -2.0})
 
 
 def test_a_learned_policy_acts_on_the_leaned_observation() -> None:
     mlp = random_mlp(np.random.default_rng(5), hidden=(16,))
-    mlp.schedule = check_schedule(LEAN, "test")
+    mlp.schedule = check(LEAN)
     mlp.bind(RadioParams())
     obs = np.stack([_relay(db, 58.0) for db in np.linspace(55.0, 62.0, 15)])
     got = mlp.act(obs)
     plain = mlp.schedule
-    mlp.schedule = check_schedule({"momentum": 0.5, "anneal_s": 3.0}, "test")
-    np.testing.assert_array_equal(got, mlp.act(leaned_observation(obs, mlp.params, plain)))
+    mlp.schedule = check({"momentum": 0.5, "anneal_s": 3.0})
+    np.testing.assert_array_equal(got, mlp.act(plain.observe(obs, mlp.params)))
     assert np.max(np.abs(got - mlp.act(obs))) > 1e-3  # the lean changed the commands near s_min
 
 
@@ -126,7 +128,7 @@ def test_the_shipped_policy_leans_toward_the_base_near_s_min() -> None:
     """Balanced links just under s_min: the shipped ppo backs toward the base next to it,
     and not elsewhere in the chain, nor far under s_min."""
     ppo = make_policy("ppo").bind(RadioParams())
-    assert ppo.schedule["base_lean_db"] > 0
+    assert ppo.schedule.get(BaseLean).base_lean_db > 0
     near, inner, far = _relay(59.5, 59.5), _relay(59.5, 59.5, back_is_base=0.0), _relay(54.0, 54.0)
     actions = ppo.act(np.stack([near, inner, far]))
     assert actions[0] < actions[1] - 0.05

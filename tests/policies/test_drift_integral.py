@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from uchain_marl.deploy.export import random_mlp
-from uchain_marl.policies.learned import DRIFT_DEFAULTS, check_schedule, load_policy
+from uchain_marl.policies.learned import load_policy
 from uchain_marl.policies.registry import PolicyError, make_policy
-from uchain_marl.policies.uchain import scheduled_action
 from uchain_marl.runner import run_episode
+from uchain_marl.schedule import ActionSchedule, DriftIntegral, ScheduleError
 from uchain_marl.sim.core import ChainSim
 from uchain_marl.sim.observation import OBS_FIELDS, OBS_INDEX, OBS_SIZE
 from uchain_marl.sim.radio import RadioParams
@@ -19,6 +19,10 @@ from uchain_marl.sim.scenario import load_scenario
 
 DRIFT = {"momentum": 0.5, "anneal_s": 3.0, "drift_gain": 0.05, "drift_sway_mps": 0.1, "drift_leak": 0.9,
          "drift_max_mps": 0.05}
+
+
+def check(schedule: dict) -> ActionSchedule:
+    return ActionSchedule.from_json(schedule, "test: schedule")
 
 
 def _obs(n: int, sway_mps: float, active: float = 1.0) -> np.ndarray:
@@ -30,28 +34,28 @@ def _obs(n: int, sway_mps: float, active: float = 1.0) -> np.ndarray:
 
 
 def test_the_integral_grows_while_swaying_decays_otherwise_and_is_clipped():
-    params, schedule = RadioParams(), check_schedule(DRIFT, "test")
+    params, schedule = RadioParams(), check(DRIFT)
     top = params.max_speed_mps
     drift = np.zeros(2)
     action = np.array([0.2, -0.1])  # settled 0: the annealed speed is the action's
-    scheduled_action(action, _obs(2, 0.2), params, schedule, drift)
+    schedule.action(action, _obs(2, 0.2), params, {"drift": drift})
     np.testing.assert_allclose(drift, 0.05 * action * top, rtol=1e-4)
     before = drift.copy()
-    out = scheduled_action(action, _obs(2, 0.05), params, schedule, drift)  # under the threshold
+    out = schedule.action(action, _obs(2, 0.05), params, {"drift": drift})  # under the threshold
     np.testing.assert_allclose(drift, 0.9 * before)
     np.testing.assert_allclose(out, np.clip((action * top + drift) / top, -1, 1), rtol=1e-4)  # last command 0
     for _ in range(200):  # a long sway: the integral stops at its limit
-        scheduled_action(action, _obs(2, 0.2), params, schedule, drift)
+        schedule.action(action, _obs(2, 0.2), params, {"drift": drift})
     np.testing.assert_allclose(drift, [0.05, -0.05])
-    scheduled_action(action, _obs(2, 0.2, active=0.0), params, schedule, drift)
+    schedule.action(action, _obs(2, 0.2, active=0.0), params, {"drift": drift})
     np.testing.assert_array_equal(drift, 0.0)  # a relay on the ground forgets it
-    with pytest.raises(ValueError, match="drift_mps"):
-        scheduled_action(action, _obs(2, 0.2), params, schedule)
+    with pytest.raises(ValueError, match="state 'drift'"):
+        schedule.action(action, _obs(2, 0.2), params)
 
 
 def test_a_learned_policy_keeps_the_integral_and_reset_clears_it():
     mlp = random_mlp(np.random.default_rng(0), hidden=(8,))
-    mlp.schedule = check_schedule(DRIFT, "test")
+    mlp.schedule = check(DRIFT)
     mlp.bind(RadioParams())
     obs = np.repeat(_obs(3, 0.2)[None], 2, axis=0)  # (2 envs, 3 relays)
     first = mlp.act(obs)
@@ -73,13 +77,13 @@ def test_a_learned_policy_keeps_the_integral_and_reset_clears_it():
     ({"momentum": 0.5, "drift_gian": 0.05}, "unknown: drift_gian"),
 ])
 def test_bad_drift_settings_name_the_key(schedule, named):
-    with pytest.raises(PolicyError, match=named):
-        check_schedule(schedule, "test")
+    with pytest.raises(ScheduleError, match=named):
+        check(schedule)
 
 
 def test_drift_defaults_fill_in():
-    schedule = check_schedule({"momentum": 0.5, "drift_gain": 0.05}, "test")
-    assert {k: schedule[k] for k in DRIFT_DEFAULTS} == DRIFT_DEFAULTS
+    schedule = check({"momentum": 0.5, "drift_gain": 0.05})
+    assert schedule.get(DriftIntegral) == DriftIntegral(drift_gain=0.05)
 
 
 def _layout3_file(tmp_path):
@@ -142,9 +146,9 @@ def test_sway_reads_the_lateral_speed_in_2d_and_nothing_in_centerline():
 
 def test_the_shipped_ppo_carries_the_integral_and_it_is_idle_in_centerline():
     ppo = make_policy("ppo")
-    assert ppo.schedule["drift_gain"] > 0
+    assert ppo.schedule.get(DriftIntegral).drift_gain > 0
     plain = make_policy("ppo")
-    plain.schedule = {k: v for k, v in plain.schedule.items() if not k.startswith("drift")}
+    plain.schedule = plain.schedule.without(DriftIntegral)
     with_drift = run_episode("paper-b", ppo, seed=3, dynamics="centerline")
     without = run_episode("paper-b", plain, seed=3, dynamics="centerline")
     np.testing.assert_array_equal(with_drift["relay_command_mps"], without["relay_command_mps"])

@@ -1,4 +1,4 @@
-"""uchain-ma's schedule (policies.uchain.scheduled_speed_mps) and the policy built on it."""
+"""uchain-ma's schedule (uchain_marl.schedule's annealing and momentum) and the policy built on it."""
 
 from __future__ import annotations
 
@@ -6,11 +6,19 @@ import numpy as np
 import pytest
 
 from uchain_marl.policies.registry import make_policy
-from uchain_marl.policies.uchain import ScheduledUChainPolicy, UChainPolicy, scheduled_speed_mps
+from uchain_marl.policies.uchain import ScheduledUChainPolicy, UChainPolicy
+from uchain_marl.schedule import ActionSchedule
 from uchain_marl.sim.observation import OBS_INDEX, OBS_SIZE
 from uchain_marl.sim.radio import RadioParams
 
 I = OBS_INDEX
+
+
+def scheduled_speed_mps(speed, obs, params, momentum, anneal_s, reset_db=None):
+    """A speed through the annealing (and its reset) and momentum stages alone."""
+    schedule = ActionSchedule.from_json({"momentum": momentum, "anneal_s": anneal_s, "reset_db": reset_db},
+                                        "test")
+    return schedule.speed_mps(speed, obs, params)
 
 
 def _obs(settled_s: float, last_command: float, params: RadioParams) -> np.ndarray:

@@ -10,7 +10,7 @@ import pytest
 from uchain_marl.cli import main
 from uchain_marl.policies.learned import SCHEDULED_ACTION_RULE, load_policy
 from uchain_marl.policies.registry import PolicyError
-from uchain_marl.policies.uchain import scheduled_action, scheduled_speed_mps
+from uchain_marl.schedule import ActionSchedule, Anneal, Momentum
 from uchain_marl.sim.observation import OBS_INDEX, OBS_SIZE
 from uchain_marl.sim.radio import RadioParams
 from uchain_marl.train.config import ConfigError, config_from_dict
@@ -19,6 +19,8 @@ from uchain_marl.train.ppo import make_vec_env, schedule_wrapper, train
 from .test_train import TINY
 
 SCHEDULE = {"momentum": 0.5, "anneal_s": 3.0}
+#: its annealing and momentum stages, to compute what the chains should fly
+STAGES = ActionSchedule((Anneal(anneal_s=3.0), Momentum(momentum=0.5)))
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +44,7 @@ def test_the_saved_policy_carries_the_schedule_and_applies_it(scheduled):
         policy.act(obs)
     policy.bind(params)
     plain = np.clip(policy.mean_action(obs), -1, 1).astype(float)
-    expected = np.clip(scheduled_speed_mps(plain * params.max_speed_mps, obs, params, 0.5, 3.0)
+    expected = np.clip(STAGES.speed_mps(plain * params.max_speed_mps, obs, params)
                        / params.max_speed_mps, -1, 1)
     np.testing.assert_allclose(policy.act(obs), expected)
     assert not np.allclose(policy.act(obs), plain)  # the schedule changes the actions
@@ -51,7 +53,7 @@ def test_the_saved_policy_carries_the_schedule_and_applies_it(scheduled):
 def test_the_chains_fly_the_scheduled_actions():
     config = config_from_dict({**TINY, "action_schedule": SCHEDULE})
     base = make_vec_env(config)
-    env = schedule_wrapper(base, SCHEDULE)
+    env = schedule_wrapper(base, config.action_schedule)
     handed: list[np.ndarray] = []
     step_async = base.step_async
     base.step_async = lambda actions: (handed.append(np.array(actions)), step_async(actions))[1]
@@ -62,7 +64,7 @@ def test_the_chains_fly_the_scheduled_actions():
     settled_seen = 0.0
     for _ in range(60):  # relays take off, settle, and command
         actions = rng.uniform(-1, 1, (env.num_envs, 1)).astype(np.float32)
-        expected = np.clip(scheduled_speed_mps(actions[:, 0] * top, obs, params, 0.5, 3.0) / top, -1, 1)
+        expected = np.clip(STAGES.speed_mps(actions[:, 0] * top, obs, params) / top, -1, 1)
         settled_seen = max(settled_seen, float(obs[:, OBS_INDEX["settled"]].max()))
         obs, *_ = env.step(actions)
         np.testing.assert_allclose(handed[-1].reshape(-1), np.float32(expected), atol=1e-7)
@@ -120,10 +122,10 @@ def test_the_training_wrapper_keeps_each_slots_drift_integral():
     ended = 0
     for _ in range(150):  # paper-b in 2-D: the relay past the first turn sways
         actions = rng.uniform(-1, 1, (env.num_envs, 1)).astype(np.float32)
-        expected = scheduled_action(actions[:, 0], obs, params, config.action_schedule, mirror)
+        expected = config.action_schedule.action(actions[:, 0], obs, params, {"drift": mirror})
         obs, _, dones, _ = env.step(actions)
         np.testing.assert_allclose(handed[-1].reshape(-1), np.float32(expected), atol=1e-7)
-        np.testing.assert_allclose(env.drift, np.where(dones, 0.0, mirror))
+        np.testing.assert_allclose(env.state["drift"], np.where(dones, 0.0, mirror))
         mirror[dones] = 0.0
         ended += int(dones.sum())
     assert np.abs(mirror).max() > 1e-3, "some slot should have integrated"
@@ -133,8 +135,6 @@ def test_the_training_wrapper_keeps_each_slots_drift_integral():
 def test_the_training_wrapper_hands_up_leaned_observations():
     """A lean in the schedule: PPO (through VecNormalize) reads what the saved policy's network
     reads, terminal observations included, and the schedule after it reads them too."""
-    from uchain_marl.policies.learned import leaned_observation
-
     lean = {**SCHEDULE, "base_lean_db": 1.5, "base_lean_band_db": 30.0}  # a band that every link is in
     config = config_from_dict({**TINY, "action_schedule": lean})
     base = make_vec_env(config)
@@ -157,10 +157,10 @@ def test_the_training_wrapper_hands_up_leaned_observations():
         actions = rng.uniform(-1, 1, (env.num_envs, 1)).astype(np.float32)
         obs, _, dones, infos = env.step(actions)
         raw_obs, raw_terminals = seen[-1]
-        np.testing.assert_array_equal(obs, leaned_observation(raw_obs, params, config.action_schedule))
+        np.testing.assert_array_equal(obs, config.action_schedule.observe(raw_obs, params))
         leaned += int((obs != raw_obs).any(axis=1).sum())
         for slot in np.flatnonzero(dones):
-            want = leaned_observation(raw_terminals[slot], params, config.action_schedule)
+            want = config.action_schedule.observe(raw_terminals[slot], params)
             np.testing.assert_array_equal(infos[slot]["terminal_observation"], want)
             terminal += 1
     assert leaned > 0, "relays next to the base should have leaned"

@@ -40,13 +40,13 @@ import numpy as np
 
 from ..errors import UChainError
 from ..policies.base import Policy
-from ..policies.learned import LEAN_LOWERED, LEAN_RAISED, MLPPolicy
+from ..policies.learned import MLPPolicy
 from ..policies.registry import make_policy
 from ..policies.uchain import FirmwarePolicy, ScheduledUChainPolicy, UChainPolicy
+from ..schedule.emit import OnnxGraph, c_float, c_state_defines, next_state
 from ..sim.observation import (
     OBS_FIELDS,
     OBS_HIGH,
-    OBS_INDEX,
     OBS_LAYOUT_VERSION,
     OBS_LOW,
     OBS_SIZE,
@@ -156,14 +156,6 @@ def _template(*parts: str) -> Template:
     return Template(resources.files(__package__).joinpath("templates", *parts).read_text())
 
 
-def c_float(value: float) -> str:
-    """A float32 C literal that reads back as the same float32."""
-    text = str(np.float32(value))  # numpy prints the shortest text that reads back the same
-    if "e" not in text and "." not in text and "inf" not in text and "nan" not in text:
-        text += ".0"
-    return text + "f"
-
-
 def _c_array(values: np.ndarray, per_line: int = 6) -> str:
     items = [c_float(v) for v in np.asarray(values, dtype=np.float64).ravel()]
     lines = [", ".join(items[i:i + per_line]) for i in range(0, len(items), per_line)]
@@ -222,6 +214,7 @@ def _config_header(policy: Policy, params: RadioParams, runtime_thresholds: bool
         obs_size=OBS_SIZE, rssi_center_db=c_float(RSSI_CENTER_DB), rssi_scale_db=c_float(RSSI_SCALE_DB),
         var_scale_db2=c_float(VAR_SCALE_DB2), obs_low=c_float(OBS_LOW), obs_high=c_float(OBS_HIGH),
         obs_defines=obs_defines, policy_defines=_policy_defines(policy),
+        state_defines=c_state_defines(mlp.schedule.state_names if (mlp := mlp_of(policy)) else ()),
     )
 
 
@@ -237,100 +230,15 @@ def _mlp_source(policy: Policy, mlp: MLPPolicy) -> str:
                      f"{int(activation == 'tanh')}); /* {activation} */")
     calls.append(f"  mean = {buffers[len(mlp.layers) % 2]}[0];")
     widths = [OBS_SIZE] + [w.shape[0] for w, _, _ in mlp.layers]
-    lean = _lean_c(mlp.schedule)
+    observation_code = mlp.schedule.c_observation()
     return _template("c", "uchain_policy_mlp.c").substitute(
         policy_name=policy.name, n_layers=len(mlp.layers), obs_clip=c_float(mlp.obs_clip),
         max_width=max(widths), obs_mean=_c_array(mlp.obs_mean),
         obs_inv_std=_c_array(normalisation_inv_std(mlp)),
-        layer_arrays="".join(arrays), layer_calls="\n".join(calls), schedule_code=_schedule_c(mlp.schedule),
-        lean_code=lean, lean_declaration="  float leaned[UCHAIN_OBS_SIZE];\n" if lean else "",
+        layer_arrays="".join(arrays), layer_calls="\n".join(calls), schedule_code=mlp.schedule.c_action(),
+        observation_code=observation_code,
+        observation_declaration="  float leaned[UCHAIN_OBS_SIZE];\n" if observation_code else "",
     )
-
-
-def _lean_c(schedule: dict | None) -> str:
-    """MLPPolicy's step 0 (policies.learned.leaned_observation) into a local copy, in float."""
-    if schedule is None or "base_lean_db" not in schedule:
-        return ""
-    band = c_float(schedule["base_lean_band_db"])
-    lines = [
-        "  /* the base-margin lean (uchain_marl.policies.learned.leaned_observation, step 0): next to",
-        "     the base, the back link reads worse by up to the lean within the band under s_min */",
-        "  for (i = 0; i < UCHAIN_OBS_SIZE; i++) {",
-        "    leaned[i] = observation_in[i];",
-        "  }",
-        "  if (leaned[UCHAIN_OBS_BACK_IS_BASE] > 0.5f && leaned[UCHAIN_OBS_BACK_FILTERED_VALID] > 0.5f) {",
-        "    float back = leaned[UCHAIN_OBS_BACK_FILTERED] * UCHAIN_RSSI_SCALE_DB + UCHAIN_RSSI_CENTER_DB;",
-        f"    float ramp = (back - (UCHAIN_RSSI_TAKEOFF_DB - {band})) / {band};",
-        "    float shift;",
-        "    ramp = ramp < 0.0f ? 0.0f : (ramp > 1.0f ? 1.0f : ramp);",
-        f"    shift = {c_float(schedule['base_lean_db'] / RSSI_SCALE_DB)} * ramp;",
-    ]
-    lines += [f"    leaned[UCHAIN_OBS_{name.upper()}] += shift;" for name in LEAN_RAISED]
-    lines += ["    if (leaned[UCHAIN_OBS_BACK_RAW_VALID] > 0.5f) {",
-              "      leaned[UCHAIN_OBS_BACK_RAW] += shift;",
-              "    }"]
-    lines += [f"    leaned[UCHAIN_OBS_{name.upper()}] -= shift;" for name in LEAN_LOWERED]
-    lines += ["  }", "  observation = leaned;", ""]
-    return "\n".join(lines)
-
-
-#: the largest ``settled`` field the schedule reads (float32: 1 - 1e-9 would round to 1)
-SETTLED_MAX_F32 = 1.0 - 1e-6
-
-
-def _schedule_c(schedule: dict | None) -> str:
-    """MLPPolicy's step 4 (policies.uchain.scheduled_speed_mps) on ``mean``, in float."""
-    if schedule is None:
-        return ""
-    lines = ["  {",
-             "    /* uchain-ma's schedule after the network (uchain_marl.policies.learned, step 4) */",
-             "    float speed = mean * UCHAIN_MAX_SPEED_MPS;"]
-    if schedule["anneal_s"] is not None:
-        lines += [
-            "    float settled = observation[UCHAIN_OBS_SETTLED];",
-            f"    settled = settled < 0.0f ? 0.0f : (settled > {c_float(SETTLED_MAX_F32)} ? "
-            f"{c_float(SETTLED_MAX_F32)} : settled);",
-        ]
-        if schedule.get("reset_db") is not None:
-            lines += [
-                "    if (observation[UCHAIN_OBS_FRONT_FILTERED_VALID] > 0.0f "
-                "&& observation[UCHAIN_OBS_BACK_FILTERED_VALID] > 0.0f) {",
-                "      float spread = (observation[UCHAIN_OBS_FRONT_FILTERED]"
-                " - observation[UCHAIN_OBS_BACK_FILTERED]) * UCHAIN_RSSI_SCALE_DB;",
-                f"      if ((spread < 0.0f ? -spread : spread) > {c_float(schedule['reset_db'])}) {{",
-                "        settled = 0.0f; /* the annealing restarts while the links are pulled apart */",
-                "      }",
-                "    }",
-            ]
-        lines += [
-            f"    speed = speed / (1.0f + settled / (1.0f - settled) * UCHAIN_SETTLE_TIME_SCALE_S / "
-            f"{c_float(schedule['anneal_s'])});",
-        ]
-    if "drift_gain" in schedule:
-        limit = c_float(schedule["drift_max_mps"])
-        lines += [
-            "    {",
-            "      /* the drift integral: grows while the relay sways, decays otherwise */",
-            "      float drift = state->policy_drift_mps;",
-            f"      if (observation[UCHAIN_OBS_SWAY] * (UCHAIN_MAX_SPEED_MPS * UCHAIN_MAX_SPEED_MPS) > "
-            f"{c_float(schedule['drift_sway_mps'] ** 2)}) {{",
-            f"        drift = drift + {c_float(schedule['drift_gain'])} * speed;",
-            "      } else {",
-            f"        drift = {c_float(schedule['drift_leak'])} * drift;",
-            "      }",
-            f"      drift = drift < -{limit} ? -{limit} : (drift > {limit} ? {limit} : drift);",
-            "      state->policy_drift_mps = observation[UCHAIN_OBS_ACTIVE] > 0.0f ? drift : 0.0f;",
-            "    }",
-        ]
-    if schedule["momentum"]:
-        lines.append(f"    speed = speed + {c_float(schedule['momentum'])} "
-                     "* observation[UCHAIN_OBS_LAST_COMMAND] * UCHAIN_MAX_SPEED_MPS;")
-    if "drift_gain" in schedule:
-        lines.append("    speed = speed + state->policy_drift_mps;")
-    lines += ["    mean = speed / UCHAIN_MAX_SPEED_MPS;",
-              "    mean = mean < -1.0f ? -1.0f : (mean > 1.0f ? 1.0f : mean);",
-              "  }", ""]
-    return "\n".join(lines)
 
 
 #: how the harness stores each input field (INPUT_FIELDS order)
@@ -425,213 +333,47 @@ def _app_files(policy: Policy, params: RadioParams) -> dict[str, str]:
 def onnx_model(mlp: MLPPolicy, params: RadioParams | None = None):
     """The network as an ONNX ModelProto: obs (N, OBS_SIZE) float32 -> action (N, 1).
 
-    The graph is :meth:`MLPPolicy.act`: the base-margin lean if the schedule has one,
-    normalisation, the layers, the clip to [-1, 1], the action schedule if the network has
-    one (it reads ``params``' top speed, settle time scale and s_min), times the ``active``
-    field. A schedule with a drift
-    integral adds an input ``drift`` (N, 1) and an output ``drift_next`` (N, 1): the
-    integral before and after the step, which the caller carries from step to step.
+    The graph is :meth:`MLPPolicy.act`: the action schedule's observation stages if it has
+    any, normalisation, the layers, the clip to [-1, 1], the schedule's gain and term stages
+    (they read ``params``' top speed, settle time scale and s_min), times the ``active``
+    field. Each per-relay state of the schedule (the drift integral's ``drift``, m/s) adds
+    an input ``NAME`` (N, 1) and an output ``NAME_next`` (N, 1): the state before and
+    after the step, which the caller carries from step to step.
     """
-    from onnx import TensorProto, helper, numpy_helper
+    from onnx import helper
 
-    def const(name: str, value) -> None:
-        inits.append(numpy_helper.from_array(np.asarray(value), name))
-
-    inits: list = []
-    const("obs_mean", mlp.obs_mean.astype(np.float32))
-    const("obs_inv_std", normalisation_inv_std(mlp))
-    const("obs_clip_low", np.float32(-mlp.obs_clip))
-    const("obs_clip_high", np.float32(mlp.obs_clip))
-    const("action_low", np.float32(-1.0))
-    const("action_high", np.float32(1.0))
-    const("active_index", np.array([OBS_INDEX["active"]], np.int64))
-    const("zero", np.float32(0.0))
-    nodes = [
-        helper.make_node("Sub", ["obs", "obs_mean"], ["centred"]),
-        helper.make_node("Mul", ["centred", "obs_inv_std"], ["scaled"]),
-        helper.make_node("Clip", ["scaled", "obs_clip_low", "obs_clip_high"], ["x0"]),
-    ]
-    x = "x0"
+    schedule = mlp.schedule
+    if schedule and params is None:
+        raise ExportError(f"{mlp.name}: a network with an action schedule needs the radio preset")
+    g = OnnxGraph()
+    obs = schedule.onnx_observation(g, "obs", params) if schedule else "obs"
+    centred = g.node("Sub", [obs, g.const("obs_mean", mlp.obs_mean.astype(np.float32))], "centred")
+    scaled = g.node("Mul", [centred, g.const("obs_inv_std", normalisation_inv_std(mlp))], "scaled")
+    x = g.node("Clip", [scaled, g.scalar("obs_clip_low", -mlp.obs_clip),
+                        g.scalar("obs_clip_high", mlp.obs_clip)], "x0")
     for k, (weight, bias, activation) in enumerate(mlp.layers):
-        const(f"layer_{k}_weight_t", weight.T.astype(np.float32))
-        const(f"layer_{k}_bias", bias.astype(np.float32))
-        nodes.append(helper.make_node("Gemm", [x, f"layer_{k}_weight_t", f"layer_{k}_bias"], [f"z{k}"]))
-        x = f"z{k}"
+        x = g.node("Gemm", [x, g.const(f"layer_{k}_weight_t", weight.T.astype(np.float32)),
+                            g.const(f"layer_{k}_bias", bias.astype(np.float32))], f"z{k}")
         if activation == "tanh":
-            nodes.append(helper.make_node("Tanh", [x], [f"x{k + 1}"]))
-            x = f"x{k + 1}"
-    nodes.append(helper.make_node("Clip", [x, "action_low", "action_high"], ["clipped"]))
-    if mlp.schedule is not None:
-        if params is None:
-            raise ExportError(f"{mlp.name}: a network with an action schedule needs the radio preset")
-        nodes[-1].output[:] = ["clipped_net"]  # the schedule's input; its result is "clipped"
-        nodes += _schedule_onnx(mlp.schedule, params, const, helper)
-    nodes += [
-        helper.make_node("Gather", ["obs", "active_index"], ["active"], axis=1),
-        helper.make_node("Greater", ["active", "zero"], ["is_active"]),
-        helper.make_node("Cast", ["is_active"], ["active_gate"], to=TensorProto.FLOAT),
-        helper.make_node("Mul", ["clipped", "active_gate"], ["action"]),
-    ]
-    inputs = [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", OBS_SIZE])]
-    outputs = [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["batch", 1])]
-    if mlp.schedule is not None and "base_lean_db" in mlp.schedule:
-        for node in nodes:  # every step reads the leaned observation
-            node.input[:] = ["obs_leaned" if name == "obs" else name for name in node.input]
-        nodes = _lean_onnx(mlp.schedule, params, const, helper) + nodes
-    drift = mlp.schedule is not None and "drift_gain" in mlp.schedule
-    if drift:  # the schedule's drift integral: state in, state out
-        inputs.append(helper.make_tensor_value_info("drift", TensorProto.FLOAT, ["batch", 1]))
-        outputs.append(helper.make_tensor_value_info("drift_next", TensorProto.FLOAT, ["batch", 1]))
-    graph = helper.make_graph(nodes, "uchain_relay_policy", inputs, outputs, inits)
+            x = g.node("Tanh", [x], f"x{k + 1}")
+    clipped = g.node("Clip", [x, g.scalar("action_low", -1.0), g.scalar("action_high", 1.0)], "clipped")
+    if schedule:
+        clipped = schedule.onnx_action(g, clipped, obs, params)
+    active = g.to_float(g.node("Greater", [g.field(obs, "active"), g.scalar("zero", 0.0)], "is_active"),
+                        "active_gate")
+    g.node("Mul", [clipped, active], "action")
+    states = schedule.state_names
+    inputs = [g.float_input("obs", OBS_SIZE), *(g.float_input(name, 1) for name in states)]
+    outputs = [g.float_input("action", 1), *(g.float_input(next_state(name), 1) for name in states)]
+    graph = helper.make_graph(g.nodes, "uchain_relay_policy", inputs, outputs, g.initializers)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", ONNX_OPSET)],
                               producer_name="uchain-marl")
     model.doc_string = (f"{mlp.name}: relay observation (layout v{OBS_LAYOUT_VERSION}) -> "
                         "action in [-1, 1] (0 when not active)")
-    if drift:
-        model.doc_string += ("; the schedule's drift integral (m/s) is state: feed each relay's "
-                             "drift_next back as its drift on the next step, 0 at the start")
+    for name in states:
+        model.doc_string += (f"; the action schedule's state {name!r} is carried: feed each relay's "
+                             f"{next_state(name)} back as its {name} on the next step, 0 at the start")
     return model
-
-
-def _lean_onnx(schedule: dict, params: RadioParams, const, helper) -> list:
-    """MLPPolicy's step 0 (policies.learned.leaned_observation) as ONNX nodes, from ``obs`` to
-    ``obs_leaned``."""
-    from onnx import TensorProto
-
-    band = schedule["base_lean_band_db"]
-    for field in ("back_filtered", "back_is_base", "back_filtered_valid", "back_raw_valid"):
-        const(f"lean_{field}_index", np.array([OBS_INDEX[field]], np.int64))
-    const("lean_rssi_scale", np.float32(RSSI_SCALE_DB))
-    const("lean_rssi_center", np.float32(RSSI_CENTER_DB))
-    const("lean_band_low", np.float32(params.rssi_takeoff_db - band))
-    const("lean_band", np.float32(band))
-    const("lean_one", np.float32(1.0))
-    const("lean_half", np.float32(0.5))
-    const("lean_size", np.float32(schedule["base_lean_db"] / RSSI_SCALE_DB))
-    direction = np.zeros((1, OBS_SIZE), np.float32)
-    direction[0, [OBS_INDEX[name] for name in LEAN_RAISED]] = 1.0
-    direction[0, [OBS_INDEX[name] for name in LEAN_LOWERED]] = -1.0
-    raw = np.zeros((1, OBS_SIZE), np.float32)
-    raw[0, OBS_INDEX["back_raw"]] = 1.0
-    const("lean_direction", direction)
-    const("lean_raw_direction", raw)
-
-    def flag(field: str) -> list:
-        return [helper.make_node("Gather", ["obs", f"lean_{field}_index"], [f"lean_{field}"], axis=1),
-                helper.make_node("Greater", [f"lean_{field}", "lean_half"], [f"lean_{field}_set"])]
-
-    return [
-        helper.make_node("Gather", ["obs", "lean_back_filtered_index"], ["lean_back_scaled"], axis=1),
-        helper.make_node("Mul", ["lean_back_scaled", "lean_rssi_scale"], ["lean_back_spread"]),
-        helper.make_node("Add", ["lean_back_spread", "lean_rssi_center"], ["lean_back_db"]),
-        helper.make_node("Sub", ["lean_back_db", "lean_band_low"], ["lean_over"]),
-        helper.make_node("Div", ["lean_over", "lean_band"], ["lean_ramp_raw"]),
-        helper.make_node("Clip", ["lean_ramp_raw", "zero", "lean_one"], ["lean_ramp"]),
-        helper.make_node("Mul", ["lean_size", "lean_ramp"], ["lean_full"]),
-        *flag("back_is_base"), *flag("back_filtered_valid"), *flag("back_raw_valid"),
-        helper.make_node("Gather", ["obs", "active_index"], ["lean_active"], axis=1),
-        helper.make_node("Greater", ["lean_active", "zero"], ["lean_active_set"]),
-        helper.make_node("And", ["lean_back_is_base_set", "lean_back_filtered_valid_set"],
-                         ["lean_next_to_base"]),
-        helper.make_node("And", ["lean_next_to_base", "lean_active_set"], ["leaning"]),
-        helper.make_node("Where", ["leaning", "lean_full", "zero"], ["lean_shift"]),
-        helper.make_node("Mul", ["lean_shift", "lean_direction"], ["lean_fields"]),
-        helper.make_node("Cast", ["lean_back_raw_valid_set"], ["lean_raw_gate"], to=TensorProto.FLOAT),
-        helper.make_node("Mul", ["lean_shift", "lean_raw_gate"], ["lean_raw_shift"]),
-        helper.make_node("Mul", ["lean_raw_shift", "lean_raw_direction"], ["lean_raw_field"]),
-        helper.make_node("Add", ["obs", "lean_fields"], ["obs_lean_partial"]),
-        helper.make_node("Add", ["obs_lean_partial", "lean_raw_field"], ["obs_leaned"]),
-    ]
-
-
-def _schedule_onnx(schedule: dict, params: RadioParams, const, helper) -> list:
-    """MLPPolicy's step 4 as ONNX nodes, from ``clipped_net`` to ``clipped``."""
-    top = np.float32(params.max_speed_mps)
-    const("top_speed", top)
-    nodes = [helper.make_node("Mul", ["clipped_net", "top_speed"], ["speed0"])]
-    speed = "speed0"
-    if schedule["anneal_s"] is not None:
-        const("settled_index", np.array([OBS_INDEX["settled"]], np.int64))
-        const("settled_max", np.float32(SETTLED_MAX_F32))
-        const("one", np.float32(1.0))
-        const("settle_scale", np.float32(params.settle_time_scale_s))
-        const("anneal_s", np.float32(schedule["anneal_s"]))
-        nodes += [
-            helper.make_node("Gather", ["obs", "settled_index"], ["settled_raw"], axis=1),
-            helper.make_node("Clip", ["settled_raw", "zero", "settled_max"], ["settled"]),
-            helper.make_node("Sub", ["one", "settled"], ["unsettled"]),
-            helper.make_node("Div", ["settled", "unsettled"], ["settled_ratio"]),
-            helper.make_node("Mul", ["settled_ratio", "settle_scale"], ["settled_s"]),
-        ]
-        settled_s = "settled_s"
-        if schedule.get("reset_db") is not None:
-            for name in ("front_filtered", "back_filtered", "front_filtered_valid", "back_filtered_valid"):
-                const(f"{name}_index", np.array([OBS_INDEX[name]], np.int64))
-            const("rssi_scale_db", np.float32(RSSI_SCALE_DB))
-            const("reset_db", np.float32(schedule["reset_db"]))
-            nodes += [
-                helper.make_node("Gather", ["obs", "front_filtered_index"], ["front_filtered"], axis=1),
-                helper.make_node("Gather", ["obs", "back_filtered_index"], ["back_filtered"], axis=1),
-                helper.make_node("Sub", ["front_filtered", "back_filtered"], ["filtered_difference"]),
-                helper.make_node("Mul", ["filtered_difference", "rssi_scale_db"], ["spread_signed"]),
-                helper.make_node("Abs", ["spread_signed"], ["spread"]),
-                helper.make_node("Greater", ["spread", "reset_db"], ["pulled_apart"]),
-                helper.make_node("Gather", ["obs", "front_filtered_valid_index"], ["front_valid_field"],
-                                 axis=1),
-                helper.make_node("Gather", ["obs", "back_filtered_valid_index"], ["back_valid_field"],
-                                 axis=1),
-                helper.make_node("Greater", ["front_valid_field", "zero"], ["front_valid"]),
-                helper.make_node("Greater", ["back_valid_field", "zero"], ["back_valid"]),
-                helper.make_node("And", ["front_valid", "back_valid"], ["both_valid"]),
-                helper.make_node("And", ["both_valid", "pulled_apart"], ["reset"]),
-                helper.make_node("Where", ["reset", "zero", "settled_s"], ["settled_s_reset"]),
-            ]
-            settled_s = "settled_s_reset"
-        nodes += [
-            helper.make_node("Div", [settled_s, "anneal_s"], ["anneal_ratio"]),
-            helper.make_node("Add", ["one", "anneal_ratio"], ["anneal_divisor"]),
-            helper.make_node("Div", [speed, "anneal_divisor"], ["speed1"]),
-        ]
-        speed = "speed1"
-    if "drift_gain" in schedule:
-        const("sway_index", np.array([OBS_INDEX["sway"]], np.int64))
-        const("drift_active_index", np.array([OBS_INDEX["active"]], np.int64))
-        const("top_speed_squared", np.float32(top * top))
-        const("drift_sway_ms2", np.float32(schedule["drift_sway_mps"] ** 2))
-        const("drift_gain", np.float32(schedule["drift_gain"]))
-        const("drift_leak", np.float32(schedule["drift_leak"]))
-        const("drift_low", np.float32(-schedule["drift_max_mps"]))
-        const("drift_high", np.float32(schedule["drift_max_mps"]))
-        const("drift_zero", np.zeros((1, 1), np.float32))
-        nodes += [
-            helper.make_node("Gather", ["obs", "sway_index"], ["sway_field"], axis=1),
-            helper.make_node("Mul", ["sway_field", "top_speed_squared"], ["sway_ms2"]),
-            helper.make_node("Greater", ["sway_ms2", "drift_sway_ms2"], ["swaying"]),
-            helper.make_node("Mul", ["drift_gain", speed], ["drift_step"]),
-            helper.make_node("Add", ["drift", "drift_step"], ["drift_grown"]),
-            helper.make_node("Mul", ["drift_leak", "drift"], ["drift_decayed"]),
-            helper.make_node("Where", ["swaying", "drift_grown", "drift_decayed"], ["drift_raw"]),
-            helper.make_node("Clip", ["drift_raw", "drift_low", "drift_high"], ["drift_clipped"]),
-            helper.make_node("Gather", ["obs", "drift_active_index"], ["drift_active_field"], axis=1),
-            helper.make_node("Greater", ["drift_active_field", "zero"], ["drift_active"]),
-            helper.make_node("Where", ["drift_active", "drift_clipped", "drift_zero"], ["drift_next"]),
-        ]
-    if schedule["momentum"]:
-        const("last_index", np.array([OBS_INDEX["last_command"]], np.int64))
-        const("momentum", np.float32(schedule["momentum"]))
-        nodes += [
-            helper.make_node("Gather", ["obs", "last_index"], ["last_command"], axis=1),
-            helper.make_node("Mul", ["momentum", "last_command"], ["push_fraction"]),
-            helper.make_node("Mul", ["push_fraction", "top_speed"], ["push"]),
-            helper.make_node("Add", [speed, "push"], ["speed2"]),
-        ]
-        speed = "speed2"
-    if "drift_gain" in schedule:
-        nodes.append(helper.make_node("Add", [speed, "drift_next"], ["speed3"]))
-        speed = "speed3"
-    nodes += [helper.make_node("Div", [speed, "top_speed"], ["scheduled_action"]),
-              helper.make_node("Clip", ["scheduled_action", "action_low", "action_high"], ["clipped"])]
-    return nodes
 
 
 def _onnx_files(policy: Policy, params: RadioParams) -> dict[str, str | bytes]:

@@ -16,16 +16,16 @@ path, or a folder holding ``policy.json``.
       "layers": [{"weight": "w0", "bias": "b0", "activation": "tanh"}, ...,
                  {"weight": "wK", "bias": "bK", "activation": "linear"}],
       "action": "clip(mean, -1, 1) * active",
-      "schedule": {"momentum": 0.5, "anneal_s": 3.0},   # optional, steps 0 and 4 (drift_*, base_lean_*)
+      "schedule": {"momentum": 0.5, "anneal_s": 3.0},   # optional, steps 0 and 4 (uchain_marl.schedule)
       "training": {...}                            # free-form provenance
     }
 
 Evaluation of one observation ``obs`` (OBS_SIZE,), in float32:
 
-0. with a ``schedule`` that has ``base_lean_db`` (and ``base_lean_band_db``), the
-   observation is first leaned (:func:`leaned_observation`: the relay next to the
-   base reads its back link up to that much worse near s_min); every later step
-   reads the leaned observation;
+0. with a ``schedule`` (an :class:`~uchain_marl.schedule.ActionSchedule`, a policy
+   trained with ``TrainConfig.action_schedule``), the observation goes through its
+   observation stages (the base-margin lean: the relay next to the base reads its
+   back link worse near s_min); every later step reads the result;
 1. ``x = clip((obs - mean) / sqrt(var + epsilon), -clip, clip)``
    (stable-baselines3's VecNormalize);
 2. for every layer: ``x = activation(W @ x + b)`` with ``W`` of shape
@@ -33,18 +33,14 @@ Evaluation of one observation ``obs`` (OBS_SIZE,), in float32:
 3. the last layer has one output, the mean of the Gaussian policy; the
    deterministic action is ``clip(mean, -1, 1)``, times the ``active`` field
    (a relay on the ground or gone commands nothing);
-4. with a ``schedule`` (a policy trained with ``TrainConfig.action_schedule``,
-   whose ``action`` then reads ``SCHEDULED_ACTION_RULE``): the action as a speed,
-   ``clip(mean, -1, 1) x top speed``, goes through uchain-ma's schedule
-   (:func:`~uchain_marl.policies.uchain.scheduled_speed_mps`: divided by
-   ``1 + t / anneal_s``, t the ``settled`` time, plus ``momentum`` x the
-   ``last_command`` field; an optional ``reset_db`` keeps t at 0 while the two
-   filtered estimates differ by more), then back to [-1, 1]. It reads the radio
-   preset the policy is bound to (top speed, settle time scale). A schedule with
-   ``drift_gain`` (and ``drift_sway_mps``, ``drift_leak``, ``drift_max_mps``) also
-   keeps a drift integral per relay, the policy's only memory (cleared by
-   ``reset``): :func:`~uchain_marl.policies.uchain.scheduled_action`. A schedule
-   with only ``base_lean_db`` leans (step 0) and clips.
+4. with a ``schedule`` (the ``action`` then reads ``SCHEDULED_ACTION_RULE``): the
+   action as a speed, ``clip(mean, -1, 1) x top speed``, goes through the
+   schedule's gain stages (the annealed gain) and term stages (momentum, the
+   drift integral), then back to [-1, 1]
+   (:meth:`~uchain_marl.schedule.ActionSchedule.action`). It reads the radio preset
+   the policy is bound to (top speed, settle time scale, s_min). The per-relay
+   state of its stateful stages (the drift integral) is the policy's only memory,
+   cleared by ``reset``.
 
 A description whose observation layout differs from this build's, a missing
 or corrupt file, or arrays of the wrong shapes raise :class:`PolicyError`
@@ -63,7 +59,8 @@ from typing import Any
 
 import numpy as np
 
-from ..sim.observation import OBS_INDEX, OBS_SIZE, RSSI_CENTER_DB, RSSI_SCALE_DB, layout_description
+from ..schedule import ActionSchedule, ScheduleError
+from ..sim.observation import OBS_INDEX, OBS_SIZE, layout_description
 from .base import Policy
 from .registry import PolicyError, register_policy
 
@@ -90,10 +87,11 @@ class MLPPolicy(Policy):
         obs_clip: float = 10.0,
         name: str = "mlp",
         training: dict | None = None,
-        schedule: dict | None = None,
+        schedule: ActionSchedule | None = None,
     ):
         self.name = name
-        self.schedule = check_schedule(schedule, name)
+        #: the action schedule around the network (no stages: none)
+        self.schedule = schedule if schedule is not None else ActionSchedule()
         self.layers = [(np.asarray(w, np.float32), np.asarray(b, np.float32), act)
                        for w, b, act in layers]
         self.obs_mean = np.asarray(obs_mean, np.float32)
@@ -101,8 +99,8 @@ class MLPPolicy(Policy):
         self.obs_epsilon = float(obs_epsilon)
         self.obs_clip = float(obs_clip)
         self.training = dict(training or {})
-        #: the schedule's drift integral per relay, m/s (None: not started, or no integral)
-        self._drift: np.ndarray | None = None
+        #: the schedule's per-relay state (ActionSchedule.initial_state; None: not started)
+        self._state: dict[str, np.ndarray] | None = None
         self._check()
         self._inv_std = (1.0 / np.sqrt(self.obs_var + np.float32(self.obs_epsilon))).astype(np.float32)
 
@@ -144,34 +142,30 @@ class MLPPolicy(Policy):
     def act(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, np.float32)
         params = getattr(self, "params", None)
-        if self.schedule is not None:
+        if self.schedule:
             if params is None:
                 raise PolicyError(f"{self.name}: a scheduled policy reads its radio preset: bind() it first")
-            obs = leaned_observation(obs, params, self.schedule)
+            obs = self.schedule.observe(obs, params)
         action = np.clip(self.mean_action(obs), -1.0, 1.0)
-        if self.schedule is not None:
-            from .uchain import scheduled_action
-
-            drift = None
-            if "drift_gain" in self.schedule:
-                if self._drift is None or self._drift.shape != action.shape:
-                    self._drift = np.zeros(action.shape)
-                drift = self._drift
-            action = scheduled_action(action, obs, params, self.schedule, drift)
+        if self.schedule:
+            if self._state is None or any(v.shape != action.shape for v in self._state.values()):
+                self._state = self.schedule.initial_state(action.shape)
+            action = self.schedule.action(action, obs, params, self._state)
         return (action * (obs[..., OBS_INDEX["active"]] > 0)).astype(float)
 
     def reset(self, batch_shape: tuple[int, ...] | None = None, mask: np.ndarray | None = None) -> None:
-        """Clear the schedule's drift integral (all relays, or where ``mask`` is true)."""
-        if mask is None or self._drift is None:
-            self._drift = None
+        """Clear the schedule's state (all relays, or where ``mask`` is true)."""
+        if mask is None or self._state is None:
+            self._state = None
         else:
-            self._drift[np.asarray(mask, dtype=bool)] = 0.0
+            for values in self._state.values():
+                values[np.asarray(mask, dtype=bool)] = 0.0
 
     def describe(self) -> dict:
         out = {"name": self.name, "format": FORMAT_NAME,
                "hidden": [int(w.shape[0]) for w, _, _ in self.layers[:-1]]}
-        if self.schedule is not None:
-            out["schedule"] = dict(self.schedule)
+        if self.schedule:
+            out["schedule"] = self.schedule.to_json()
         return out
 
     # ------------------------------------------------------------------ files
@@ -197,115 +191,14 @@ class MLPPolicy(Policy):
             "normalisation": {"mean": self.obs_mean.tolist(), "var": self.obs_var.tolist(),
                               "epsilon": self.obs_epsilon, "clip": self.obs_clip},
             "layers": layers,
-            "action": ACTION_RULE if self.schedule is None else SCHEDULED_ACTION_RULE,
+            "action": SCHEDULED_ACTION_RULE if self.schedule else ACTION_RULE,
             "training": self.training,
         }
-        if self.schedule is not None:
-            description["schedule"] = dict(self.schedule)
+        if self.schedule:
+            description["schedule"] = self.schedule.to_json()
         json_path = path.with_suffix(".json")
         json_path.write_text(json.dumps(description, indent=1) + "\n")
         return json_path
-
-
-#: the drift integral's keys in a schedule, with their defaults (scheduled_action)
-DRIFT_DEFAULTS = {"drift_sway_mps": 0.1, "drift_leak": 0.95, "drift_max_mps": 0.05}
-#: the base-margin lean's keys in a schedule, with their defaults (leaned_observation)
-LEAN_DEFAULTS = {"base_lean_band_db": 3.0}
-_SCHEDULE_KEYS = {"momentum", "anneal_s", "reset_db", "drift_gain", *DRIFT_DEFAULTS, "base_lean_db",
-                  *LEAN_DEFAULTS}
-#: the back-link fields the lean raises, and the margins it lowers (leaned_observation)
-LEAN_RAISED = ("back_filtered", "back_slow")
-LEAN_LOWERED = ("back_margin_takeoff", "back_margin_lost")
-
-
-def leaned_observation(obs: np.ndarray, params: Any, schedule: dict | None) -> np.ndarray:
-    """The observation a policy with a base-margin lean (``schedule["base_lean_db"]``) reads,
-    float32; ``obs`` itself when the schedule has none.
-
-    The relay whose back neighbour is the base reads its back link worse by up to
-    ``base_lean_db`` once its back estimate is within ``base_lean_band_db`` of the take-off
-    threshold s_min: the shift ramps from 0 at s_min - band to the whole lean at s_min and
-    beyond (``back_raw`` where a packet arrived, ``back_filtered``, ``back_slow`` raised; the
-    back margins lowered by as much). Near s_min that relay so balances with the base's link
-    a little stronger than its front one. The base launches a relay on its own noisy
-    estimate of that link: a chain balanced right at the level the head's position needs
-    keeps it within noise of s_min, and noise launched relays the chain never needed
-    (docs/eval-notes.md, section k)."""
-    if schedule is None or "base_lean_db" not in schedule:
-        return obs
-    i = OBS_INDEX
-    x = np.array(obs, dtype=np.float32)
-    band = np.float32(schedule["base_lean_band_db"])
-    back_db = x[..., i["back_filtered"]] * np.float32(RSSI_SCALE_DB) + np.float32(RSSI_CENTER_DB)
-    ramp = np.clip((back_db - np.float32(params.rssi_takeoff_db - schedule["base_lean_band_db"])) / band,
-                   np.float32(0.0), np.float32(1.0))
-    leaning = (x[..., i["active"]] > 0) & (x[..., i["back_is_base"]] > 0.5) \
-        & (x[..., i["back_filtered_valid"]] > 0.5)
-    shift = np.where(leaning, np.float32(schedule["base_lean_db"] / RSSI_SCALE_DB) * ramp, np.float32(0.0))
-    for name in LEAN_RAISED:
-        x[..., i[name]] += shift
-    x[..., i["back_raw"]] += np.where(x[..., i["back_raw_valid"]] > 0.5, shift, np.float32(0.0))
-    for name in LEAN_LOWERED:
-        x[..., i[name]] -= shift
-    return x
-
-
-def check_schedule(schedule: Any, where: str) -> dict | None:
-    """A validated action schedule ``{"momentum": [0, 1), "anneal_s": > 0 or None, "reset_db":
-    > 0 or None (needs anneal_s)}``, optionally with a drift integral (``drift_gain`` > 0, and
-    ``drift_sway_mps`` > 0, ``drift_leak`` in [0, 1), ``drift_max_mps`` > 0, defaults in
-    DRIFT_DEFAULTS; see policies.uchain.scheduled_action) and a base-margin lean
-    (``base_lean_db`` > 0, and ``base_lean_band_db`` > 0, default in LEAN_DEFAULTS; see
-    leaned_observation), or None (no schedule, or one that does nothing)."""
-    if schedule is None:
-        return None
-    if not isinstance(schedule, dict) or set(schedule) - _SCHEDULE_KEYS:
-        unknown = sorted(set(schedule) - _SCHEDULE_KEYS) if isinstance(schedule, dict) else None
-        raise PolicyError(f"{where}: schedule: expected an object with momentum, anneal_s and "
-                          f"optionally reset_db, drift_gain, drift_sway_mps, drift_leak, drift_max_mps, "
-                          f"base_lean_db and base_lean_band_db, "
-                          f"got {schedule!r}" + (f" (unknown: {', '.join(unknown)})" if unknown else ""))
-
-    def number(key: str, default: Any, ok, rule: str) -> float | None:
-        value = schedule.get(key, default)
-        if value is None:
-            return None
-        if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value) \
-                or not ok(value):
-            raise PolicyError(f"{where}: schedule.{key}: must be a number {rule}, got {value!r}")
-        return float(value)
-
-    momentum = number("momentum", 0.0, lambda v: 0.0 <= v < 1.0, "in [0, 1)")
-    anneal_s = number("anneal_s", None, lambda v: v > 0, "> 0 or null")
-    reset_db = number("reset_db", None, lambda v: v > 0, "> 0 or null")
-    drift_gain = number("drift_gain", None, lambda v: v > 0, "> 0 or null")
-    base_lean = number("base_lean_db", None, lambda v: v > 0, "> 0 or null")
-    if momentum is None:
-        raise PolicyError(f"{where}: schedule.momentum: must be a number in [0, 1), got None")
-    if reset_db is not None and anneal_s is None:
-        raise PolicyError(f"{where}: schedule.reset_db: resets the annealing, so it needs anneal_s")
-    if drift_gain is None and set(schedule) & set(DRIFT_DEFAULTS):
-        raise PolicyError(f"{where}: schedule: {', '.join(sorted(set(schedule) & set(DRIFT_DEFAULTS)))} "
-                          "set the drift integral, which needs drift_gain")
-    if base_lean is None and set(schedule) & set(LEAN_DEFAULTS):
-        raise PolicyError(f"{where}: schedule: {', '.join(sorted(set(schedule) & set(LEAN_DEFAULTS)))} "
-                          "set the base-margin lean, which needs base_lean_db")
-    if momentum == 0.0 and anneal_s is None and drift_gain is None and base_lean is None:
-        return None
-    out = {"momentum": momentum, "anneal_s": anneal_s}
-    if reset_db is not None:
-        out["reset_db"] = reset_db
-    if drift_gain is not None:
-        out["drift_gain"] = drift_gain
-        for key, ok, rule in (("drift_sway_mps", lambda v: v > 0, "> 0"),
-                              ("drift_leak", lambda v: 0 <= v < 1, "in [0, 1)"),
-                              ("drift_max_mps", lambda v: v > 0, "> 0")):
-            out[key] = number(key, DRIFT_DEFAULTS[key], ok, rule)
-    if base_lean is not None:
-        out["base_lean_db"] = base_lean
-        out["base_lean_band_db"] = number("base_lean_band_db", LEAN_DEFAULTS["base_lean_band_db"],
-                                          lambda v: v > 0, "> 0")
-    return out
 
 
 def _description_path(path: Path) -> Path:
@@ -402,8 +295,11 @@ def load_policy(path: str | Path, name: str | None = None) -> MLPPolicy:
     appended = 0 if diff is None else _appended_since(description.get("observation_layout"))
     if diff is not None and not appended:
         raise PolicyError(f"{json_path}: observation layout does not match: {diff}")
-    schedule = check_schedule(description.get("schedule"), str(json_path))
-    rule = ACTION_RULE if schedule is None else SCHEDULED_ACTION_RULE
+    try:
+        schedule = ActionSchedule.from_json(description.get("schedule"), f"{json_path}: schedule")
+    except ScheduleError as exc:
+        raise PolicyError(str(exc)) from None
+    rule = SCHEDULED_ACTION_RULE if schedule else ACTION_RULE
     if description.get("action", ACTION_RULE) != rule:
         raise PolicyError(f"{json_path}: action: this build applies {rule!r}, "
                           f"the file says {description.get('action')!r}")

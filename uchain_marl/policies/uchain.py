@@ -33,8 +33,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..schedule import ActionSchedule
 from ..sim.observation import OBS_INDEX, RSSI_SCALE_DB
-from ..sim.radio import RadioParams
 from .base import Policy
 
 #: T5's tolerance, dB
@@ -140,84 +140,27 @@ class FirmwarePolicy(Policy):
         return {"name": self.name, "dead_band_db": self.dead_band_db, "speed_mps": self.speed_mps}
 
 
-def scheduled_speed_mps(speed_mps: np.ndarray, obs: np.ndarray, params: RadioParams, momentum: float,
-                        anneal_s: float | None, reset_db: float | None = None) -> np.ndarray:
-    """ScheduledUChainPolicy's schedule on a speed command (m/s): divided by ``1 + t / anneal_s``
-    (t read back from the ``settled`` field; None: no annealing), plus ``momentum`` times the
-    ``last_command`` field. Not clipped. ``reset_db``: t counts as 0 while the relay's two
-    (fast) filtered estimates differ by more than this (the slow ones, which ``settled``
-    follows, lag behind a chain pulled apart)."""
-    i = OBS_INDEX
-    if anneal_s is not None:
-        settled = np.clip(obs[..., i["settled"]].astype(float), 0.0, 1.0 - 1e-9)
-        settled_s = settled / (1.0 - settled) * params.settle_time_scale_s
-        if reset_db is not None:
-            spread_db = np.abs(obs[..., i["front_filtered"]].astype(float) - obs[..., i["back_filtered"]]) \
-                * RSSI_SCALE_DB
-            both = (obs[..., i["front_filtered_valid"]] > 0) & (obs[..., i["back_filtered_valid"]] > 0)
-            settled_s = np.where(both & (spread_db > reset_db), 0.0, settled_s)
-        speed_mps = speed_mps / (1.0 + settled_s / anneal_s)
-    if momentum:
-        speed_mps = speed_mps + momentum * obs[..., i["last_command"]] * params.max_speed_mps
-    return speed_mps
-
-
-def scheduled_action(action: np.ndarray, obs: np.ndarray, params: RadioParams, schedule: dict,
-                     drift_mps: np.ndarray | None = None) -> np.ndarray:
-    """An action in [-1, 1] through a schedule (policies.learned.check_schedule's dict): as a
-    speed, scheduled_speed_mps, then back to [-1, 1]. The learned policies' step 4, and what
-    the training wrapper hands the chains.
-
-    A schedule with ``drift_gain`` also keeps a drift integral per relay, ``drift_mps``
-    (shaped like ``action``, m/s; the caller keeps it between steps and zeroes it at an
-    episode's start), updated in place here: while the relay sways (its lateral speed's rms,
-    from the ``sway`` field, over ``drift_sway_mps``) it adds ``drift_gain`` times the annealed
-    speed, otherwise it decays by ``drift_leak``; it is clipped to +-``drift_max_mps``,
-    zero while the relay is not active, and added to the command. Near a turn a relay's
-    ToF centering can swing it from wall to wall, and the swing pushes it along the tunnel
-    (docs/eval-notes.md, section i): an annealed gain alone holds it away from balance
-    there, the integral holds it against the push."""
-    top = params.max_speed_mps
-    speed = np.asarray(action, dtype=float) * top
-    if "drift_gain" not in schedule:
-        speed = scheduled_speed_mps(speed, obs, params, schedule["momentum"], schedule["anneal_s"],
-                                    schedule.get("reset_db"))
-        return np.clip(speed / top, -1.0, 1.0)
-    if drift_mps is None or np.shape(drift_mps) != np.shape(speed):
-        raise ValueError(f"schedule with a drift integral: drift_mps must be an array of shape "
-                         f"{np.shape(speed)}, got {None if drift_mps is None else np.shape(drift_mps)}")
-    i = OBS_INDEX
-    annealed = scheduled_speed_mps(speed, obs, params, 0.0, schedule["anneal_s"], schedule.get("reset_db"))
-    swaying = obs[..., i["sway"]].astype(float) * (top * top) > schedule["drift_sway_mps"] ** 2
-    drift = np.where(swaying, drift_mps + schedule["drift_gain"] * annealed,
-                     schedule["drift_leak"] * drift_mps)
-    drift = np.clip(drift, -schedule["drift_max_mps"], schedule["drift_max_mps"])
-    drift_mps[...] = np.where(obs[..., i["active"]] > 0, drift, 0.0)
-    speed = annealed + schedule["momentum"] * obs[..., i["last_command"]] * top + drift_mps
-    return np.clip(speed / top, -1.0, 1.0)
-
-
 class ScheduledUChainPolicy(UChainPolicy):
     """Eq. 12 on the fast or slow Kalman estimates, with an optional gain schedule.
 
     - ``anneal_s``: the Eq. 12 speed is divided by ``1 + t / anneal_s``, t the
       seconds the relay's slow estimates have stayed within ``settle_band_db``
-      (the ``settled`` observation field read back as t);
+      (the ``settled`` observation field read back as t; None: no annealing);
     - ``momentum``: ``momentum`` times the last command (the ``last_command``
-      field, m/s) is added (heavy ball);
+      field, m/s) is added (heavy ball; 0: none);
     - ``slow``: Eq. 12 on the slow bank (``kalman_slow_q_db2``) instead of the
       fast one.
 
-    Everything it reads is in the observation: it keeps no memory of its own.
+    Both are stages of an :class:`~uchain_marl.schedule.ActionSchedule` (``schedule``), the
+    learned policies' schedule. Everything it reads is in the observation: it keeps no
+    memory of its own.
     """
 
     def __init__(self, name: str = "uchain-ma", k_db_per_m: float | None = None, slow: bool = False,
                  anneal_s: float | None = MA_ANNEAL_S, momentum: float = MA_MOMENTUM):
         super().__init__(name, "filtered", k_db_per_m=k_db_per_m)
-        if anneal_s is not None and anneal_s <= 0:
-            raise ValueError(f"anneal_s: must be > 0, got {anneal_s}")
-        if not 0.0 <= momentum < 1.0:
-            raise ValueError(f"momentum: must be in [0, 1), got {momentum}")
+        #: the schedule's annealed gain and momentum (uchain_marl.schedule), on Eq. 12's speed
+        self.schedule = ActionSchedule.from_json({"anneal_s": anneal_s, "momentum": momentum}, name)
         self.slow, self.anneal_s, self.momentum = slow, anneal_s, momentum
 
     def act(self, obs: np.ndarray) -> np.ndarray:
@@ -226,7 +169,7 @@ class ScheduledUChainPolicy(UChainPolicy):
         if self.slow:  # the slow bank is valid exactly where the fast one is
             diff_db = np.where(np.isnan(diff_db), np.nan,
                                (obs[..., i["front_slow"]] - obs[..., i["back_slow"]]) * RSSI_SCALE_DB)
-        speed = scheduled_speed_mps(self.eq12_speed_mps(diff_db), obs, prm, self.momentum, self.anneal_s)
+        speed = self.schedule.speed_mps(self.eq12_speed_mps(diff_db), obs, prm)
         return self.speed_action(speed, obs)
 
     def describe(self) -> dict:

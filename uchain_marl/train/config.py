@@ -31,6 +31,7 @@ from typing import Any
 
 from ..envs.reward import RewardWeights, reward_weights
 from ..errors import UChainError
+from ..schedule import ActionSchedule, ScheduleError
 
 
 class ConfigError(UChainError):
@@ -162,13 +163,10 @@ class TrainConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
     #: the actor's warm start from a teacher policy (off by default)
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
-    #: uchain-ma's schedule after the network, in the training loop and in the saved
-    #: policy (policies.learned, step 4): {"momentum": [0, 1), "anneal_s": > 0 or null,
-    #: optionally "reset_db": > 0, the drift integral's "drift_gain" (and drift_sway_mps,
-    #: drift_leak, drift_max_mps) and the base-margin lean's "base_lean_db" (and
-    #: base_lean_band_db, step 0)}; null = none (the default). policies.learned.check_schedule
-    #: validates it
-    action_schedule: dict | None = None
+    #: the action schedule around the network, in the training loop and in the saved policy
+    #: (uchain_marl.schedule; in JSON the flat object of its stages' keys, e.g.
+    #: {"momentum": 0.5, "anneal_s": 3.0}; null = none, the default)
+    action_schedule: ActionSchedule = field(default_factory=ActionSchedule)
     #: save a checkpoint every this many timesteps
     checkpoint_every: int = 5_000_000
     #: dynamics of the training chains ("centerline" is the fast mode)
@@ -179,7 +177,8 @@ class TrainConfig:
     torch_threads: int = 1
 
     def to_json(self) -> dict:
-        return dataclasses.asdict(self)
+        return {**dataclasses.asdict(self),
+                "action_schedule": self.action_schedule.to_json() if self.action_schedule else None}
 
 
 def _build(cls: type, data: Any, where: str) -> Any:
@@ -201,6 +200,11 @@ def _build(cls: type, data: Any, where: str) -> Any:
             kwargs[key] = [_build(GroupConfig, g, f"groups[{i}].") for i, g in enumerate(value)]
         elif cls is TrainConfig and key in nested:
             kwargs[key] = _build(nested[key], value, f"{key}.")
+        elif cls is TrainConfig and key == "action_schedule":
+            try:
+                kwargs[key] = ActionSchedule.from_json(value, key)
+            except ScheduleError as exc:
+                raise ConfigError(str(exc)) from None
         else:
             kwargs[key] = value
     try:
@@ -259,13 +263,7 @@ def _check(config: TrainConfig) -> TrainConfig:
             make_policy(teacher.policy)
         except PolicyError as exc:
             raise ConfigError(f"teacher.policy: {exc}") from None
-    from ..policies.learned import check_schedule
-    from ..policies.registry import PolicyError
-    try:
-        config.action_schedule = check_schedule(config.action_schedule, "action_schedule")
-    except PolicyError as exc:
-        raise ConfigError(str(exc).replace("action_schedule: schedule", "action_schedule")) from None
-    if config.action_schedule is not None and teacher.policy:
+    if config.action_schedule and teacher.policy:
         raise ConfigError("action_schedule and teacher.policy: the teacher's labels are actions after any "
                           "schedule, which the network before the schedule cannot be fitted to; use one")
     # the reward weights are checked here, before ``uchain train`` writes anything

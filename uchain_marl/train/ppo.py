@@ -35,6 +35,7 @@ import numpy as np
 from ..envs.vec_env import ChainGroup, UChainVecEnv
 from ..errors import UChainError
 from ..policies.learned import MLPPolicy, ignoring_inputs
+from ..schedule import ActionSchedule
 from ..sim.observation import OBS_FIELDS
 from .config import TrainConfig
 
@@ -140,7 +141,7 @@ def set_actor_trainable(model, trainable: bool) -> None:
 
 
 def policy_from_model(model, obs_rms, clip_obs: float, epsilon: float, name: str,
-                      training: dict | None = None, schedule: dict | None = None) -> MLPPolicy:
+                      training: dict | None = None, schedule: ActionSchedule | None = None) -> MLPPolicy:
     """The deterministic MLP of an SB3 PPO model and its observation statistics (and the
     action schedule it was trained with, if any)."""
     import torch
@@ -166,21 +167,16 @@ def policy_from_model(model, obs_rms, clip_obs: float, epsilon: float, name: str
     return MLPPolicy(layers, mean, var, epsilon, clip_obs, name=name, training=training, schedule=schedule)
 
 
-def schedule_wrapper(base_env: UChainVecEnv, schedule: dict):
-    """A VecEnvWrapper that passes the network's actions through ``schedule`` (uchain-ma's,
-    policies.uchain.scheduled_action) before the chains fly them, reading each slot's
-    last raw observation (settled time, last command) and its group's radio preset: the
+def schedule_wrapper(base_env: UChainVecEnv, schedule: ActionSchedule):
+    """A VecEnvWrapper that flies the network's actions through ``schedule`` (its
+    :meth:`~uchain_marl.schedule.ActionSchedule.action`), reading each slot's last
+    observation (settled time, last command) and its group's radio preset, and hands up the
+    observations through the schedule's observation stages (terminal ones included): the
     closed loop PPO learns in is the one the saved policy (MLPPolicy with that schedule)
-    flies. Goes under VecNormalize, which hands it the raw observations. A schedule's drift
-    integral is kept per slot and cleared when the slot's episode ends. A schedule with a
-    base-margin lean leans the observations it hands up (terminal ones included), as the
-    saved policy does before its network."""
+    flies. Goes under VecNormalize, which hands it the raw observations. The schedule's
+    per-relay state is kept per slot and cleared when the slot's episode ends."""
     from stable_baselines3.common.vec_env import VecEnvWrapper
 
-    from ..policies.learned import leaned_observation
-    from ..policies.uchain import scheduled_action
-
-    lean = "base_lean_db" in schedule
     offsets = base_env.slot_offsets
     #: each group's slots and radio preset, and each slot's group
     spans = [(offsets[g], offsets[g + 1], group.sim.params) for g, group in enumerate(base_env.groups)]
@@ -190,20 +186,19 @@ def schedule_wrapper(base_env: UChainVecEnv, schedule: dict):
         def __init__(self) -> None:
             super().__init__(base_env)
             self.last_obs: np.ndarray | None = None
-            self.drift = np.zeros(base_env.num_envs) if "drift_gain" in schedule else None
+            #: the schedule's state per slot (ActionSchedule.initial_state)
+            self.state = schedule.initial_state((base_env.num_envs,))
 
-        def _leaned(self, obs: np.ndarray) -> np.ndarray:
-            if not lean:
-                return obs
+        def _observed(self, obs: np.ndarray) -> np.ndarray:
             out = np.empty_like(obs)
             for lo, hi, params in spans:
-                out[lo:hi] = leaned_observation(obs[lo:hi], params, schedule)
+                out[lo:hi] = schedule.observe(obs[lo:hi], params)
             return out
 
         def reset(self) -> np.ndarray:
-            self.last_obs = self._leaned(self.venv.reset())
-            if self.drift is not None:
-                self.drift[:] = 0.0
+            self.last_obs = self._observed(self.venv.reset())
+            for values in self.state.values():
+                values[:] = 0.0
             return self.last_obs
 
         def step_async(self, actions: np.ndarray) -> None:
@@ -211,22 +206,22 @@ def schedule_wrapper(base_env: UChainVecEnv, schedule: dict):
             action = np.clip(np.asarray(actions, dtype=float).reshape(-1), -1.0, 1.0)
             out = np.empty_like(action)
             for lo, hi, params in spans:
-                drift = None if self.drift is None else self.drift[lo:hi]  # a view: updated in place
-                out[lo:hi] = scheduled_action(action[lo:hi], obs[lo:hi], params, schedule, drift)
+                # views of the slots' state: updated in place
+                state = {name: values[lo:hi] for name, values in self.state.items()}
+                out[lo:hi] = schedule.action(action[lo:hi], obs[lo:hi], params, state)
             self.venv.step_async(out.reshape(np.shape(actions)).astype(np.float32))
 
         def step_wait(self):
             obs, rewards, dones, infos = self.venv.step_wait()
-            obs = self._leaned(obs)
-            if lean:
-                for slot in np.flatnonzero(dones):
-                    terminal = infos[slot].get("terminal_observation")
-                    if terminal is not None:
-                        infos[slot]["terminal_observation"] = leaned_observation(
-                            terminal, spans[slot_group[slot]][2], schedule)
+            obs = self._observed(obs)
+            for slot in np.flatnonzero(dones):
+                terminal = infos[slot].get("terminal_observation")
+                if terminal is not None:
+                    params = spans[slot_group[slot]][2]
+                    infos[slot]["terminal_observation"] = schedule.observe(terminal, params)
             self.last_obs = obs  # a finished chain's slots hold its reset observation
-            if self.drift is not None:
-                self.drift[np.asarray(dones, dtype=bool)] = 0.0
+            for values in self.state.values():
+                values[np.asarray(dones, dtype=bool)] = 0.0
             return obs, rewards, dones, infos
 
     return ScheduleWrapper()
@@ -313,7 +308,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
     ppo = config.ppo
 
     base_env = make_vec_env(config)
-    flown = base_env if config.action_schedule is None else schedule_wrapper(base_env, config.action_schedule)
+    flown = schedule_wrapper(base_env, config.action_schedule) if config.action_schedule else base_env
     venv = VecNormalize(flown, norm_obs=True, norm_reward=ppo.norm_reward, gamma=ppo.gamma)
     latest = _latest_checkpoint(ckpt_dir) if resume else None
     if resume and latest is None:

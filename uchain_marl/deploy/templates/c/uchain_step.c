@@ -14,7 +14,7 @@ static float clampf(float x, float lo, float hi)
 
 void uchain_reset(uchain_state_t *state)
 {
-  int side;
+  int side, slot;
   for (side = 0; side < 2; side++) {
     state->estimate_db[side] = 0.0f;
     state->variance_db2[side] = UCHAIN_KALMAN_P0_DB2;
@@ -33,7 +33,9 @@ void uchain_reset(uchain_state_t *state)
   state->last_command_mps = 0.0f;
   state->settled_periods = 0;
   state->sway_ms2 = 0.0f;
-  state->policy_drift_mps = 0.0f;
+  for (slot = 0; slot < UCHAIN_POLICY_STATE_SIZE; slot++) {
+    state->policy_state[slot] = 0.0f;
+  }
 }
 
 uint8_t uchain_side_lost(const uchain_state_t *state, int side)

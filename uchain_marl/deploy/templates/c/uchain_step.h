@@ -61,8 +61,8 @@ typedef struct {
   float last_command_mps;     /* the command sent last period, after the rules, m/s */
   uint32_t settled_periods;   /* periods the slow estimates have stayed within UCHAIN_SETTLE_BAND_DB */
   float sway_ms2;             /* exponential average of the lateral speed squared, m^2/s^2 */
-  /* policy memory: the schedule's drift integral (learned policies with drift_gain), m/s */
-  float policy_drift_mps;
+  /* policy memory: the action schedule's per-relay state (learned policies; 0 at reset) */
+  float policy_state[UCHAIN_POLICY_STATE_SIZE];
   /* policy memory: the last raw RSSI heard per side (raw-signal U-Chain) */
   float policy_last_raw[2];
   uint8_t policy_last_valid[2];
