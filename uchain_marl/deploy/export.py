@@ -17,8 +17,9 @@ Formats:
 Learned policies are the multilayer perceptrons of
 :mod:`uchain_marl.policies.learned` (its file format, its evaluation:
 normalisation ``clip((obs - mean) / sqrt(var + eps), +-clip)``, dense layers
-with tanh or linear activations, the action ``clip(mean, -1, 1) * active``);
-the C and ONNX exports evaluate exactly that, in float32.
+with tanh or linear activations, the action ``clip(mean, -1, 1) * active``, and
+around them the policy's action schedule, whose stages emit their own C and ONNX
+(:mod:`uchain_marl.schedule`); the C and ONNX exports evaluate exactly that, in float32.
 
 Output is written to a temporary folder next to ``--out`` and renamed into
 place: a failed export leaves nothing half-written. An existing non-empty
@@ -207,6 +208,7 @@ def _config_header(policy: Policy, params: RadioParams, runtime_thresholds: bool
         f"#define UCHAIN_OBS_{name.upper()} {k} /* {meaning} */\n"
         for k, (name, meaning) in enumerate(OBS_FIELDS)
     )
+    mlp = mlp_of(policy)
     return _template("c", "uchain_config.h.in").substitute(
         policy_name=policy.name, radio_name=params.name, param_defines=param_defines,
         runtime_thresholds=int(runtime_thresholds), tunable_defines=tunable_defines,
@@ -214,7 +216,7 @@ def _config_header(policy: Policy, params: RadioParams, runtime_thresholds: bool
         obs_size=OBS_SIZE, rssi_center_db=c_float(RSSI_CENTER_DB), rssi_scale_db=c_float(RSSI_SCALE_DB),
         var_scale_db2=c_float(VAR_SCALE_DB2), obs_low=c_float(OBS_LOW), obs_high=c_float(OBS_HIGH),
         obs_defines=obs_defines, policy_defines=_policy_defines(policy),
-        state_defines=c_state_defines(mlp.schedule.state_names if (mlp := mlp_of(policy)) else ()),
+        state_defines=c_state_defines(mlp.schedule.state_names if mlp is not None else ()),
     )
 
 

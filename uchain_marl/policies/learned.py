@@ -90,7 +90,6 @@ class MLPPolicy(Policy):
         schedule: ActionSchedule | None = None,
     ):
         self.name = name
-        #: the action schedule around the network (no stages: none)
         self.schedule = schedule if schedule is not None else ActionSchedule()
         self.layers = [(np.asarray(w, np.float32), np.asarray(b, np.float32), act)
                        for w, b, act in layers]
@@ -99,10 +98,19 @@ class MLPPolicy(Policy):
         self.obs_epsilon = float(obs_epsilon)
         self.obs_clip = float(obs_clip)
         self.training = dict(training or {})
-        #: the schedule's per-relay state (ActionSchedule.initial_state; None: not started)
-        self._state: dict[str, np.ndarray] | None = None
         self._check()
         self._inv_std = (1.0 / np.sqrt(self.obs_var + np.float32(self.obs_epsilon))).astype(np.float32)
+
+    @property
+    def schedule(self) -> ActionSchedule:
+        """The action schedule around the network (no stages: none)."""
+        return self._schedule
+
+    @schedule.setter
+    def schedule(self, schedule: ActionSchedule) -> None:
+        self._schedule = schedule
+        #: the schedule's per-relay state (ActionSchedule.initial_state; None: not started)
+        self._state: dict[str, np.ndarray] | None = None
 
     def _check(self) -> None:
         if self.obs_mean.shape != (OBS_SIZE,) or self.obs_var.shape != (OBS_SIZE,):
