@@ -19,8 +19,8 @@ its ratio to uchain-k's. The laws:
 - ``ppo``: the shipped learned policy;
 - ``ppo+momentum-B+anneal-T`` (either part may be left out): the shipped
   ``ppo``'s network with this action schedule (policies.learned, step 4) in
-  place of its own. docs/eval-notes.md section h flew it on the ppo shipped
-  before, which had been trained without any schedule.
+  place of its own (docs/research/schedule-in-the-loop.md#after-a-network-not-trained-for-it
+  flies a network trained without any schedule this way).
 
 A lower gain or a smoother signal alone does not lower the std (the drift of
 the convergence tail lasts longer); lowering the gain with the time spent
@@ -45,7 +45,7 @@ from multiprocessing import get_context
 import numpy as np
 
 MAPS = ("random", "paper-explore", "paper-a", "paper-b", "paper-c")
-#: the first held-out seed of the PPO comparison (docs/eval-notes.md, section d)
+#: the first selection seed of the PPO comparison (docs/research/README.md#conventions)
 FIRST_SEED = 1_000_000_000
 #: anneal time constants T of the gain 1 / (1 + t / T), seconds
 ANNEAL_TIMES_S = (5.0, 10.0, 20.0)

@@ -30,10 +30,11 @@ relay pays ``settled_motion * settled * |a_t|``, with ``settled`` its
 observation field t / (t + settle_time_scale_s) (t: the seconds its slow link
 estimates have stayed within settle_band_db). Motion costs nothing on the
 approach and more the longer the relay has been balanced: the annealed gain
-that lowers the position std of the hand-made laws (docs/eval-notes.md,
-section e), as a cost the policy can see coming in its own observation. In our
-runs it did not lower the std (section f: the std is made in the convergence
-tail, before the relays have been balanced for long).
+that lowers the position std of the hand-made laws
+(docs/research/position-std.md#the-settled-timer), as a cost the policy can see
+coming in its own observation. It does not lower a trained policy's std
+(docs/research/position-std.md#the-convergence-tail: the std is made in the
+convergence tail, before the relays have been balanced for long).
 """
 
 from __future__ import annotations

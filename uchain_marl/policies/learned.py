@@ -230,7 +230,7 @@ def leaned_observation(obs: np.ndarray, params: Any, schedule: dict | None) -> n
     a little stronger than its front one. The base launches a relay on its own noisy
     estimate of that link: a chain balanced right at the level the head's position needs
     keeps it within noise of s_min, and noise launched relays the chain never needed
-    (docs/eval-notes.md, section k)."""
+    (docs/research/take-offs.md#the-base-margin-lean)."""
     if schedule is None or "base_lean_db" not in schedule:
         return obs
     i = OBS_INDEX

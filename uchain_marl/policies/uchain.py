@@ -25,7 +25,8 @@ heavy-ball momentum (a share of the relay's last command is kept) and a gain
 annealed by the time the relay has been balanced (the ``settled`` field). The
 momentum shortens the convergence tail that makes most of uchain-k's position
 std, the annealing keeps the noise it would amplify out once balanced
-(docs/eval-notes.md, sections f and g). It is memoryless in the observation,
+(docs/research/position-std.md#the-convergence-tail,
+docs/research/momentum-annealing.md). It is memoryless in the observation,
 so an MLP can be cloned from it (the PPO warm start, ``TrainConfig.teacher``).
 """
 
@@ -175,7 +176,7 @@ def scheduled_action(action: np.ndarray, obs: np.ndarray, params: RadioParams, s
     speed, otherwise it decays by ``drift_leak``; it is clipped to +-``drift_max_mps``,
     zero while the relay is not active, and added to the command. Near a turn a relay's
     ToF centering can swing it from wall to wall, and the swing pushes it along the tunnel
-    (docs/eval-notes.md, section i): an annealed gain alone holds it away from balance
+    (docs/research/corner-relay.md#the-corner-relay-drifts-with-its-own-centering): an annealed gain alone holds it away from balance
     there, the integral holds it against the push."""
     top = params.max_speed_mps
     speed = np.asarray(action, dtype=float) * top

@@ -52,7 +52,7 @@ class RadioParams:
     #: alpha added per metre of rock crossed ("continuous" mode). The paper gives no
     #: rate; 0.25 is calibrated on its Fig. 4A-C claim (every static run converges):
     #: at 0.5, RSSI past a corner rises ~13 dB/m and the relays' 0.1 m random walk
-    #: moves the links by more than 3 dB (docs/eval-notes.md, section a)
+    #: moves the links by more than 3 dB (docs/research/convergence.md)
     alpha_per_rock_m: float = 0.25
     #: measurement noise variance, dB^2 (paper: 3)
     noise_var_db2: float = 3.0
