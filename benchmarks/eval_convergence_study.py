@@ -1,4 +1,4 @@
-"""Why do chains on paper-a/b/c rarely meet "spread under 3 dB"? (issue 3, question a)
+"""Why do chains on paper-a/b/c rarely meet "spread under 3 dB"? (docs/research/convergence.md)
 
 Flies uchain-k on the static maps under variants of the metric (the moving
 average window of the spread), the tuning (Lipschitz k, Kalman Q/R/A) and the

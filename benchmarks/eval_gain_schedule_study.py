@@ -1,4 +1,4 @@
-"""What sets the position std after convergence? (issue 4, point 6)
+"""What sets the position std after convergence? (docs/research/position-std.md)
 
 Flies hand-made relay laws next to uchain-k on the held-out seeds of the
 PPO comparison (centerline) and prints, per law and map, the whole-episode

@@ -26,7 +26,7 @@ EXPLORE_SCENARIO = "paper-explore"
 EXPLORE_POLICIES = ("uchain-t0", "uchain-t5", "uchain-k")
 #: a relay "settles at a turn" when its final abscissa is within this of the turn's vertex, metres
 TURN_RADIUS_M = 1.5
-#: the oracle gap goal on the static maps, dB (issue 3)
+#: the project's goal for uchain-k's settled gap to the oracle on the static maps, dB
 GAP_GOAL_DB = 0.5
 
 
@@ -148,7 +148,7 @@ def report_markdown(static: dict, explore: dict, static_records: list[dict],
               + ", ".join(f"{100 * f:.0f} %" for f in turn_fracs)
               + " of (run, turn) pairs on paper-a, -b, -c "
               + _holds(bool(np.all(np.asarray(turn_fracs) >= 0.9))) + " (90 % taken as 'settle at').",
-              f"- Goal (issue 3): uchain-k's settled bottleneck gap to the oracle at most "
+              f"- Goal: uchain-k's settled bottleneck gap to the oracle at most "
               f"{GAP_GOAL_DB} dB on the static maps: {_holds(gaps_ok)}.", ""]
     # ------------------------------------------------------------- Fig 4D-F
     sc = EXPLORE_SCENARIO

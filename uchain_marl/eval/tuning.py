@@ -1,4 +1,4 @@
-"""Kalman tuning (issue 3, item 5): choose A, Q, R (and P0) of the link filter.
+"""Kalman tuning (docs/research/kalman.md): choose A, Q, R (and P0) of the link filter.
 
 Method. Record simulated episodes (by default uchain-k on the paper's four
 scenarios, seeds from ``TUNING_FIRST_SEED`` so that they are not the

@@ -176,8 +176,9 @@ def scheduled_action(action: np.ndarray, obs: np.ndarray, params: RadioParams, s
     speed, otherwise it decays by ``drift_leak``; it is clipped to +-``drift_max_mps``,
     zero while the relay is not active, and added to the command. Near a turn a relay's
     ToF centering can swing it from wall to wall, and the swing pushes it along the tunnel
-    (docs/research/corner-relay.md#the-corner-relay-drifts-with-its-own-centering): an annealed gain alone holds it away from balance
-    there, the integral holds it against the push."""
+    (docs/research/corner-relay.md#the-corner-relay-drifts-with-its-own-centering): an
+    annealed gain alone holds it away from balance there, the integral holds it against
+    the push."""
     top = params.max_speed_mps
     speed = np.asarray(action, dtype=float) * top
     if "drift_gain" not in schedule:

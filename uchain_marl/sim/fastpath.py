@@ -24,8 +24,8 @@ Floating point: the result is bit-identical to the reference: the same IEEE
 operation in the same order. The logarithms (the RSSI's log10, Box-Muller's log) are
 rng.ln and rng.log10, fdlibm's algorithm from additions, multiplications and one
 division, which the kernels ln_into and log10_into run on SIMD lanes between the
-advance and radio kernels (numpy's own float64 log10 and log1p, which the reference
-used before, are the C library's scalar routines on AVX2 machines, 12-18 ns per
+advance and radio kernels (numpy's own float64 log10 and log1p are the C library's
+scalar routines on AVX2 machines, 12-18 ns per
 element, and SVML on AVX-512 ones, which round differently). The Box-Muller cosine
 is rng.cos_2pi, a polynomial of additions and multiplications (the C library's
 scalar cos cost about a fifth of a step). ``sin`` and ``cos`` of the 2-D headings and
@@ -1246,9 +1246,9 @@ def normals_into(one_minus_u1, u2, exponent):
     is a multiple of 2^-53 in (0, 1], so none is special (the normals no reading uses come
     out too, and are never read).
 
-    A serial call of its own, in the parallel path too: at 1,024 envs on the 2-core
-    development machine, inlined into the radio kernel it cost about 150 us more per
-    step, and on numba's thread pool about 50 us more (not investigated further)."""
+    A serial call of its own, in the parallel path too: inlined into the radio kernel, or
+    spread over numba's thread pool, it makes a step slower (by about 150 and 50 us at
+    1,024 environments on two cores)."""
     n = u2.shape[0]
     _split_range(one_minus_u1, exponent, 0, n)
     for i in range(n):
@@ -1410,11 +1410,10 @@ def slot_tuple(n_slots: int, batch_size: int) -> tuple:
     A tuple's length is part of its numba type, so each slot count gets kernels of its
     own (compiled once, then loaded from numba's cache), in which ``len(slots)`` is a
     constant: LLVM unrolls the loops over slots and links and keeps fewer values in
-    registers. On one thread at 1,024 environments a step took about 35 us less: the
-    advance kernel 178 -> 149 us and radio 92 -> 88 us on paper-explore (5 slots),
-    271 -> 241 us and 107 -> 100 us on random (6 slots). The price is a compilation per
-    slot count, about 25 s for the serial centerline kernels, 27 s more for 2-D and 10 s
-    for the parallel ones on the 2-core development machine, so only batches of
+    registers, which makes a step at 1,024 environments on one thread about a tenth
+    faster. The price is a compilation per slot count (about 25 s for the serial
+    centerline kernels, 27 s more for 2-D and 10 s for the parallel ones on two cores),
+    so only batches of
     SPECIALIZE_MIN_BATCH environments and more get them unless SPECIALIZE_ENV says
     otherwise; the empty tuple selects the kernels that read the count from the arrays.
     """

@@ -84,7 +84,7 @@ class RadioParams:
     # --- onboard Kalman filter (paper Eq. 16-19) ---
     # A, Q and P0 chosen by `uchain tune-kalman` (uchain_marl/eval/tuning.py): the
     # smallest RMSE of the estimate against the true RSSI when the filter is replayed
-    # on recorded paper-explore/a/b/c runs (0.93 dB, against 1.01 dB for the former
+    # on recorded paper-explore/a/b/c runs (0.93 dB, against 1.01 dB for a
     # hand-set A 1.5, Q 0.1, P0 0.1, and 1.74 dB for raw RSSI); R is the model's noise.
     #: A: dB of RSSI change per metre of separation (A * u * dt per step)
     kalman_a_db_per_m: float = 5.0
@@ -215,7 +215,7 @@ RADIO_PRESETS: dict[str, RadioParams] = {
         rssi_lost_db=65.0,
         rssi_takeoff_db=60.0,
         rssi_too_close_db=40.0,
-        kalman_a_db_per_m=1.5,  # not the firmware's (its speed input was always zero): kept as before
+        kalman_a_db_per_m=1.5,  # not the firmware's (its speed input was always zero): the hand-set value
         kalman_q_db2=0.5,
         kalman_r_db2=5.0,
         kalman_p0_db2=5.0,

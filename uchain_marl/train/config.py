@@ -4,9 +4,10 @@
 of :class:`TrainConfig` (nested ``ppo``, ``reward``, ``groups``, ``eval`` and
 ``teacher`` objects, and ``action_schedule``, an object or null); missing keys keep their
 defaults, unknown keys are an error naming the closest valid key.
-``TrainConfig().to_json()`` is a complete example; ``configs/ppo-train.json`` trained
-the shipped ``ppo``'s network (its schedule has since gained the drift integral and the
-base-margin lean, which the shipped policy got after training).
+``TrainConfig().to_json()`` is a complete example; ``configs/ppo-train.json`` holds the
+shipped ``ppo``'s settings (docs/training.md#the-shipped-ppo: its network was trained with
+the schedule's momentum, annealing and reset, and flies with the drift integral and the
+base-margin lean added after training).
 
 The default scenario distribution (domain randomisation): procedural tunnels
 (the ``random`` preset's recipe: 3-6 runs, turns up to 90 degrees, widths
@@ -174,8 +175,8 @@ class TrainConfig:
     #: dynamics of the training chains ("centerline" is the fast mode)
     dynamics: str = "centerline"
     #: torch CPU threads (0: torch's default). One by default: the networks are small,
-    #: and extra threads spin against the simulation on a loaded CPU (50x slower
-    #: tanh on 2 busy cores, measured)
+    #: and extra threads spin against the simulation on a loaded CPU (tanh can run
+    #: 50x slower on 2 busy cores)
     torch_threads: int = 1
 
     def to_json(self) -> dict:
