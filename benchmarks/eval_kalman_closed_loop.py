@@ -1,4 +1,4 @@
-"""Closed-loop check of the Kalman tuning (issue 3, item 5).
+"""Closed-loop check of the Kalman tuning (docs/research/kalman.md).
 
 ``uchain tune-kalman`` ranks filters open loop (replayed on recorded inputs).
 This flies uchain-k with the tuned preset and with the hand-set values
