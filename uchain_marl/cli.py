@@ -1,4 +1,4 @@
-"""The ``uchain`` command (DESIGN.md section 3).
+"""The ``uchain`` command (README.md: a short tour).
 
 Each subcommand lives in its own module exposing ``add_parser(subparsers)`` and
 ``run(args) -> int``; this file only dispatches. Expected problems (bad

@@ -103,7 +103,7 @@ def test_relative_links_resolve(page: Path) -> None:
 def test_code_citations_of_docs_resolve() -> None:
     """Docstrings, comments and data files that cite a docs/ page (and anchor) point at one."""
     files = [*ROOT.glob("uchain_marl/**/*.py"), *ROOT.glob("uchain_marl/**/*.json"),
-             *ROOT.glob("benchmarks/*.py")]
+             *ROOT.glob("benchmarks/*.py"), *ROOT.glob("tests/**/*.py")]
     problems = []
     for path in files:
         for citation in CITATION.findall(path.read_text()):

@@ -38,7 +38,7 @@ WINDOW_S = 20.0
 QUIET = {"noise_var_db2": 0.0, "packet_loss": 0.0, "flow_noise_mps": 0.0}
 #: the worst link may average this much above the max-min optimum, dB
 BOTTLENECK_GAP_DB = 2.0
-#: SPEC section 4's convergence tolerance on the spread of the links, dB
+#: the convergence tolerance (docs/model.md#measures) on the spread of the links, dB
 SPREAD_TOLERANCE_DB = 3.0
 
 

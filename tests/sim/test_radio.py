@@ -24,7 +24,7 @@ def _pts(*xy: tuple[float, float]) -> np.ndarray:
 def test_line_of_sight_law_matches_the_paper_calibration():
     radio = RadioModel(PAPER, STRAIGHT)
     rssi = radio.true_rssi(_pts((0, 0), (0, 0)), _pts((1, 0), (10, 0)))
-    # d0 = 1 cm: 40 at 1 m, 60 at 10 m (SPEC section 2)
+    # d0 = 1 cm: 40 at 1 m, 60 at 10 m (docs/model.md#radio-eq-22)
     np.testing.assert_allclose(rssi, [[40.0, 60.0]], atol=1e-9)
 
 

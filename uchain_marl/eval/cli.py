@@ -1,4 +1,4 @@
-"""``uchain eval``, ``uchain reproduce`` and ``uchain tune-kalman`` (DESIGN.md section 3)."""
+"""``uchain eval``, ``uchain reproduce`` and ``uchain tune-kalman``."""
 
 from __future__ import annotations
 

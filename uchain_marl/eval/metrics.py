@@ -1,4 +1,4 @@
-"""Episode metrics from a trace (SPEC section 4, DESIGN section 4): one
+"""Episode metrics from a trace (docs/model.md#measures): one
 implementation used by ``uchain simulate``, ``uchain eval`` and the
 environment, so the same seed gives the same numbers through every path.
 
@@ -6,7 +6,7 @@ All signal measures use the true, noiseless link RSSI. The oracle keys come
 from :mod:`uchain_marl.eval.oracle` (computed from the map and radio stored in
 the trace's metadata); pass ``oracle=None`` to skip them (they are then null).
 
-Definitions (beyond SPEC section 4, where it leaves a choice):
+Definitions (beyond docs/model.md#measures, where it leaves a choice):
 
 - ``unneeded_takeoffs`` (oracle): take-off decisions after which the relays
   already launched could have kept every link at or under s_min for the rest
@@ -49,13 +49,13 @@ METRIC_KEYS = (
     "bottleneck_gap_db", "converged", "convergence_time_s", "position_std_m",
     "mean_speed_mps", "connected_fraction", "delivery_ratio",
 )
-#: keys beyond DESIGN.md section 4 (appended, so the contract's columns keep their order)
+#: keys beyond METRIC_KEYS, the contract (appended, so the contract's columns keep their order)
 EXTRA_METRIC_KEYS = ("settled_bottleneck_gap_db", "direction_reversals_per_min",
                      "noise_triggered_takeoffs")
 #: bumped whenever a metric's definition changes (part of an evaluation's configuration)
 METRICS_VERSION = 3
 ALL_METRIC_KEYS = METRIC_KEYS + EXTRA_METRIC_KEYS
-#: spread of the links under which the chain counts as converged, dB (SPEC section 4)
+#: spread of the links under which the chain counts as converged, dB (docs/model.md#measures)
 CONVERGENCE_TOLERANCE_DB = 3.0
 #: the spread is judged on its moving average over this window, seconds. A
 #: relay at equilibrium near a corner keeps moving by a few centimetres under
@@ -160,7 +160,7 @@ def compute_metrics(
     tolerance_db: float = CONVERGENCE_TOLERANCE_DB,
     window_s: float = CONVERGENCE_WINDOW_S,
 ) -> dict:
-    """The DESIGN.md section 4 keys (then EXTRA_METRIC_KEYS) for one episode.
+    """The METRIC_KEYS (then EXTRA_METRIC_KEYS) for one episode.
 
     ``oracle``: "default" (the harness's oracle), a callable returning the
     oracle keys, or None (oracle keys null).

@@ -1,4 +1,4 @@
-"""The oracle: the best any chain could do on a map (SPEC section 4).
+"""The oracle: the best any chain could do on a map (docs/model.md#measures).
 
 For a head abscissa ``h``, a relay count ``n`` and a map, the oracle bottleneck
 is the smallest possible worst link ``min over x_1..x_n of max_i RSSI_i`` over
@@ -366,7 +366,7 @@ def oracle_bottleneck_series_db(trace: Trace) -> np.ndarray:
 
 
 def trace_oracle_metrics(trace: Trace) -> dict:
-    """The oracle keys of DESIGN.md section 4 for one trace (see metrics.py)."""
+    """The oracle keys of METRIC_KEYS for one trace (see metrics.py)."""
     from .metrics import oracle_metrics
 
     return oracle_metrics(trace, trace_oracle(trace), oracle_bottleneck_series_db(trace))

@@ -8,8 +8,8 @@ Two evaluations (each resumable in its own folder):
   (Fig. 4D-F: T0 launches an unneeded relay on a noise spike; K converges faster
   than T5 and oscillates less than T0).
 
-The report (``OUT/reproduction.md``) sets each claim of SPEC section 5 beside
-the measured figure and says whether it holds.
+The report (``OUT/reproduction.md``) sets each claim of the paper
+(docs/model.md#what-the-paper-reports) beside the measured figure and says whether it holds.
 """
 
 from __future__ import annotations

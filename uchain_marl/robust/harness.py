@@ -5,7 +5,7 @@ Episodes of one scenario and policy fly together in one batched
 ``k`` of a batch gives the same trace as ``run_episode`` with its seed (tested),
 so batching changes only the speed.
 
-Per fault (SPEC section 4 measures, on the true noiseless links), from the
+Per fault (docs/model.md#measures, on the true noiseless links), from the
 fault's onset ``at_s`` to the end of the episode:
 
 - a step is **usable** when every link is under the lost threshold and no

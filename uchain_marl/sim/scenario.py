@@ -1,4 +1,4 @@
-"""Scenario files: the one format for presets and users' maps (DESIGN.md section 5).
+"""Scenario files: the one format for presets and users' maps (docs/scenarios.md).
 
 A scenario names a tunnel (a centerline and width, or a procedural recipe), a
 head script, a relay pool, a start mode, a duration, a radio preset (or
