@@ -25,6 +25,7 @@ from pathlib import Path
 import pytest
 
 from uchain_marl.envs import uchain_v0
+from uchain_marl.eval.metrics import ALL_METRIC_KEYS
 from uchain_marl.sim.observation import OBS_FIELDS
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -122,6 +123,12 @@ def test_readme_is_a_manual() -> None:
 def test_observation_fields_are_documented_in_order() -> None:
     rows = re.findall(r"^\| (\d+) \| `(\w+)` \|", (ROOT / "docs/training.md").read_text(), re.M)
     assert [(int(i), name) for i, name in rows] == [(i, name) for i, (name, _) in enumerate(OBS_FIELDS)]
+
+
+def test_metric_keys_are_documented_in_order() -> None:
+    text = (ROOT / "docs/model.md").read_text()
+    section = text.split("### metrics.json", 1)[1].split("\n#", 1)[0]
+    assert tuple(re.findall(r"`(\w+)`", section.split("in this order", 1)[1])) == ALL_METRIC_KEYS
 
 
 def _tested_blocks() -> list[tuple[str, str]]:
