@@ -56,9 +56,11 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
     ``uchain_marl.sim.observation.OBS_FIELDS``: active flag, raw front/back
     RSSI with validity flags, filtered RSSI with validity flags, filter
     variances, own speed, neighbours' reported speeds, whether the neighbours
-    are the head / the base, margins to the take-off and lost thresholds, and
-    lost-link flags. RSSI fields are ``(rssi_db - 60) / 10``. Inactive relays
-    observe zeros with ``active = 0``.
+    are the head / the base, margins to the take-off and lost thresholds,
+    lost-link flags, slow link estimates, the last command, the ``settled``
+    timer and the ``sway`` average (docs/training.md#observation-layouts).
+    RSSI fields are ``(rssi_db - 60) / 10``. Inactive relays observe zeros
+    with ``active = 0``.
 
     ## Rewards
     One team reward, the same for every relay, each step::
