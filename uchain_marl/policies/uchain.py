@@ -25,7 +25,8 @@ heavy-ball momentum (a share of the relay's last command is kept) and a gain
 annealed by the time the relay has been balanced (the ``settled`` field). The
 momentum shortens the convergence tail that makes most of uchain-k's position
 std, the annealing keeps the noise it would amplify out once balanced
-(docs/eval-notes.md, sections f and g). It is memoryless in the observation,
+(docs/research/position-std.md#the-convergence-tail,
+docs/research/momentum-annealing.md). It is memoryless in the observation,
 so an MLP can be cloned from it (the PPO warm start, ``TrainConfig.teacher``).
 """
 

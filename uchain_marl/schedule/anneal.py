@@ -2,9 +2,10 @@
 
 t is the time the relay has been balanced, read back from the ``settled`` observation
 field (``settled = t / (t + settle_time_scale_s)``). Once balanced, a smaller gain keeps
-the filtered noise out of the command. ``reset_db``: t counts as 0 while the relay's two
-(fast) filtered estimates differ by more than this, so that a chain pulled apart regains
-its full gain at once (the slow estimates, which ``settled`` follows, lag behind).
+the filtered noise out of the command (docs/research/momentum-annealing.md).
+``reset_db``: t counts as 0 while the relay's two (fast) filtered estimates differ by more
+than this, so that a chain pulled apart regains its full gain at once (the slow
+estimates, which ``settled`` follows, lag behind).
 """
 
 from __future__ import annotations

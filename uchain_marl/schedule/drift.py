@@ -1,8 +1,9 @@
 """The drift integral: a per-relay integral of the gained speed while the relay sways.
 
 Near a turn a relay's ToF centering can swing it from wall to wall, and the swing pushes
-it along the tunnel: an annealed gain alone holds it away from balance there, the
-integral holds it against the push. While the relay sways (its lateral speed's rms, from
+it along the tunnel (docs/research/corner-relay.md#the-corner-relay-drifts-with-its-own-centering):
+an annealed gain alone holds it away from balance there, the integral holds it against
+the push. While the relay sways (its lateral speed's rms, from
 the ``sway`` field, over ``drift_sway_mps``) the integral adds ``drift_gain`` times the
 gained speed each step, otherwise it decays by ``drift_leak``; it is clipped to
 +-``drift_max_mps``, zero while the relay is not active, and added to the command.

@@ -7,7 +7,8 @@ beyond (``back_raw`` where a packet arrived, ``back_filtered`` and ``back_slow``
 the back margins lowered by as much). Near s_min that relay so balances with the base's
 link a little stronger than its front one. The base launches a relay on its own noisy
 estimate of that link: a chain balanced right at the level the head's position needs
-keeps it within noise of s_min, and noise launches relays the chain never needed.
+keeps it within noise of s_min, and noise launches relays the chain never needed
+(docs/research/take-offs.md#the-base-margin-lean).
 """
 
 from __future__ import annotations

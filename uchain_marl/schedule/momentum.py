@@ -3,7 +3,7 @@
 The ``last_command`` observation field (x top speed) is the command the relay flew last
 period, after the safety rules. Keeping a share of it shortens the convergence tail of
 a proportional law: the relay keeps moving toward balance instead of slowing down as the
-imbalance shrinks.
+imbalance shrinks (docs/research/position-std.md#the-convergence-tail).
 """
 
 from __future__ import annotations
