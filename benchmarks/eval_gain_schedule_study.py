@@ -18,7 +18,7 @@ its ratio to uchain-k's. The laws:
 - ``uchain-ma``: the package's momentum 0.7 + anneal-2 law;
 - ``ppo``: the shipped learned policy;
 - ``ppo+momentum-B+anneal-T`` (either part may be left out): the shipped
-  ``ppo``'s network with this action schedule (policies.learned, step 4) in
+  ``ppo``'s network with this action schedule (uchain_marl.schedule) in
   place of its own (docs/research/schedule-in-the-loop.md#after-a-network-not-trained-for-it
   flies a network trained without any schedule this way).
 
