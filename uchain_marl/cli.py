@@ -11,16 +11,15 @@ from __future__ import annotations
 import argparse
 import csv
 import importlib
-import json
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from .cliargs import nonneg_int
 from .errors import UChainError
+from .io import open_atomic, write_json_atomic
 
 #: subcommand modules, in help order; each exposes add_parser() and run()
 COMMAND_MODULES = (
@@ -36,20 +35,6 @@ class UsageError(UChainError):
     """A bad command-line value (exit 2)."""
 
 
-def write_json_atomic(path: Path, data: dict) -> None:
-    """Write JSON via a temp file renamed into place: never half-written."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=2, sort_keys=False)
-            fh.write("\n")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
 # ------------------------------------------------------------------ simulate
 def _trace_csv(trace, path: Path) -> None:
     """A wide CSV of the trace for spreadsheets (the .npz is the full record)."""
@@ -59,21 +44,15 @@ def _trace_csv(trace, path: Path) -> None:
     for kind in ("true", "raw", "filtered"):
         header += [f"link_{i}_{kind}_db" for i in range(n_links)]
     header += [f"relay_{r + 1}_status" for r in range(trace["status"].shape[1])]
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            writer = csv.writer(fh)
-            writer.writerow(header)
-            for k in range(len(t)):
-                row = [f"{t[k]:.3f}"] + [f"{v:.4f}" for v in trace["position_m"][k]]
-                for kind in ("link_true_db", "link_raw_db", "link_filtered_db"):
-                    row += ["" if np.isnan(v) else f"{v:.3f}" for v in trace[kind][k]]
-                row += [str(int(v)) for v in trace["status"][k]]
-                writer.writerow(row)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with open_atomic(path, "w") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(header)
+        for k in range(len(t)):
+            row = [f"{t[k]:.3f}"] + [f"{v:.4f}" for v in trace["position_m"][k]]
+            for kind in ("link_true_db", "link_raw_db", "link_filtered_db"):
+                row += ["" if np.isnan(v) else f"{v:.3f}" for v in trace[kind][k]]
+            row += [str(int(v)) for v in trace["status"][k]]
+            writer.writerow(row)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -92,7 +71,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     trace.meta["launch_times_s"] = launches
     trace.save(out / "trace.npz")
     _trace_csv(trace, out / "trace.csv")
-    write_json_atomic(out / "metrics.json", metrics)
+    write_json_atomic(out / "metrics.json", metrics, indent=2)
     from .sim.core import ChainSim
 
     tunnel = ChainSim(scenario, 1)

@@ -10,13 +10,12 @@ is not in the chain. Saved as a compressed ``.npz`` plus JSON metadata.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from .io import open_atomic
 from .sim.core import BACK, ChainSim, StepResult
 
 TRACE_VERSION = 1
@@ -63,19 +62,10 @@ class Trace:
 
     def save(self, path: str | Path) -> Path:
         """Write atomically (a temp file renamed into place)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
-        os.close(fd)
-        try:
-            meta = {"trace_version": TRACE_VERSION, **self.meta}
-            with open(tmp, "wb") as fh:
-                np.savez_compressed(fh, meta=np.array(json.dumps(meta)), **self.arrays)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-        return path
+        meta = {"trace_version": TRACE_VERSION, **self.meta}
+        with open_atomic(path, "wb") as fh:
+            np.savez_compressed(fh, meta=np.array(json.dumps(meta)), **self.arrays)
+        return Path(path)
 
     @staticmethod
     def load(path: str | Path) -> Trace:
@@ -109,8 +99,61 @@ def episode_meta(scenario, policy_name: str, seed: int | None, sim: ChainSim, en
     }
 
 
+def step_rows(sim: ChainSim, result: StepResult | None) -> dict[str, np.ndarray]:
+    """Every environment's row (B, ...) of each trace array but the commands, from the
+    sim's state after ``result``'s step (``None``: the state after a reset).
+
+    Fresh arrays: the sim may overwrite its own in the next step.
+    """
+    true = sim.link_true_db() if result is None else result.link_true_db
+    back = np.s_[:, :-1, BACK]
+    received = sim.received[back]
+    members = ~np.isnan(true)
+    return {
+        "time_s": sim.t.copy(),
+        "position_m": sim.s.copy(),
+        "xy_m": sim.xy.copy(),
+        "status": sim.status.copy(),
+        "link_true_db": true.copy(),
+        "link_raw_db": np.where(received, sim.raw[back], np.nan),
+        "link_filtered_db": np.where(sim.init[back], sim.est[back], np.nan),
+        "connected": np.all(~members | (true <= sim.params.rssi_lost_db), axis=1),
+        # a head packet crosses every hop: each hop's packet must arrive (both ends hear)
+        "delivered": np.all(~members | received, axis=1),
+    }
+
+
+class BatchRecorder:
+    """Collects every environment of a ChainSim batch, one row per step, with no loop
+    over the environments; :meth:`traces` splits the rows into one trace each."""
+
+    def __init__(self, sim: ChainSim):
+        self.sim = sim
+        self.rows: dict[str, list[np.ndarray]] = {name: [] for name in TRACE_ARRAYS}
+
+    def record(self, result: StepResult | None) -> None:
+        """One row per environment: after ``result``'s step, or after the reset (``None``,
+        commands zero)."""
+        sim = self.sim
+        for name, value in step_rows(sim, result).items():
+            self.rows[name].append(value)
+        if result is None:
+            self.rows["head_command_mps"].append(np.zeros(sim.batch_size))
+            self.rows["relay_command_mps"].append(np.zeros((sim.batch_size, sim.n_relays)))
+        else:
+            self.rows["head_command_mps"].append(sim.head_cmd.copy())
+            self.rows["relay_command_mps"].append(sim.relay_cmd.copy())
+
+    def traces(self, metas: list[dict]) -> list[Trace]:
+        """One trace per environment, with its metadata."""
+        stacked = {name: np.stack(rows) for name, rows in self.rows.items()}
+        return [Trace({name: np.ascontiguousarray(arr[:, k]) for name, arr in stacked.items()}, meta)
+                for k, meta in enumerate(metas)]
+
+
 class TraceRecorder:
-    """Collects one environment of a ChainSim batch, one row per step."""
+    """Collects one environment of a ChainSim batch, one row per step, with the commands
+    given by the caller (the PettingZoo environment's view)."""
 
     def __init__(self, sim: ChainSim, env_index: int = 0):
         self.sim = sim
@@ -118,29 +161,10 @@ class TraceRecorder:
         self.rows: dict[str, list] = {name: [] for name in TRACE_ARRAYS}
 
     def record(self, result: StepResult | None, head_cmd: float, relay_cmd: np.ndarray) -> None:
-        sim, k = self.sim, self.k
-        true = sim.link_true_db()[k] if result is None else result.link_true_db[k]
-        lost = sim.params.rssi_lost_db
-        rows = self.rows
-        rows["time_s"].append(float(sim.t[k]))
-        rows["position_m"].append(sim.s[k].copy())
-        rows["xy_m"].append(sim.xy[k].copy())
-        rows["status"].append(sim.status[k].copy())
-        rows["link_true_db"].append(true.copy())
-        received = sim.received[k, :-1, BACK]
-        rows["link_raw_db"].append(np.where(received, sim.raw[k, :-1, BACK], np.nan))
-        rows["link_filtered_db"].append(np.where(sim.init[k, :-1, BACK], sim.est[k, :-1, BACK], np.nan))
-        rows["head_command_mps"].append(float(head_cmd))
-        rows["relay_command_mps"].append(np.asarray(relay_cmd, dtype=float).copy())
-        valid = true[~np.isnan(true)]
-        rows["connected"].append(bool(np.all(valid <= lost)))
-        # a head packet crosses every hop: each hop's packet must arrive (both ends hear)
-        members = ~np.isnan(true)
-        hop_ok = sim.received[k, :-1, BACK][members]
-        rows["delivered"].append(bool(np.all(hop_ok)))
+        for name, value in step_rows(self.sim, result).items():
+            self.rows[name].append(value[self.k])
+        self.rows["head_command_mps"].append(float(head_cmd))
+        self.rows["relay_command_mps"].append(np.asarray(relay_cmd, dtype=float).copy())
 
     def trace(self, meta: dict) -> Trace:
-        arrays = {}
-        for name, rows in self.rows.items():
-            arrays[name] = np.asarray(rows)
-        return Trace(arrays, meta)
+        return Trace({name: np.asarray(rows) for name, rows in self.rows.items()}, meta)

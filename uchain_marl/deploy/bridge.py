@@ -35,6 +35,7 @@ from typing import TextIO
 
 import numpy as np
 
+from ..io import write_json_atomic
 from ..policies.registry import make_policy
 from ..sim.core import ARMING, FLYING, GONE, GROUND, ChainSim
 from ..sim.scenario import Scenario, load_scenario
@@ -549,8 +550,6 @@ def fly(config: FlightConfig) -> FlightResult:
     """
     import cflib.crtp
 
-    from ..cli import write_json_atomic
-
     cflib.crtp.init_drivers()
     bridge = _Bridge(config)
     failure: BaseException | None = None
@@ -573,7 +572,7 @@ def fly(config: FlightConfig) -> FlightResult:
         except Exception as err:  # the trace is saved: the harness can be rerun on it
             logger.warning("no metrics for this flight's trace: %r", err)
         if config.out is not None and metrics:
-            write_json_atomic(Path(config.out) / "metrics.json", metrics)
+            write_json_atomic(Path(config.out) / "metrics.json", metrics, indent=2)
     if isinstance(failure, FlightAborted):
         raise failure
     if isinstance(failure, KeyboardInterrupt):
