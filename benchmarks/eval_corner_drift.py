@@ -49,7 +49,7 @@ def relay_rows(scenario: str, law: str, seed: int, dynamics: str) -> list[dict]:
 
     steps: list[tuple] = []
 
-    def record(sim) -> None:  # after each step: environment 0's slots
+    def record(sim, _result) -> None:  # after each step: environment 0's slots
         heading = sim.tunnels.point_at(sim.s)[1][0]  # the centerline's heading at each slot
         tof, ratio = sim.tof[0], sim.params.wall_invalid_ratio
         mode = 2 * _side_valid(tof[:, NW], tof[:, SW], ratio) + _side_valid(tof[:, NE], tof[:, SE], ratio)

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .io import open_atomic
-from .sim.core import BACK, ChainSim, StepResult
+from .sim.core import ARMING, BACK, FLYING, ChainSim, StepResult
 
 TRACE_VERSION = 1
 #: per-step arrays and their shapes (T steps, N slots, L = N - 1 links)
@@ -24,7 +24,7 @@ TRACE_ARRAYS = {
     "time_s": "(T,)",
     "position_m": "(T, N) abscissa of every slot (head, relays, base)",
     "xy_m": "(T, N, 2)",
-    "status": "(T, R) 0 ground, 1 arming, 2 flying, 3 gone",
+    "status": "(T, R) 0 ground, 1 arming, 2 flying, 3 gone (landed, lost, or lost on the ground)",
     "link_true_db": "(T, L) true noiseless RSSI of each member's back link",
     "link_raw_db": "(T, L) raw RSSI that slot i received from its back neighbour (NaN if lost)",
     "link_filtered_db": "(T, L) slot i's Kalman estimate of its back link (NaN if none)",
@@ -33,6 +33,17 @@ TRACE_ARRAYS = {
     "connected": "(T,) every link below the lost threshold",
     "delivered": "(T,) a packet sent by the head this step would reach the base",
 }
+
+
+def relays_flown(status: np.ndarray) -> np.ndarray:
+    """(R,) the relays that joined the chain at some step of ``status`` (T, R); a relay
+    the pool lost on the ground is gone without ever having flown."""
+    return np.any(status == FLYING, axis=0)
+
+
+def in_air(status: np.ndarray) -> np.ndarray:
+    """Where a relay has left the ground and is still up: arming or flying (same shape)."""
+    return (status == ARMING) | (status == FLYING)
 
 
 @dataclass
@@ -55,7 +66,7 @@ class Trace:
         t = self.arrays["time_s"]
         out = []
         for r in range(status.shape[1]):
-            flying = np.flatnonzero(status[:, r] >= 2)
+            flying = np.flatnonzero(status[:, r] == FLYING)
             if len(flying):
                 out.append(float(t[flying[0]]))
         return sorted(out)

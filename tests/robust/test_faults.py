@@ -30,7 +30,7 @@ def test_relay_loss_neighbours_reequalise_and_a_spare_takes_off():
         faults=[{"kind": "relay_loss", "relay": 1, "at_s": loss_s}])
     head_back = []
     trace = run_episode(scn, "uchain-k",
-                        on_step=lambda sim: head_back.append(sim.neighbours[0, 0, BACK]))
+                        on_step=lambda sim, _result: head_back.append(sim.neighbours[0, 0, BACK]))
     t, status, links = trace["time_s"], trace["status"], trace["link_true_db"]
     before, after = t < loss_s - 1e-9, t >= loss_s + 1.0
     assert status[before][-1, 0] == FLYING and np.all(status[after, 0] == GONE)

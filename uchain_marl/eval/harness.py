@@ -1,19 +1,26 @@
 """Replicated comparisons: scenarios x policies x seeds, in parallel, resumable.
 
 Every policy flies the same seeds on every scenario (paired comparison: seed
-``first_seed + i`` for replicate ``i``). Each run is one task for a worker
-process: it flies the episode through :func:`uchain_marl.runner.run_episode`,
-computes the metrics with :func:`uchain_marl.eval.metrics.compute_metrics`,
-and writes ``OUT/runs/<run id>.json`` atomically (metrics plus a 1 s series of
-the bottleneck, the oracle and the relays in flight, for the figures). A
-re-run with the same configuration skips the runs already written, so a
-killed evaluation loses only the runs in flight; ``runs.csv`` and the
-summaries are rebuilt from the run files at the end, in plan order, so they
-do not depend on the number of workers or on the order runs finished.
+``first_seed + i`` for replicate ``i``). The seeds of one (scenario, policy)
+cell fly together, in chunks of at most ``MAX_BATCH``, in one batched rollout
+(:func:`uchain_marl.rollout.rollout`; each seed's trace is the one it flies
+alone); a chunk is one task for a worker process, which computes each run's
+metrics with :func:`uchain_marl.eval.metrics.compute_metrics` and writes
+``OUT/runs/<run id>.json`` atomically (metrics plus a 1 s series of the
+bottleneck, the oracle and the relays in flight, for the figures). A re-run
+with the same configuration skips the runs already written (a run file that
+does not hold a well-formed record of its run is redone), so a killed
+evaluation loses only the chunks in flight; ``runs.csv`` and the summaries are
+rebuilt from the run files at the end, in plan order. The oracle's levels are
+a function of the map, the radio and the problem alone (see
+:mod:`uchain_marl.eval.oracle`), so the results do not depend on the number of
+workers, the chunks or the order runs finished. Workers exit when the
+evaluating process dies, however it dies.
 
-``OUT/config.json`` records the configuration, including the resolved
-scenarios (map, radio preset values): an output folder holding results of a
-different configuration is refused, and nothing in it is touched.
+``OUT/config.json`` records the configuration: the resolved scenarios (map,
+radio preset values) and the SHA-256 of every scenario and policy file read.
+An output folder holding results of a different configuration, or of files
+whose contents changed since, is refused, and nothing in it is touched.
 """
 
 from __future__ import annotations
@@ -21,27 +28,48 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
+import math
 import os
 import re
-import tempfile
-from collections.abc import Callable, Sequence
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
+from typing import Any, TypeVar
 
 import numpy as np
 
 from ..errors import UChainError
+from ..io import write_json_atomic, write_text_atomic
 from .metrics import ALL_METRIC_KEYS, METRICS_VERSION
 
 #: the reference of the paired differences when it is among the policies
 DEFAULT_REFERENCE = "uchain-k"
 #: sampling period of the per-run series kept for the figures, seconds
 SERIES_PERIOD_S = 1.0
+#: the series every run record keeps
+SERIES_KEYS = ("time_s", "bottleneck_db", "oracle_db", "relays_flying")
 CONFIG_FILE = "config.json"
 RUNS_DIR = "runs"
-CONFIG_VERSION = 1
+CONFIG_VERSION = 2
+#: most seeds of one cell flown in one batch (one worker task)
+MAX_BATCH = 64
+#: how often a worker checks that the evaluating process is alive, seconds
+PARENT_POLL_S = 0.5
+#: exit status of a worker whose parent died
+ORPHAN_EXIT_CODE = 1
+#: digits of a label's hash suffix (policy and scenario paths)
+LABEL_HASH_DIGITS = 8
+#: metric keys holding text, and the one holding a flag; the others hold numbers (or null)
+TEXT_METRICS = ("scenario", "policy")
+FLAG_METRICS = ("converged",)
+
+Task = TypeVar("Task")
+Result = TypeVar("Result")
 
 
 class EvalError(UChainError):
@@ -96,7 +124,7 @@ class EvalConfig:
         labels: dict[str, str] = {}
         for spec in self.scenarios:
             scn = load_scenario(spec)
-            label = _safe_label(scn.name)
+            label = run_label(scn.name)
             if label in labels:
                 raise EvalError(f"scenarios: {spec!r} and {labels[label]!r} share the name {scn.name!r}")
             labels[label] = spec
@@ -105,11 +133,16 @@ class EvalConfig:
         return out
 
     def check_policies(self) -> None:
-        """Raise on unknown policy names (before any run starts)."""
+        """Raise on unknown policy names, and on two specs naming one file (before any run)."""
         from ..policies.registry import make_policy
 
+        files: dict[tuple[str, ...], str] = {}
         for name in self.policies:
             make_policy(name)
+            sources = tuple(str(path.resolve()) for path in policy_sources(name))
+            if sources and sources in files:
+                raise EvalError(f"policies: {files[sources]!r} and {name!r} are the same policy file")
+            files[sources] = name
 
     def plan(self) -> list[RunSpec]:
         scenarios = self.resolved_scenarios()
@@ -118,8 +151,11 @@ class EvalConfig:
             name = scenarios[spec]["name"]
             for policy in self.policies:
                 for seed in self.seeds:
-                    run_id = f"{_safe_label(name)}--{_safe_label(policy)}--s{seed}"
+                    run_id = f"{run_label(name)}--{run_label(policy)}--s{seed}"
                     runs.append(RunSpec(run_id, spec, policy, seed))
+        ids = [r.run_id for r in runs]
+        if len(set(ids)) != len(ids):  # run_label is injective up to a hash collision
+            raise EvalError("policies: two of them get the same run ids; rename one of the files")
         return runs
 
     def fingerprint(self) -> dict:
@@ -132,44 +168,107 @@ class EvalConfig:
             "first_seed": self.first_seed,
             "dynamics": self.dynamics,
             "resolved": self.resolved_scenarios(),
+            "files": {
+                "scenarios": {spec: _digests(scenario_sources(spec)) for spec in self.scenarios},
+                "policies": {spec: _digests(policy_sources(spec)) for spec in self.policies},
+            },
         }
         digest = hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()[:16]
         return {"hash": digest, **content}
 
 
-def _safe_label(text: str) -> str:
-    """A file-name-safe label (policy paths become their stem)."""
-    stem = Path(text).stem if ("/" in text or os.sep in text) else text
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", stem) or "x"
+_SAFE = re.compile(r"[A-Za-z0-9_.-]+")
+
+
+def run_label(text: str) -> str:
+    """A file-name-safe label, distinct for distinct texts: a safe text is its own label;
+    any other (a path, odd characters) is its safe stem and a hash of the whole text."""
+    if _SAFE.fullmatch(text) and not text.startswith("."):
+        return text
+    stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", Path(text).stem).lstrip(".") or "x"
+    return f"{stem}-{hashlib.sha256(text.encode()).hexdigest()[:LABEL_HASH_DIGITS]}"
+
+
+def scenario_sources(spec: str) -> list[Path]:
+    """The file a scenario spec reads (a preset's own file in the package)."""
+    from importlib import resources
+
+    from ..sim.scenario import preset_names
+
+    if spec in preset_names():
+        return [Path(str(resources.files("uchain_marl") / "scenarios" / f"{spec}.json"))]
+    return [Path(spec)]
+
+
+def policy_sources(spec: str) -> list[Path]:
+    """The files a policy spec reads (none for the analytic policies)."""
+    from ..policies.learned import SHIPPED_NAME, policy_files, shipped_policy_path
+    from ..policies.registry import policy_names
+
+    if spec == SHIPPED_NAME:
+        return list(policy_files(shipped_policy_path()))
+    if spec in policy_names():
+        return []
+    return list(policy_files(spec))
+
+
+def _digests(paths: Iterable[Path]) -> dict[str, str]:
+    """File name -> SHA-256 of its contents."""
+    out = {}
+    for path in paths:
+        try:
+            out[path.name] = hashlib.sha256(path.read_bytes()).hexdigest()
+        except OSError as exc:
+            raise EvalError(f"{path}: cannot read: {exc}") from None
+    return out
 
 
 # ------------------------------------------------------------------ workers
-def run_one(task: dict) -> dict:
-    """Fly one run and write its record atomically (top level: spawn-safe)."""
-    from ..runner import run_episode
-    from ..sim.core import FLYING
+def run_chunk(task: dict) -> list[dict]:
+    """Fly the seeds of one chunk in one batch and write one record per run (spawn-safe)."""
+    from ..rollout import rollout
     from ..sim.scenario import parse_scenario
-    from .metrics import compute_metrics
-    from .oracle import oracle_bottleneck_series_db
 
+    if _digests(policy_sources(task["policy"])) != task["policy_files"]:
+        raise EvalError(f"{task['policy']}: the policy's files changed during the evaluation")
     scenario = parse_scenario(task["scenario_raw"], task["scenario"])
-    trace = run_episode(scenario, task["policy"], seed=task["seed"], dynamics=task["dynamics"])
-    metrics = compute_metrics(trace)
-    metrics["policy"] = task["policy"]  # the name the user asked for (paths stay paths)
+    try:
+        flown = rollout(scenario, task["policy"], [run["seed"] for run in task["runs"]],
+                        dynamics=task["dynamics"])
+        records = [run_record(trace, run["run_id"], task["policy"], task["config_hash"])
+                   for run, trace in zip(task["runs"], flown.traces, strict=True)]
+    except UChainError:
+        raise
+    except Exception as exc:  # a bug, not bad input: name the runs it hit
+        ids = [run["run_id"] for run in task["runs"]]
+        raise EvalError(f"runs {ids[0]} .. {ids[-1]} failed: {type(exc).__name__}: {exc}") from None
+    for run, record in zip(task["runs"], records, strict=True):
+        write_json_atomic(Path(run["path"]), record)
+    return records
+
+
+def run_record(trace, run_id: str, policy: str, config_hash: str) -> dict:
+    """The record of one run: metrics, launches, final positions and the figures' series."""
+    from ..sim.core import FLYING
+    from .metrics import compute_metrics
+    from .oracle import oracle_bottleneck_series_db, trace_oracle_metrics
+
+    oracle_db = oracle_bottleneck_series_db(trace)
+    metrics = compute_metrics(trace, oracle=lambda tr: trace_oracle_metrics(tr, oracle_db))
+    metrics["policy"] = policy  # the name the user asked for (paths stay paths)
     t = trace["time_s"]
     step = max(int(round(SERIES_PERIOD_S / float(np.median(np.diff(t))))), 1)
-    links = trace["link_true_db"]
     series = {
         "time_s": t[::step],
-        "bottleneck_db": np.nanmax(links, axis=1)[::step],
-        "oracle_db": oracle_bottleneck_series_db(trace)[::step],
+        "bottleneck_db": np.nanmax(trace["link_true_db"], axis=1)[::step],
+        "oracle_db": oracle_db[::step],
         "relays_flying": np.sum(trace["status"] == FLYING, axis=1)[::step],
     }
     flying_final = trace["status"][-1] == FLYING
     instant = compute_metrics(trace, oracle=None, window_s=0.0)
-    record = {
-        "run_id": task["run_id"],
-        "config_hash": task["config_hash"],
+    return {
+        "run_id": run_id,
+        "config_hash": config_hash,
         "metrics": metrics,
         "launch_times_s": trace.launch_times_s(),
         "final_relay_positions_m": trace["position_m"][-1, 1:-1][flying_final].tolist(),
@@ -177,45 +276,33 @@ def run_one(task: dict) -> dict:
         "convergence_time_instant_s": instant["convergence_time_s"],
         "series": {k: [round(float(v), 4) for v in arr] for k, arr in series.items()},
     }
-    write_json_atomic(Path(task["path"]), record)
-    return record
 
 
-def write_json_atomic(path: Path, data: dict) -> None:
-    """Write JSON via a temp file renamed into place: never half-written."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=1)
-            fh.write("\n")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+def _watch_parent(parent_pid: int) -> None:
+    """Exit this process as soon as ``parent_pid`` is no longer its parent (it died)."""
+    while os.getppid() == parent_pid:
+        time.sleep(PARENT_POLL_S)
+    os._exit(ORPHAN_EXIT_CODE)
 
 
-def write_text_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+def _worker_init(parent_pid: int) -> None:
+    """Worker start: a daemon thread ends the worker when the evaluating process dies."""
+    threading.Thread(target=_watch_parent, args=(parent_pid,), name="parent-watch", daemon=True).start()
 
 
 # ------------------------------------------------------------------- driver
 def prepare_output(out: Path, fingerprint: dict) -> None:
     """Claim ``out`` for this configuration, or refuse (nothing is touched)."""
     config_path = out / CONFIG_FILE
+    if out.exists() and not out.is_dir():
+        raise EvalError(f"{out}: not a folder; use another --out")
     if config_path.exists():
         try:
             existing = json.loads(config_path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise EvalError(f"{config_path}: unreadable ({exc}); use another --out") from None
+        if not isinstance(existing, dict):
+            raise EvalError(f"{config_path}: not a uchain eval configuration; use another --out")
         if existing.get("hash") != fingerprint["hash"]:
             differs = [k for k in fingerprint if k != "hash" and existing.get(k) != fingerprint[k]]
             raise EvalError(
@@ -229,18 +316,56 @@ def prepare_output(out: Path, fingerprint: dict) -> None:
     write_json_atomic(config_path, fingerprint)
 
 
+def valid_record(record: Any, spec: RunSpec, config_hash: str) -> bool:
+    """Whether ``record`` is a well-formed record of run ``spec`` under this configuration."""
+    if not isinstance(record, dict) or record.get("config_hash") != config_hash \
+            or record.get("run_id") != spec.run_id:
+        return False
+    metrics = record.get("metrics")
+    if not isinstance(metrics, dict) or set(metrics) != set(ALL_METRIC_KEYS):
+        return False
+    for key, value in metrics.items():
+        if value is None:
+            continue
+        if key in TEXT_METRICS:
+            ok = isinstance(value, str)
+        elif key in FLAG_METRICS:
+            ok = isinstance(value, bool)
+        else:
+            ok = _is_number(value)
+        if not ok:
+            return False
+    if metrics["seed"] != spec.seed or metrics["policy"] != spec.policy or metrics["converged"] is None:
+        return False
+    series = record.get("series")
+    if not isinstance(series, dict) or set(series) != set(SERIES_KEYS):
+        return False
+    lengths = {len(v) if isinstance(v, list) else -1 for v in series.values()}
+    if len(lengths) != 1 or -1 in lengths or not all(_is_number(x) for v in series.values() for x in v):
+        return False
+    instant = record.get("convergence_time_instant_s")
+    return (_number_list(record.get("launch_times_s")) and _number_list(record.get("final_relay_positions_m"))
+            and (instant is None or _is_number(instant)))
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _number_list(value: Any) -> bool:
+    return isinstance(value, list) and all(_is_number(x) for x in value)
+
+
 def load_finished(out: Path, plan: Sequence[RunSpec], config_hash: str) -> dict[str, dict]:
-    """Records already written for this plan (unreadable or foreign ones are redone)."""
+    """Records already written for this plan (unreadable, malformed or foreign ones are redone)."""
     done = {}
     for spec in plan:
         path = out / RUNS_DIR / f"{spec.run_id}.json"
-        if not path.exists():
-            continue
         try:
             record = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError):
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
             continue
-        if record.get("config_hash") == config_hash:
+        if valid_record(record, spec, config_hash):
             done[spec.run_id] = record
     return done
 
@@ -250,6 +375,25 @@ def default_workers() -> int:
         return max(len(os.sched_getaffinity(0)), 1)
     except AttributeError:  # platforms without affinity
         return max(os.cpu_count() or 1, 1)
+
+
+def plan_chunks(pending: Sequence[RunSpec], workers: int) -> list[list[RunSpec]]:
+    """The pending runs as batches of one (scenario, policy) cell each: at most MAX_BATCH
+    seeds, and small enough that every worker gets a share."""
+    cells: dict[tuple[str, str], list[RunSpec]] = {}
+    for spec in pending:
+        cells.setdefault((spec.scenario, spec.policy), []).append(spec)
+    size = max(1, min(MAX_BATCH, math.ceil(len(pending) / workers)))
+    chunks = []
+    for runs in cells.values():
+        parts = math.ceil(len(runs) / size)
+        base, extra = divmod(len(runs), parts)  # near-equal parts, the first ones one longer
+        start = 0
+        for part in range(parts):
+            stop = start + base + (part < extra)
+            chunks.append(runs[start:stop])
+            start = stop
+    return chunks
 
 
 def run_evaluation(
@@ -277,19 +421,23 @@ def run_evaluation(
     prepare_output(out, fingerprint)
     records = load_finished(out, plan, fingerprint["hash"])
     resolved = fingerprint["resolved"]
-    pending = [
-        {"run_id": s.run_id, "scenario": s.scenario, "scenario_raw": resolved[s.scenario]["raw"],
-         "policy": s.policy, "seed": s.seed, "dynamics": config.dynamics,
-         "config_hash": fingerprint["hash"], "path": str(out / RUNS_DIR / f"{s.run_id}.json")}
-        for s in plan if s.run_id not in records
+    pending = [s for s in plan if s.run_id not in records]
+    tasks = [
+        {"scenario": chunk[0].scenario, "scenario_raw": resolved[chunk[0].scenario]["raw"],
+         "policy": chunk[0].policy, "policy_files": fingerprint["files"]["policies"][chunk[0].policy],
+         "dynamics": config.dynamics, "config_hash": fingerprint["hash"],
+         "runs": [{"run_id": s.run_id, "seed": s.seed, "path": str(out / RUNS_DIR / f"{s.run_id}.json")}
+                  for s in chunk]}
+        for chunk in plan_chunks(pending, workers)
     ]
     bar = _progress(len(plan), len(records), progress)
     try:
-        for record in _execute(pending, workers):
-            records[record["run_id"]] = record
-            if on_record is not None:
-                on_record(record)
-            bar.update(1)
+        for chunk_records in _execute(run_chunk, tasks, workers):
+            for record in chunk_records:
+                records[record["run_id"]] = record
+                if on_record is not None:
+                    on_record(record)
+                bar.update(1)
     finally:
         bar.close()
     ordered = [records[s.run_id] for s in plan]
@@ -305,26 +453,28 @@ def _progress(total: int, initial: int, enabled: bool):
                 disable=not enabled, dynamic_ncols=True, smoothing=0.1)
 
 
-def _execute(tasks: list[dict], workers: int):
-    """Yield records as runs finish (in-process with one worker)."""
+def _execute(fn: Callable[[Task], Result], tasks: Sequence[Task], workers: int) -> Iterator[Result]:
+    """``fn`` over ``tasks``, results yielded in completion order: in this process with one
+    worker (or one task), else in ``workers`` spawned processes that exit if this one dies.
+    A task's exception is raised here; the remaining tasks are cancelled."""
     if not tasks:
         return
     if workers == 1 or len(tasks) == 1:
         for task in tasks:
-            yield run_one(task)
+            yield fn(task)
         return
-    pool = ProcessPoolExecutor(min(workers, len(tasks)), mp_context=get_context("spawn"))
+    pool = ProcessPoolExecutor(min(workers, len(tasks)), mp_context=get_context("spawn"),
+                               initializer=_worker_init, initargs=(os.getpid(),))
     try:
-        futures: dict[Future, dict] = {pool.submit(run_one, task): task for task in tasks}
-        remaining = set(futures)
-        while remaining:
-            finished, remaining = wait(remaining, return_when=FIRST_COMPLETED)
+        futures: set[Future] = {pool.submit(fn, task) for task in tasks}
+        while futures:
+            finished, futures = wait(futures, return_when=FIRST_COMPLETED)
             for fut in finished:
-                exc = fut.exception()
-                if exc is not None:
-                    task = futures[fut]
-                    raise EvalError(f"run {task['run_id']} failed: {type(exc).__name__}: {exc}")
-                yield fut.result()
+                try:
+                    yield fut.result()
+                except BrokenProcessPool:
+                    raise EvalError("a worker process died (out of memory or killed); "
+                                    "run the same command again to resume") from None
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 

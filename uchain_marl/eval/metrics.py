@@ -40,8 +40,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..sim.core import ARMING, FLYING
-from ..trace import Trace
+from ..sim.core import FLYING
+from ..trace import Trace, in_air, relays_flown
 
 METRIC_KEYS = (
     "scenario", "policy", "seed", "duration_s", "relays_launched", "oracle_relays",
@@ -141,7 +141,7 @@ def takeoff_decision_rows(status: np.ndarray) -> np.ndarray:
     """Step indices at which the base decided a take-off (a relay left the ground)."""
     rows = []
     for r in range(status.shape[1]):
-        left = np.flatnonzero(status[:, r] >= ARMING)
+        left = np.flatnonzero(in_air(status[:, r]))
         if len(left) and left[0] > 0:  # relays flying from t = 0 (random starts) never took off
             rows.append(int(left[0]))
     return np.asarray(sorted(rows), dtype=np.int64)
@@ -202,7 +202,7 @@ def compute_metrics(
         "policy": trace.meta.get("policy"),
         "seed": trace.meta.get("seed"),
         "duration_s": float(t[-1] - t[0]),
-        "relays_launched": int(np.sum(np.any(status >= FLYING, axis=0))),
+        "relays_launched": int(np.sum(relays_flown(status))),
         "noise_triggered_takeoffs": noise_triggered,
         "bottleneck_rssi_mean": float(np.mean(bottleneck)),
         "converged": bool(converged),
@@ -230,12 +230,12 @@ def oracle_metrics(trace: Trace, map_oracle, oracle_series_db: np.ndarray) -> di
     settled = t >= t[-1] - SETTLED_WINDOW_S
     oracle_relays = map_oracle.min_relays(float(trace["position_m"][-1, 0]))
     status = trace["status"]
-    launched = int(np.sum(np.any(status >= FLYING, axis=0)))
+    launched = int(np.sum(relays_flown(status)))
     s_min = map_oracle.params.rssi_takeoff_db
     head = trace["position_m"][:, 0]
     unneeded = 0
     for row in takeoff_decision_rows(status):
-        before = int(np.sum(status[row - 1] >= ARMING))
+        before = int(np.sum(in_air(status[row - 1])))
         worst_after = map_oracle.bottleneck_db(head[row:], np.full(len(head) - row, before)).max()
         unneeded += bool(worst_after <= s_min)
     return {

@@ -36,6 +36,7 @@ import math
 from functools import lru_cache
 
 import numpy as np
+from numba import njit
 
 from ..sim.core import FLYING
 from ..sim.radio import RadioModel, RadioParams
@@ -160,47 +161,28 @@ class MapOracle:
             self._rssi_table = (s, table, self.length_m / n)
         return self._rssi_table
 
-    def _rows(self, a_m: np.ndarray) -> np.ndarray:
-        """Table RSSI from abscissae a (K,) to every grid point (K, N+1), linear in a."""
-        s, table, step = self._table()
-        i = np.clip(np.floor(a_m / step).astype(np.int64), 0, len(s) - 2)
-        w = (a_m - s[i]) / step
-        return (1.0 - w)[:, None] * table[i] + w[:, None] * table[i + 1]
-
     def _approx_link(self, a_m: np.ndarray, b_m: np.ndarray) -> np.ndarray:
-        """Bilinear table RSSI between a and b (K,)."""
-        s, _, step = self._table()
-        rows = self._rows(a_m)
-        j = np.clip(np.floor(b_m / step).astype(np.int64), 0, len(s) - 2)
-        w = (b_m - s[j]) / step
-        k = np.arange(len(a_m))
-        return (1.0 - w) * rows[k, j] + w * rows[k, j + 1]
+        """Bilinear table RSSI between a and b (K,): linear in a between the table's rows,
+        then in b between its columns."""
+        s, table, step = self._table()
+        i = _grid_cell(a_m, step, len(s))
+        j = _grid_cell(b_m, step, len(s))
+        wa = (a_m - s[i]) / step
+        wb = (b_m - s[j]) / step
+        row_j = (1.0 - wa) * table[i, j] + wa * table[i + 1, j]
+        row_j1 = (1.0 - wa) * table[i, j + 1] + wa * table[i + 1, j + 1]
+        return (1.0 - wb) * row_j + wb * row_j1
 
     def _reach_table(self, a_m: np.ndarray, head_m: np.ndarray, level_db: np.ndarray) -> np.ndarray:
-        """Farthest abscissa in [a, head] whose table link to a stays <= level (K,)."""
-        s, _, _ = self._table()
-        rows = self._rows(a_m)
-        ahead = (s[None, :] > a_m[:, None]) & (s[None, :] < head_m[:, None])
-        bad = ahead & (rows > level_db[:, None])
-        has_bad = bad.any(axis=1)
-        j = np.argmax(bad, axis=1)
-        k = np.arange(len(a_m))
-        prev_on_grid = (j > 0) & (s[np.maximum(j - 1, 0)] > a_m)
-        prev_s = np.where(prev_on_grid, s[np.maximum(j - 1, 0)], a_m)
-        prev_v = np.where(prev_on_grid, rows[k, np.maximum(j - 1, 0)], 0.0)
-        span = rows[k, j] - prev_v
-        frac = np.clip((level_db - prev_v) / np.where(span > 0, span, 1.0), 0.0, 1.0)
-        crossing = prev_s + frac * (s[j] - prev_s)
-        # no grid point ahead breaks the level: the head decides (reach it or stop short)
-        to_head = self._approx_link(a_m, head_m) <= level_db
-        last_s = np.where(ahead.any(axis=1), np.max(np.where(ahead, s[None, :], -np.inf), axis=1), a_m)
-        last_v = np.where(ahead.any(axis=1),
-                          rows[k, np.argmax(np.where(ahead, s[None, :], -np.inf), axis=1)], 0.0)
-        head_v = self._approx_link(a_m, head_m)
-        span_h = head_v - last_v
-        frac_h = np.clip((level_db - last_v) / np.where(span_h > 0, span_h, 1.0), 0.0, 1.0)
-        before_head = last_s + frac_h * (head_m - last_s)
-        return np.where(has_bad, crossing, np.where(to_head, head_m, before_head))
+        """Farthest abscissa in [a, head] whose table link to a stays <= level (K,).
+
+        The link from ``a`` is read at the grid points ahead of it up to the first one
+        past the level, and interpolated linearly between that one and the previous
+        point; when none is past it, between the last grid point and the head.
+        """
+        s, table, step = self._table()
+        a_m, head_m, level_db = (np.ascontiguousarray(x, dtype=float) for x in (a_m, head_m, level_db))
+        return _reach_kernel(s, table, step, a_m, head_m, level_db, self._approx_link(a_m, head_m))
 
     def solve(self, head_m, n_relays) -> tuple[np.ndarray, np.ndarray]:
         """Oracle bottleneck (K,) in dB and relay positions (K, max n), base first.
@@ -222,19 +204,23 @@ class MapOracle:
         lo = np.maximum(lo - LEVEL_TOL_DB, 0.0)
         hi = np.maximum(self._approx_link(np.zeros_like(head), head), lo) + LEVEL_TOL_DB
         frac = np.arange(1, TABLE_LEVELS + 1) / (TABLE_LEVELS + 1)
-        while np.any(hi - lo > LEVEL_TOL_DB):
-            levels = lo[:, None] + (hi - lo)[:, None] * frac[None, :]
-            k = len(head)
-            ok, _ = self._greedy(np.repeat(head, TABLE_LEVELS), np.repeat(count, TABLE_LEVELS),
+        # a problem leaves the search once its interval is under the tolerance: its level
+        # is then a function of its own head and count, whatever it was solved beside
+        open_ = np.flatnonzero(hi - lo > LEVEL_TOL_DB)
+        while len(open_):
+            lo_o, hi_o = lo[open_], hi[open_]
+            levels = lo_o[:, None] + (hi_o - lo_o)[:, None] * frac[None, :]
+            k = len(open_)
+            ok, _ = self._greedy(np.repeat(head[open_], TABLE_LEVELS), np.repeat(count[open_], TABLE_LEVELS),
                                  levels.reshape(-1), table=True)
             ok = ok.reshape(k, TABLE_LEVELS)
             ok = np.cumprod(ok[:, ::-1], axis=1)[:, ::-1].astype(bool)  # feasible above the first ok
             first_ok = np.where(ok.any(axis=1), np.argmax(ok, axis=1), TABLE_LEVELS)
             rows = np.arange(k)
             best = levels[rows, np.minimum(first_ok, TABLE_LEVELS - 1)]
-            new_hi = np.where(first_ok < TABLE_LEVELS, best, hi)
-            new_lo = np.where(first_ok > 0, levels[rows, np.maximum(first_ok - 1, 0)], lo)
-            lo, hi = new_lo, new_hi
+            hi[open_] = np.where(first_ok < TABLE_LEVELS, best, hi_o)
+            lo[open_] = np.where(first_ok > 0, levels[rows, np.maximum(first_ok - 1, 0)], lo_o)
+            open_ = open_[hi[open_] - lo[open_] > LEVEL_TOL_DB]
         _, positions = self._greedy(head, count, hi, table=True)
         return self.chain_bottleneck_db(head, positions), positions
 
@@ -332,6 +318,57 @@ def exact_below_db(tunnel: Tunnel, params: RadioParams, grid_m: float = MONOTONE
     return worst
 
 
+def _grid_cell(x_m: np.ndarray, step_m: float, n_points: int) -> np.ndarray:
+    """Index of the table cell [s_i, s_i+1] holding each abscissa (clipped to the table)."""
+    return np.clip(np.floor(x_m / step_m).astype(np.int64), 0, n_points - 2)
+
+
+@njit(cache=True, error_model="numpy")
+def _unit_clip(x: float) -> float:
+    """x clipped to [0, 1] (NaN stays NaN, as np.clip)."""
+    if x < 0.0:
+        return 0.0
+    if x > 1.0:
+        return 1.0
+    return x
+
+
+@njit(cache=True, error_model="numpy")
+def _reach_kernel(s, table, step, a_m, head_m, level_db, head_link_db):
+    """MapOracle._reach_table per problem: walks the table row of ``a`` from the first grid
+    point past ``a`` to the first point past the level or the last point before the head."""
+    out = np.empty(len(a_m))
+    n_points = len(s)
+    for k in range(len(a_m)):
+        a, head, level = a_m[k], head_m[k], level_db[k]
+        i = min(max(int(np.floor(a / step)), 0), n_points - 2)
+        w = (a - s[i]) / step
+        j = 0
+        while j < n_points and not s[j] > a:
+            j += 1
+        prev_s, prev_v = a, 0.0
+        crossed, crossing = False, 0.0
+        while j < n_points and s[j] < head:
+            v = (1.0 - w) * table[i, j] + w * table[i + 1, j]
+            if v > level:
+                span = v - prev_v
+                frac = _unit_clip((level - prev_v) / (span if span > 0 else 1.0))
+                crossed, crossing = True, prev_s + frac * (s[j] - prev_s)
+                break
+            prev_s, prev_v = s[j], v
+            j += 1
+        if crossed:
+            out[k] = crossing
+        elif head_link_db[k] <= level:
+            out[k] = head
+        else:
+            # prev_s, prev_v: the last grid point before the head (or a itself, 0 dB)
+            span = head_link_db[k] - prev_v
+            frac = _unit_clip((level - prev_v) / (span if span > 0 else 1.0))
+            out[k] = prev_s + frac * (head - prev_s)
+    return out
+
+
 # ------------------------------------------------------------------ per map
 def _map_key(tunnel_json: dict, radio_json: dict) -> str:
     return json.dumps([tunnel_json, radio_json], sort_keys=True)
@@ -365,8 +402,11 @@ def oracle_bottleneck_series_db(trace: Trace) -> np.ndarray:
     return oracle.bottleneck_db(trace["position_m"][:, 0], flying)
 
 
-def trace_oracle_metrics(trace: Trace) -> dict:
-    """The oracle keys of DESIGN.md section 4 for one trace (see metrics.py)."""
+def trace_oracle_metrics(trace: Trace, series_db: np.ndarray | None = None) -> dict:
+    """The oracle keys of DESIGN.md section 4 for one trace (see metrics.py); ``series_db``
+    is the trace's :func:`oracle_bottleneck_series_db` when the caller has it already."""
     from .metrics import oracle_metrics
 
-    return oracle_metrics(trace, trace_oracle(trace), oracle_bottleneck_series_db(trace))
+    if series_db is None:
+        series_db = oracle_bottleneck_series_db(trace)
+    return oracle_metrics(trace, trace_oracle(trace), series_db)

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io import write_json_atomic, write_text_atomic
 from .metrics import ALL_METRIC_KEYS
 
 #: confidence level of every interval
@@ -154,7 +155,7 @@ def summary_markdown(summary: dict, title: str = "uchain eval") -> str:
 def write_summaries(out: Path, config, records: Sequence[dict], reference: str,
                     figures: bool = True) -> dict:
     """runs.csv, summary.json, summary.md and (optionally) the figures."""
-    from .harness import write_json_atomic, write_runs_csv, write_text_atomic
+    from .harness import write_runs_csv
 
     write_runs_csv(out / "runs.csv", records)
     summary = summarise(records, reference)

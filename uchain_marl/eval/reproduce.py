@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .harness import EvalConfig, run_evaluation, write_text_atomic
+from ..io import write_text_atomic
+from .harness import EvalConfig, run_evaluation
 
 STATIC_SCENARIOS = ("paper-a", "paper-b", "paper-c")
 EXPLORE_SCENARIO = "paper-explore"

@@ -1,4 +1,4 @@
-"""Kalman tuning (issue 3, item 5): choose A, Q, R (and P0) of the link filter.
+"""Kalman tuning: choose A, Q, R (and P0) of the link filter.
 
 Method. Record simulated episodes (by default uchain-k on the paper's four
 scenarios, seeds from ``TUNING_FIRST_SEED`` so that they are not the
@@ -24,14 +24,13 @@ The command prints the closed-loop check to run afterwards (``uchain eval``).
 from __future__ import annotations
 
 import itertools
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 
+from ..io import write_json_atomic, write_text_atomic
 from ..sim.kalman import kalman_step
-from .harness import default_workers, write_json_atomic, write_text_atomic
+from .harness import _execute, default_workers
 
 #: seeds of the recorded runs start here (the evaluation uses 0, 1, ...)
 TUNING_FIRST_SEED = 1000
@@ -45,47 +44,58 @@ R_GRID_DB2 = (3.0,)
 P0_CHOICES = ("Q", "R")
 
 
-def record_run(task: tuple) -> dict:
-    """Fly one episode and record every filter's inputs and the true RSSI (spawn-safe)."""
-    from ..runner import run_episode
+def record_runs(task: tuple) -> list[dict]:
+    """Fly the seeds of one scenario in one batch and record every filter's inputs and the
+    true RSSI, one dict per seed (spawn-safe)."""
+    from ..rollout import rollout
     from ..sim.core import BACK, FRONT
 
-    scenario, policy, seed = task
+    scenario, policy, seeds = task
     rows: dict[str, list] = {"raw": [], "received": [], "separation": [], "true": [],
                              "reset": [], "member": []}
     state = {"neighbours": None}
 
-    def on_step(sim) -> None:
-        true_link = sim.link_true_db()[0]  # by front-end slot 0..R
+    def on_step(sim, result) -> None:
+        true_link = result.link_true_db  # by front-end slot 0..R, (B, R + 1)
         n = sim.n_slots
-        nb = sim.neighbours[0]
-        true_side = np.full((n, 2), np.nan)
-        true_side[:-1, BACK] = true_link
-        true_side[:, FRONT] = true_link[np.minimum(nb[:, FRONT], n - 2)]
-        true_side[0, FRONT] = np.nan
-        member = np.stack([sim.members[0], sim.members[0]], -1)
-        member[0, FRONT] = False
-        member[-1, BACK] = False
-        own = sim.flow[0]
-        separation = np.stack([sim.neigh_speed[0, :, FRONT] - own, own - sim.neigh_speed[0, :, BACK]], -1)
+        nb = sim.neighbours
+        true_side = np.full(nb.shape, np.nan)
+        true_side[:, :-1, BACK] = true_link
+        true_side[..., FRONT] = np.take_along_axis(true_link, np.minimum(nb[..., FRONT], n - 2), axis=1)
+        true_side[:, 0, FRONT] = np.nan
+        member = np.stack([sim.members, sim.members], -1)
+        member[:, 0, FRONT] = False
+        member[:, -1, BACK] = False
+        own = sim.flow
+        separation = np.stack([sim.neigh_speed[..., FRONT] - own, own - sim.neigh_speed[..., BACK]], -1)
         previous = state["neighbours"]
-        reset = np.ones((n, 2), bool) if previous is None else nb != previous
+        reset = np.ones(nb.shape, bool) if previous is None else nb != previous
         state["neighbours"] = nb.copy()
-        rows["raw"].append(np.where(sim.received[0], sim.raw[0], 0.0))
-        rows["received"].append(sim.received[0].copy())
+        rows["raw"].append(np.where(sim.received, sim.raw, 0.0))
+        rows["received"].append(sim.received.copy())
         rows["separation"].append(separation)
         rows["true"].append(np.where(member, true_side, np.nan))
         rows["reset"].append(reset)
         rows["member"].append(member)
 
-    trace = run_episode(scenario, policy, seed=seed, on_step=on_step)
-    out = {k: np.asarray(v) for k, v in rows.items()}
-    out["dt_s"] = float(trace.meta["radio"]["control_dt_s"])
-    out["lost_db"] = float(trace.meta["radio"]["rssi_lost_db"])
-    out["time_s"] = trace["time_s"][1:]
-    out["preset"] = {k: trace.meta["radio"][k] for k in
-                     ("kalman_a_db_per_m", "kalman_q_db2", "kalman_r_db2", "kalman_p0_db2")}
-    return out
+    traces = rollout(scenario, policy, seeds, on_step=on_step).traces
+    stacked = {k: np.stack(v) for k, v in rows.items()}  # (T, B, ...)
+    runs = []
+    for k, trace in enumerate(traces):
+        out = {name: np.ascontiguousarray(arr[:, k]) for name, arr in stacked.items()}
+        out["dt_s"] = float(trace.meta["radio"]["control_dt_s"])
+        out["lost_db"] = float(trace.meta["radio"]["rssi_lost_db"])
+        out["time_s"] = trace["time_s"][1:]
+        out["preset"] = {key: trace.meta["radio"][key] for key in
+                         ("kalman_a_db_per_m", "kalman_q_db2", "kalman_r_db2", "kalman_p0_db2")}
+        runs.append(out)
+    return runs
+
+
+def _indexed(task: tuple) -> tuple[int, list[dict]]:
+    """(index, record_runs(task)) for an indexed task, so results can be put back in order."""
+    index, inner = task
+    return index, record_runs(inner)
 
 
 def replay_errors(run: dict, a: np.ndarray, q: np.ndarray, r: np.ndarray, p0: np.ndarray) -> tuple:
@@ -136,14 +146,13 @@ def tune_kalman(scenarios, seeds: int = 8, policy: str = "uchain-k", out: str | 
     for name in scenarios:
         load_scenario(name)
     make_policy(policy)
-    tasks = [(s, policy, TUNING_FIRST_SEED + i) for s in scenarios for i in range(seeds)]
-    workers = min(workers or default_workers(), len(tasks))
-    if workers == 1:
-        runs = [record_run(t) for t in tqdm(tasks, desc="record", disable=not progress)]
-    else:
-        with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-            runs = list(tqdm(pool.map(record_run, tasks), total=len(tasks), desc="record",
-                             disable=not progress))
+    seed_list = tuple(TUNING_FIRST_SEED + i for i in range(seeds))
+    tasks = [(index, (name, policy, seed_list)) for index, name in enumerate(scenarios)]
+    by_scenario: dict[int, list[dict]] = {}
+    for index, recorded in tqdm(_execute(_indexed, tasks, workers or default_workers()), total=len(tasks),
+                                desc="record", disable=not progress):
+        by_scenario[index] = recorded
+    runs = [run for index in range(len(tasks)) for run in by_scenario[index]]
     grid = candidate_grid()
     preset = runs[0]["preset"]
     grid.append({**preset, "p0_from": "preset"})
@@ -167,7 +176,7 @@ def tune_kalman(scenarios, seeds: int = 8, policy: str = "uchain-k", out: str | 
     result = {
         "method": "open-loop replay of kalman_step on recorded filter inputs; RMSE of the "
                   "estimate against the true RSSI over initialised filter-steps",
-        "scenarios": list(scenarios), "policy": policy, "seeds": [t[2] for t in tasks[:seeds]],
+        "scenarios": list(scenarios), "policy": policy, "seeds": list(seed_list),
         "links_steps": count, "raw_rmse_db": float(np.sqrt(raw_sse / max(raw_count, 1))),
         "preset": grid[-1], "best": ranked[0], "top": ranked[:15],
         "by_a": _best_per(grid[:-1], "kalman_a_db_per_m"),

@@ -316,6 +316,18 @@ def _description_path(path: Path) -> Path:
     return path
 
 
+def _weights_path(json_path: Path, description: dict) -> Path:
+    """The weights file a description names (default: beside it, same stem, ``.npz``)."""
+    return json_path.parent / str(description.get("weights", json_path.with_suffix(".npz").name))
+
+
+def policy_files(path: str | Path) -> tuple[Path, Path]:
+    """The description and weights files that loading the policy at ``path`` reads
+    (``path`` must hold a loadable policy: see :func:`load_policy`)."""
+    json_path = _description_path(Path(path))
+    return json_path, _weights_path(json_path, json.loads(json_path.read_text()))
+
+
 def _layout_difference(saved: Any) -> str | None:
     """What differs between a saved layout description and this build's, or None."""
     current = layout_description()
@@ -407,7 +419,7 @@ def load_policy(path: str | Path, name: str | None = None) -> MLPPolicy:
     if description.get("action", ACTION_RULE) != rule:
         raise PolicyError(f"{json_path}: action: this build applies {rule!r}, "
                           f"the file says {description.get('action')!r}")
-    weights_path = json_path.parent / str(description.get("weights", json_path.with_suffix(".npz").name))
+    weights_path = _weights_path(json_path, description)
     try:
         with np.load(weights_path, allow_pickle=False) as data:
             arrays = {key: data[key] for key in data.files}

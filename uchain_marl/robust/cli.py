@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 from ..cliargs import positive_int
 from ..errors import UChainError
+from ..io import write_json_atomic, write_text_atomic
 from .harness import ROBUST_POLICIES, available_policies, fault_table_markdown, fault_table_rows
 
 #: seeds per (fault, policy) unless --seeds says otherwise
@@ -38,10 +38,9 @@ def run(args: argparse.Namespace) -> int:
         raise UChainError(f"--out: {out} exists and is not a folder")
     rows = fault_table_rows(present, list(range(args.seeds)))
     table = fault_table_markdown(rows, missing)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "faults.md").write_text(table)
-    (out / "faults.json").write_text(json.dumps({"seeds": args.seeds, "missing_policies": missing,
-                                                 "rows": rows}, indent=2) + "\n")
+    write_text_atomic(out / "faults.md", table)
+    write_json_atomic(out / "faults.json", {"seeds": args.seeds, "missing_policies": missing, "rows": rows},
+                      indent=2)
     sys.stdout.write(table)
     print(f"wrote {out}/faults.md, faults.json")
     return 0

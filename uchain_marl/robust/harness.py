@@ -28,7 +28,6 @@ fault's onset ``at_s`` to the end of the episode:
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -37,10 +36,11 @@ import numpy as np
 from ..errors import UChainError
 from ..policies.base import Policy
 from ..policies.registry import make_policy, policy_names
+from ..rollout import rollout
 from ..sim.core import FLYING, GONE, ChainSim
-from ..sim.faults import FAULT_KINDS, FaultSpec
+from ..sim.faults import FAULT_KINDS, FaultSpec, first_step_at
 from ..sim.scenario import Scenario, load_scenario
-from ..trace import Trace, TraceRecorder, episode_meta
+from ..trace import Trace, relays_flown
 
 #: a reconnection counts once the chain stays usable this long, seconds
 RECONNECT_HOLD_S = 5.0
@@ -67,38 +67,18 @@ def run_batch(
     packet_loss: Sequence[float] | None = None,
     noise_var_db2: Sequence[float] | None = None,
 ) -> BatchEpisodes:
-    """Fly one episode per seed in one batch; optional per-episode loss and noise."""
-    scn = load_scenario(scenario)
-    pol = make_policy(policy).bind(scn.radio)
-    seeds = np.asarray(seeds, dtype=np.int64)
-    if seeds.ndim != 1 or len(seeds) == 0:
-        raise ValueError("seeds: expected a non-empty list of seeds")
-    sim = ChainSim(scn, len(seeds), dynamics=dynamics, base_signal=pol.base_signal)
-    for name, values in (("packet_loss", packet_loss), ("noise_var_db2", noise_var_db2)):
-        if values is not None:
-            values = np.asarray(values, dtype=float)
-            if values.shape != seeds.shape or not np.all(np.isfinite(values)) or np.any(values < 0):
-                raise ValueError(f"{name}: expected {len(seeds)} finite values >= 0")
-            getattr(sim, name)[:] = values
-    if np.any(sim.packet_loss > 1.0):
-        raise ValueError("packet_loss: must be in [0, 1]")
-    sim.reset(seeds)
-    pol.reset()
-    recorders = [TraceRecorder(sim, k) for k in range(len(seeds))]
-    no_command = np.zeros(scn.relays)
-    for rec in recorders:
-        rec.record(None, 0.0, no_command)
-    blackout = np.zeros((len(seeds), scn.n_steps + 1), dtype=bool)
-    for step in range(scn.n_steps):
-        action = np.asarray(pol.act(sim.observations()), dtype=float)
-        result = sim.step(action.reshape(len(seeds), scn.relays))
-        for k, rec in enumerate(recorders):
-            rec.record(result, float(sim.head_cmd[k]), sim.relay_cmd[k])
-        blackout[:, step + 1] = np.any(sim.blackout & sim.members, axis=1)
-    traces = []
-    for k, rec in enumerate(recorders):
-        traces.append(rec.trace(episode_meta(scn, pol.name, int(seeds[k]), sim, k)))
-    return BatchEpisodes(traces, blackout)
+    """Fly one episode per seed in one batch (:func:`~uchain_marl.rollout.rollout`);
+    optional per-episode loss and noise."""
+    blackout_rows: list[np.ndarray] = []
+
+    def member_blackout(sim: ChainSim, _result) -> None:
+        blackout_rows.append(np.any(sim.blackout & sim.members, axis=1))
+
+    flown = rollout(scenario, policy, seeds, dynamics=dynamics, packet_loss=packet_loss,
+                    noise_var_db2=noise_var_db2, on_step=member_blackout)
+    # nobody is blacked out before the first step
+    blackout = np.stack([np.zeros(len(flown.traces), dtype=bool), *blackout_rows], axis=1)
+    return BatchEpisodes(flown.traces, blackout)
 
 
 def fault_metrics(trace: Trace, member_blackout: np.ndarray, fault: FaultSpec) -> dict:
@@ -107,10 +87,11 @@ def fault_metrics(trace: Trace, member_blackout: np.ndarray, fault: FaultSpec) -
     links = trace["link_true_db"]
     lost_db = trace.meta["radio"]["rssi_lost_db"]
     usable = trace["connected"] & ~member_blackout
-    onset = int(np.searchsorted(t, fault.at_s - 1e-9))
-    active_end = int(np.searchsorted(t, fault.end_s - 1e-9)) if math.isfinite(fault.end_s) else len(t)
+    dt = float(trace.meta["radio"]["control_dt_s"])
+    # trace row k is the state at the start of step k
+    onset = int(first_step_at(fault.at_s, dt))
+    active_end = int(min(first_step_at(fault.end_s, dt), len(t)))
     after = usable[onset:]
-    dt = float(t[1] - t[0])
     hold = max(1, int(round(RECONNECT_HOLD_S / dt)))
     reconnect: float | None
     if after.all():
@@ -129,7 +110,7 @@ def fault_metrics(trace: Trace, member_blackout: np.ndarray, fault: FaultSpec) -
     final_links = links[-1, 1:]
     stranded = (status[-1] == FLYING) & (final_links > lost_db)
     flew = np.any(status == FLYING, axis=0)
-    joined_after = (status[onset:] == FLYING).any(axis=0) & ~(status[: onset + 1] >= FLYING).any(axis=0)
+    joined_after = relays_flown(status[onset:]) & ~relays_flown(status[: onset + 1])
     return {
         "reconnect_time_s": reconnect,
         "worst_bottleneck_db": float(np.max(bottleneck[window])),
@@ -243,7 +224,7 @@ def sweep_rows(scenario: str | Scenario, policies: Sequence[str], seeds: Sequenc
                 "connected_fraction": float(np.mean([np.mean(tr["connected"]) for tr in traces])),
                 "bottleneck_rssi_mean": float(np.mean(bottleneck)),
                 "bottleneck_gap_db": gap,
-                "relays_launched": float(np.mean([np.sum(np.any(tr["status"] >= FLYING, axis=0))
+                "relays_launched": float(np.mean([np.sum(relays_flown(tr["status"]))
                                                   for tr in traces])),
             })
     return rows

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..policies.registry import make_policy
+from ..rollout import rollout
 from ..sim.core import BACK, FLYING, ChainSim
 from ..sim.scenario import Scenario, parse_scenario
 
@@ -68,30 +68,29 @@ def fly_long(duration_s: float, segment_s: float, dynamics: str = "centerline",
              policy: str = "uchain-k", seed: int = 0) -> LongFlight:
     """Fly the long-flight scenario and return per-segment figures (memory traced throughout)."""
     scn = long_flight_scenario(duration_s, dynamics)
-    pol = make_policy(policy).bind(scn.radio)
-    sim = ChainSim(scn, 1, base_signal=pol.base_signal)
-    sim.reset(seed)
-    pol.reset()
     steps_per_segment = max(1, int(round(segment_s / scn.radio.control_dt_s)))
     out = LongFlight()
-    previous_head_cmd = 0.0
+    state = {"step": 0, "previous_head_cmd": 0.0, "acc": _Accumulator()}
+
+    def on_step(sim: ChainSim, result) -> None:
+        state["step"] += 1
+        head_cmd = float(sim.head_cmd[0])
+        if head_cmd * state["previous_head_cmd"] < 0:
+            out.head_direction_changes += 1
+        if head_cmd != 0:
+            state["previous_head_cmd"] = head_cmd
+        state["acc"].add(sim, result)
+        if state["step"] % steps_per_segment == 0 or state["step"] == scn.n_steps:
+            out.segments.append(state["acc"].segment(sim, _simulation_memory_kib()))
+            state["acc"] = _Accumulator()
+
     tracemalloc.start()
     try:
-        acc = _Accumulator()
-        for step in range(1, scn.n_steps + 1):
-            result = sim.step(pol.act(sim.observations()).reshape(1, scn.relays))
-            head_cmd = float(sim.head_cmd[0])
-            if head_cmd * previous_head_cmd < 0:
-                out.head_direction_changes += 1
-            if head_cmd != 0:
-                previous_head_cmd = head_cmd
-            acc.add(sim, result)
-            if step % steps_per_segment == 0 or step == scn.n_steps:
-                out.segments.append(acc.segment(sim, _simulation_memory_kib()))
-                acc = _Accumulator()
+        # nothing is recorded: the flight's memory must stay flat
+        flown = rollout(scn, policy, [seed], record=False, on_step=on_step)
     finally:
         tracemalloc.stop()
-    out.launches = int(sim.launches[0])
+    out.launches = int(flown.sim.launches[0])
     return out
 
 

@@ -373,8 +373,9 @@ class ChainSim:
         if self.dynamics == "centerline":
             # positions on the centerline only matter once the sub-steps are done
             self.xy, self.yaw = self.tunnels.point_at(self.s)
-        self.t += self.dt
         self.step_count += 1
+        # time from the step index: a sum of control periods drifts off the step's start
+        self.t = self.step_count * self.dt
         self.since_launch += self.dt
         joined = self._takeoff()
         self._sense(None)

@@ -947,8 +947,8 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
                     v_along[b, j], s[b, j], v_body[b, j, 0] = v, pos, v
                     _point_at(seg_start, seg_tangent, cum_s, nseg, seg_heading, g, pos, xy, yaw, b, j)
             dt = prm[P_DT]
-            t[b] += dt
             step_count[b] += 1
+            t[b] = step_count[b] * dt  # from the step index, as the reference
             since_launch[b] += dt
             # 4. take-off
             any_joined = False

@@ -88,6 +88,18 @@ class FaultSpec:
         return out
 
 
+#: a fault time within this fraction of a control period past a step's start falls on that
+#: step (fault times are decimal seconds; step starts are multiples of the binary period)
+STEP_SNAP = 1e-9
+
+
+def first_step_at(time_s: float, dt_s: float) -> float:
+    """Index of the first step that starts at or after ``time_s`` (inf for inf)."""
+    if not math.isfinite(time_s):
+        return math.inf
+    return float(math.ceil(time_s / dt_s - STEP_SNAP))
+
+
 def _suggest(value: str, valid: tuple[str, ...] | list[str]) -> str:
     close = difflib.get_close_matches(value, list(valid), n=1)
     return f" (did you mean {close[0]!r}?)" if close else ""
@@ -161,9 +173,11 @@ def parse_faults(specs: Any, relays: int, duration_s: float, source: str) -> tup
 class FaultInjector:
     """Applies a scenario's faults to a ChainSim, once per step, before the step.
 
-    Each step the fault-driven arrays are recomputed from the schedule (so a
-    fault ends by itself); ``packet_loss`` returns to the value it had when
-    the burst began. A relay lost stays gone until the environment is reset.
+    A fault is active on the steps that start in ``[at_s, end_s)`` (step ``k``
+    starts at ``k * control_dt_s``, see :func:`first_step_at`). Each step the
+    fault-driven arrays are recomputed from the schedule (so a fault ends by
+    itself); ``packet_loss`` returns to the value it had when the burst began.
+    A relay lost stays gone until the environment is reset.
     """
 
     def __init__(self, sim: Any, faults: tuple[FaultSpec, ...]):
@@ -171,22 +185,25 @@ class FaultInjector:
 
         self.gone, self.ground = GONE, GROUND
         self.faults = faults
+        dt = sim.params.control_dt_s
+        #: per fault, the steps it is active on: [first, stop)
+        self.steps = [(first_step_at(f.at_s, dt), first_step_at(f.end_s, dt)) for f in faults]
         self.n_slots = sim.n_slots
         self.top_speed_mps = sim.params.max_speed_mps
         self._burst_active = np.zeros(sim.batch_size, dtype=bool)
         self._loss_before = sim.packet_loss.copy()
 
     def apply(self, sim: Any) -> None:
-        """Drive the simulation's fault arrays for the step about to run (time ``sim.t``)."""
-        t = sim.t
+        """Drive the simulation's fault arrays for the step about to run (``sim.step_count``)."""
+        step = sim.step_count
         b = sim.batch_size
         blackout = np.zeros((b, self.n_slots), dtype=bool)
         flow_failed = np.zeros((b, self.n_slots), dtype=bool)
         tof_failed = np.zeros((b, self.n_slots), dtype=bool)
         burst_loss = np.full(b, np.nan)
         head_speed = np.full(b, np.nan)
-        for fault in self.faults:
-            active = (t >= fault.at_s) & (t < fault.end_s)
+        for fault, (first, stop) in zip(self.faults, self.steps, strict=True):
+            active = (step >= first) & (step < stop)
             if fault.kind == "relay_loss":
                 column = fault.relay - 1
                 sim.status[:, column] = np.where(active, self.gone, sim.status[:, column])

@@ -25,7 +25,6 @@ slot), so ``total_timesteps`` counts relay decisions.
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from pathlib import Path
@@ -34,6 +33,7 @@ import numpy as np
 
 from ..envs.vec_env import ChainGroup, UChainVecEnv
 from ..errors import UChainError
+from ..io import write_json_atomic
 from ..policies.learned import MLPPolicy, ignoring_inputs
 from ..sim.observation import OBS_FIELDS
 from .config import TrainConfig
@@ -235,16 +235,14 @@ def schedule_wrapper(base_env: UChainVecEnv, schedule: dict):
 def evaluate_policy(policy, config: TrainConfig, oracle=None) -> dict:
     """Mean harness metrics per scenario over held-out seeds, and a score (lower is better)."""
     from ..eval.metrics import compute_metrics
-    from ..runner import run_episode
+    from ..rollout import rollout
 
     per_scenario = {}
     scores = []
+    seeds = [config.eval.seed_offset + k for k in range(config.eval.episodes)]
     for scenario in config.eval.scenarios:
-        rows = []
-        for k in range(config.eval.episodes):
-            trace = run_episode(scenario, policy, seed=config.eval.seed_offset + k,
-                                dynamics=config.eval.dynamics)
-            rows.append(compute_metrics(trace, oracle=oracle))
+        traces = rollout(scenario, policy, seeds, dynamics=config.eval.dynamics).traces if seeds else []
+        rows = [compute_metrics(trace, oracle=oracle) for trace in traces]
         summary = {}
         for key in ("bottleneck_rssi_mean", "bottleneck_gap_db", "excess_relays", "relays_launched",
                     "position_std_m", "connected_fraction", "convergence_time_s"):
@@ -306,7 +304,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
     out = Path(out)
     ckpt_dir = out / "checkpoints"
     ckpt_dir.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(json.dumps(config.to_json(), indent=1) + "\n")
+    write_json_atomic(out / "config.json", config.to_json())
     if config.torch_threads > 0:
         torch.set_num_threads(config.torch_threads)
     oracle = _oracle_or_none() if config.eval.oracle else None
@@ -451,7 +449,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
         "torch_threads": torch.get_num_threads(),
         "cpu_count": os.cpu_count(),
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    write_json_atomic(out / "summary.json", summary)
     if verbose:
         written = [f"{out}/{name}/policy.json" for name in ("cloned", "best", "final")
                    if (out / name / "policy.json").exists()]
