@@ -6,6 +6,11 @@ target's folder, is flushed to disk (``fsync``) and renamed over the target
 (``os.replace``, atomic within one file system). The temporary file is created with
 ``os.open(..., 0o666)``, so the kernel applies the process's umask and the result has
 the mode a plain ``open`` would give it (0644 under the usual umask 022).
+
+``durable=False`` skips the ``fsync`` (a few milliseconds a file): the rename stays
+atomic for the processes reading the file, but a power cut may leave a file that
+the new name holds without its data. Only for files whose readers check them and
+redo a damaged one (the evaluation's run records).
 """
 
 from __future__ import annotations
@@ -35,11 +40,12 @@ def _create_temp(folder: Path, name: str) -> tuple[int, Path]:
 
 
 @contextmanager
-def open_atomic(path: str | Path, mode: str = "w") -> Iterator[IO[Any]]:
+def open_atomic(path: str | Path, mode: str = "w", durable: bool = True) -> Iterator[IO[Any]]:
     """A file handle whose contents replace ``path`` when the block ends without an error.
 
-    ``mode`` is ``"w"`` (text, UTF-8, no newline translation) or ``"wb"``. The parent
-    folders are created. On an error the temporary file is removed and ``path`` is untouched.
+    ``mode`` is ``"w"`` (text, UTF-8, no newline translation) or ``"wb"``; ``durable``:
+    on disk before the rename (see the module docstring). The parent folders are
+    created. On an error the temporary file is removed and ``path`` is untouched.
     """
     if mode not in ("w", "wb"):
         raise ValueError(f"mode: must be 'w' or 'wb', got {mode!r}")
@@ -50,7 +56,8 @@ def open_atomic(path: str | Path, mode: str = "w") -> Iterator[IO[Any]]:
         with os.fdopen(fd, mode, **({"encoding": "utf-8", "newline": ""} if mode == "w" else {})) as fh:
             yield fh
             fh.flush()
-            os.fsync(fh.fileno())
+            if durable:
+                os.fsync(fh.fileno())
         os.replace(tmp, path)
     finally:
         if tmp.exists():
@@ -64,13 +71,16 @@ def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
     return Path(path)
 
 
-def write_text_atomic(path: str | Path, text: str) -> Path:
+def write_text_atomic(path: str | Path, text: str, durable: bool = True) -> Path:
     """Replace ``path`` with ``text`` (UTF-8) atomically; returns the path."""
-    with open_atomic(path, "w") as fh:
+    with open_atomic(path, "w", durable) as fh:
         fh.write(text)
     return Path(path)
 
 
-def write_json_atomic(path: str | Path, data: Any, indent: int = 1) -> Path:
-    """Replace ``path`` with ``data`` as JSON (one trailing newline) atomically; returns the path."""
-    return write_text_atomic(path, json.dumps(data, indent=indent) + "\n")
+def write_json_atomic(path: str | Path, data: Any, indent: int | None = 1, durable: bool = True) -> Path:
+    """Replace ``path`` with ``data`` as JSON (one trailing newline) atomically; returns the path.
+
+    ``indent=None`` writes one line (and encodes in C: much faster for large records).
+    """
+    return write_text_atomic(path, json.dumps(data, indent=indent) + "\n", durable)

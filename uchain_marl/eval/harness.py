@@ -56,8 +56,9 @@ SERIES_KEYS = ("time_s", "bottleneck_db", "oracle_db", "relays_flying")
 CONFIG_FILE = "config.json"
 RUNS_DIR = "runs"
 CONFIG_VERSION = 2
-#: most seeds of one cell flown in one batch (one worker task)
-MAX_BATCH = 64
+#: most seeds of one cell flown in one batch (one worker task): bigger batches share the
+#: per-step Python work among more episodes; a killed evaluation loses the batches in flight
+MAX_BATCH = 128
 #: how often a worker checks that the evaluating process is alive, seconds
 PARENT_POLL_S = 0.5
 #: exit status of a worker whose parent died
@@ -243,7 +244,8 @@ def run_chunk(task: dict) -> list[dict]:
         ids = [run["run_id"] for run in task["runs"]]
         raise EvalError(f"runs {ids[0]} .. {ids[-1]} failed: {type(exc).__name__}: {exc}") from None
     for run, record in zip(task["runs"], records, strict=True):
-        write_json_atomic(Path(run["path"]), record)
+        # one line, not synced: load_finished checks every record and redoes a damaged one
+        write_json_atomic(Path(run["path"]), record, indent=None, durable=False)
     return records
 
 

@@ -69,8 +69,8 @@ class MapOracle:
         self.batch = TunnelBatch([tunnel])
         self.radio = RadioModel(params, self.batch)
         self.length_m = tunnel.length_m
-        #: relay count -> {head grid index: level dB}
-        self._grid: dict[int, dict[int, float]] = {}
+        #: relay count -> level dB at every head grid index (NaN: not solved yet)
+        self._grid: dict[int, np.ndarray] = {}
         self._rssi_table: tuple[np.ndarray, np.ndarray, float] | None = None
 
     # ------------------------------------------------------------ primitives
@@ -241,29 +241,28 @@ class MapOracle:
         """
         head, count = np.broadcast_arrays(np.asarray(head_m, dtype=float), np.asarray(n_relays))
         head = np.clip(head, 0.0, self.length_m)
-        out = np.empty(head.shape)
         pos = head / HEAD_GRID_M
         lo_idx = np.floor(pos).astype(np.int64)
         frac = pos - lo_idx
-        missing_heads, missing_counts = [], []
-        for n in np.unique(count):
+        # the grid points around each head position, solved once per map and count
+        n_grid = int(np.floor(self.length_m / HEAD_GRID_M)) + 2
+        counts = np.unique(count)
+        missing = []
+        for n in counts.tolist():
+            grid = self._grid.setdefault(n, np.full(n_grid, np.nan))
+            needed = np.unique(np.concatenate([lo_idx[count == n], lo_idx[count == n] + 1]))
+            missing.append((n, needed[np.isnan(grid[needed])]))
+        todo_idx = np.concatenate([idx for _, idx in missing])
+        if len(todo_idx):
+            todo_n = np.concatenate([np.full(len(idx), n) for n, idx in missing])
+            levels, _ = self.solve(np.minimum(todo_idx * HEAD_GRID_M, self.length_m), todo_n)
+            for n in counts.tolist():
+                self._grid[n][todo_idx[todo_n == n]] = levels[todo_n == n]
+        out = np.empty(head.shape)
+        for n in counts.tolist():
             sel = count == n
-            table = self._grid.setdefault(int(n), {})
-            needed = np.unique(np.concatenate([lo_idx[sel], lo_idx[sel] + 1]))
-            for i in needed.tolist():
-                if i not in table:
-                    missing_heads.append(i)
-                    missing_counts.append(int(n))
-        if missing_heads:
-            idx = np.asarray(missing_heads)
-            levels, _ = self.solve(np.minimum(idx * HEAD_GRID_M, self.length_m), np.asarray(missing_counts))
-            for i, n, level in zip(missing_heads, missing_counts, levels.tolist(), strict=True):
-                self._grid[n][i] = level
-        for n in np.unique(count):
-            sel = count == n
-            table = self._grid[int(n)]
-            lo_val = np.array([table[i] for i in lo_idx[sel]])
-            hi_val = np.array([table[i + 1] for i in lo_idx[sel]])
+            grid = self._grid[n]
+            lo_val, hi_val = grid[lo_idx[sel]], grid[lo_idx[sel] + 1]
             out[sel] = lo_val + frac[sel] * (hi_val - lo_val)
         return out
 
