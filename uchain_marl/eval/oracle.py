@@ -53,6 +53,8 @@ HEAD_GRID_M = 0.05
 #: spacing of the per-map RSSI table, metres, and the levels tried at once per search round
 TABLE_GRID_M = 0.05
 TABLE_LEVELS = 16
+#: grid points the table is filled past the cell it must cover (floating-point slack)
+TABLE_SPARE_POINTS = 1
 #: grid spacing of the monotonicity check, metres, and the drop it ignores, dB
 MONOTONE_GRID_M = 0.05
 MONOTONE_TOL_DB = 1e-6
@@ -72,6 +74,8 @@ class MapOracle:
         #: relay count -> level dB at every head grid index (NaN: not solved yet)
         self._grid: dict[int, np.ndarray] = {}
         self._rssi_table: tuple[np.ndarray, np.ndarray, float] | None = None
+        #: grid points (from the base) between which the table is filled
+        self._table_points = 0
 
     # ------------------------------------------------------------ primitives
     def link_db(self, a_m: np.ndarray, b_m: np.ndarray) -> np.ndarray:
@@ -150,16 +154,35 @@ class MapOracle:
 
     # --------------------------------------------------------------- table
     def _table(self) -> tuple[np.ndarray, np.ndarray, float]:
-        """Grid abscissae (N+1,), RSSI between every pair (N+1, N+1), spacing."""
+        """Grid abscissae (N+1,), RSSI between pairs of grid points (N+1, N+1), spacing.
+
+        Filled from the base up to the point :meth:`_extend_table` was asked for (NaN past it).
+        """
         if self._rssi_table is None:
             n = max(int(np.ceil(self.length_m / TABLE_GRID_M)), 1)
             s = np.linspace(0.0, self.length_m, n + 1)
-            i, j = np.triu_indices(n + 1, k=1)
-            table = np.zeros((n + 1, n + 1))
-            table[i, j] = self.link_db(s[i], s[j])
-            table[j, i] = table[i, j]
+            table = np.full((n + 1, n + 1), np.nan)
+            table[0, 0] = 0.0
             self._rssi_table = (s, table, self.length_m / n)
+            self._table_points = 1
         return self._rssi_table
+
+    def _extend_table(self, upto_m: float) -> None:
+        """Fill the table between every pair of grid points up to the cell after ``upto_m``
+        (the reach and the links never read past the head's cell). Each entry is the link
+        of its two points alone, so the table does not depend on the order it was filled in."""
+        s, table, step = self._table()
+        want = min(len(s), int(np.floor(upto_m / step)) + 2 + TABLE_SPARE_POINTS)
+        old = self._table_points
+        if want <= old:
+            return
+        j, i = np.nonzero(np.tri(want, want, k=-1, dtype=bool)[old:])  # i < j, j in [old, want)
+        j = j + old
+        table[i, j] = self.link_db(s[i], s[j])
+        table[j, i] = table[i, j]
+        new = np.arange(old, want)
+        table[new, new] = 0.0
+        self._table_points = want
 
     def _approx_link(self, a_m: np.ndarray, b_m: np.ndarray) -> np.ndarray:
         """Bilinear table RSSI between a and b (K,): linear in a between the table's rows,
@@ -195,6 +218,7 @@ class MapOracle:
         against :meth:`solve_exact`).
         """
         head, count = self._problems(head_m, n_relays)
+        self._extend_table(float(head.max(initial=0.0)))
         # any chain's longest link spans at least 1/(n+1) of the base-head distance, in
         # line of sight at best: a lower bound; the direct link is an upper bound
         base_xy, _ = self.batch.point_at(np.zeros((1, len(head))))
@@ -275,6 +299,7 @@ class MapOracle:
         """
         s_min = self.params.rssi_takeoff_db if s_min_db is None else s_min_db
         head = np.array([min(max(float(head_m), 0.0), self.length_m)])
+        self._extend_table(float(head[0]))
         level = np.array([s_min])
         last = np.zeros(1)
         for n in range(max_relays + 1):
