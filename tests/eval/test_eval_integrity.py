@@ -120,6 +120,16 @@ def test_the_oracle_does_not_depend_on_what_it_solved_before():
     assert np.array_equal(alone, after)
 
 
+def test_the_oracle_table_does_not_depend_on_how_far_it_was_filled_before():
+    scn = load_scenario(BENT)
+    stepwise, at_once = (oracle_module.MapOracle(scn.tunnel, scn.radio) for _ in range(2))
+    stepwise.solve([2.0, 4.5], [0, 1])
+    heads, counts = np.array([3.0, 9.5, 14.0]), np.array([1, 2, 2])
+    assert np.array_equal(stepwise.solve(heads, counts)[0], at_once.solve(heads, counts)[0])
+    filled = at_once._table_points
+    assert np.array_equal(stepwise._table()[1][:filled, :filled], at_once._table()[1][:filled, :filled])
+
+
 def test_runs_csv_is_byte_identical_for_any_workers_and_plan_state(tmp_path, capsys):
     scenario = tmp_path / "bent.json"
     scenario.write_text(json.dumps(BENT))
