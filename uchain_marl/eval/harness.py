@@ -51,6 +51,8 @@ from .metrics import ALL_METRIC_KEYS, METRICS_VERSION
 DEFAULT_REFERENCE = "uchain-k"
 #: sampling period of the per-run series kept for the figures, seconds
 SERIES_PERIOD_S = 1.0
+#: decimals kept of the series' values
+SERIES_DIGITS = 4
 #: the series every run record keeps
 SERIES_KEYS = ("time_s", "bottleneck_db", "oracle_db", "relays_flying")
 CONFIG_FILE = "config.json"
@@ -252,7 +254,7 @@ def run_chunk(task: dict) -> list[dict]:
 def run_record(trace, run_id: str, policy: str, config_hash: str) -> dict:
     """The record of one run: metrics, launches, final positions and the figures' series."""
     from ..sim.core import FLYING
-    from .metrics import compute_metrics
+    from .metrics import compute_metrics, convergence_time_s
     from .oracle import oracle_bottleneck_series_db, trace_oracle_metrics
 
     oracle_db = oracle_bottleneck_series_db(trace)
@@ -267,7 +269,6 @@ def run_record(trace, run_id: str, policy: str, config_hash: str) -> dict:
         "relays_flying": np.sum(trace["status"] == FLYING, axis=1)[::step],
     }
     flying_final = trace["status"][-1] == FLYING
-    instant = compute_metrics(trace, oracle=None, window_s=0.0)
     return {
         "run_id": run_id,
         "config_hash": config_hash,
@@ -275,8 +276,8 @@ def run_record(trace, run_id: str, policy: str, config_hash: str) -> dict:
         "launch_times_s": trace.launch_times_s(),
         "final_relay_positions_m": trace["position_m"][-1, 1:-1][flying_final].tolist(),
         # the convergence rule without the moving average, for comparison (reproduction report)
-        "convergence_time_instant_s": instant["convergence_time_s"],
-        "series": {k: [round(float(v), 4) for v in arr] for k, arr in series.items()},
+        "convergence_time_instant_s": convergence_time_s(trace, window_s=0.0),
+        "series": {k: np.round(arr.astype(float), SERIES_DIGITS).tolist() for k, arr in series.items()},
     }
 
 
@@ -343,15 +344,18 @@ def valid_record(record: Any, spec: RunSpec, config_hash: str) -> bool:
     if not isinstance(series, dict) or set(series) != set(SERIES_KEYS):
         return False
     lengths = {len(v) if isinstance(v, list) else -1 for v in series.values()}
-    if len(lengths) != 1 or -1 in lengths or not all(_is_number(x) for v in series.values() for x in v):
+    if len(lengths) != 1 or -1 in lengths \
+            or not all(_is_number(x, finite=False) for v in series.values() for x in v):
         return False
     instant = record.get("convergence_time_instant_s")
     return (_number_list(record.get("launch_times_s")) and _number_list(record.get("final_relay_positions_m"))
             and (instant is None or _is_number(instant)))
 
 
-def _is_number(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+def _is_number(value: Any, finite: bool = True) -> bool:
+    """A JSON number (a bool is not one), finite unless ``finite`` is false."""
+    return isinstance(value, int | float) and not isinstance(value, bool) \
+        and (not finite or math.isfinite(value))
 
 
 def _number_list(value: Any) -> bool:

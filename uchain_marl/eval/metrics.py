@@ -154,6 +154,27 @@ def base_link_true_db(link_true_db: np.ndarray) -> np.ndarray:
     return link_true_db[np.arange(len(link_true_db)), last]
 
 
+def settled_index(trace: Trace, tolerance_db: float = CONVERGENCE_TOLERANCE_DB,
+                  window_s: float = CONVERGENCE_WINDOW_S) -> int | None:
+    """Step index from which the chain counts as converged (None: it does not): the
+    convergence rule of the module docstring, settled for CONVERGENCE_MIN_SETTLED_S."""
+    t = trace["time_s"]
+    conv = convergence_index(link_spread_db(trace["link_true_db"]), evaluation_start_index(trace),
+                             tolerance_db, judged_spread_db(trace, window_s))
+    if conv is not None and t[-1] - t[conv] < CONVERGENCE_MIN_SETTLED_S:
+        return None
+    return conv
+
+
+def convergence_time_s(trace: Trace, tolerance_db: float = CONVERGENCE_TOLERANCE_DB,
+                       window_s: float = CONVERGENCE_WINDOW_S) -> float | None:
+    """The ``convergence_time_s`` metric alone: from the evaluation start to
+    :func:`settled_index`, seconds (None: never converged)."""
+    conv = settled_index(trace, tolerance_db, window_s)
+    t = trace["time_s"]
+    return None if conv is None else float(t[conv] - t[evaluation_start_index(trace)])
+
+
 def compute_metrics(
     trace: Trace,
     oracle: Callable[[Trace], dict] | None | str = "default",
@@ -172,10 +193,7 @@ def compute_metrics(
     radio = trace.meta.get("radio", {})
     bottleneck = np.nanmax(links, axis=1)
     start = evaluation_start_index(trace)
-    conv = convergence_index(link_spread_db(links), start, tolerance_db,
-                             judged_spread_db(trace, window_s))
-    if conv is not None and t[-1] - t[conv] < CONVERGENCE_MIN_SETTLED_S:
-        conv = None
+    conv = settled_index(trace, tolerance_db, window_s)
     converged = conv is not None
     flying_final = status[-1] == FLYING
     position_std = mean_speed = reversals = None
