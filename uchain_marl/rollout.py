@@ -34,7 +34,6 @@ class Rollout:
 
     traces: list[Trace]
     sim: ChainSim
-    policy: Policy
 
 
 def rollout(
@@ -84,4 +83,4 @@ def rollout(
     if recorder is not None:
         traces = recorder.traces([episode_meta(scn, pol.name, int(seed), sim, k)
                                   for k, seed in enumerate(seeds)])
-    return Rollout(traces, sim, pol)
+    return Rollout(traces, sim)
