@@ -109,6 +109,17 @@ def test_a_changed_policy_or_scenario_file_is_refused_on_resume(tiny_file, tmp_p
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
 
 
+def test_an_oracle_level_is_the_same_solved_alone_or_beside_others():
+    # the cause of worker-dependent results: a level search that refines every problem
+    # of a batch until the slowest converges makes each level depend on its batch-mates
+    scn = load_scenario("paper-explore")
+    oracle = oracle_module.MapOracle(scn.tunnel, scn.radio)
+    heads, counts = np.linspace(0.5, 15.0, 60), np.arange(60) % 4
+    together, _ = oracle.solve(heads, counts)
+    alone = [oracle.solve(heads[i:i + 1], counts[i:i + 1])[0][0] for i in range(len(heads))]
+    assert np.array_equal(together, alone)
+
+
 def test_the_oracle_does_not_depend_on_what_it_solved_before():
     scn = load_scenario(BENT)
     first, second = (run_episode(scn, "uchain-t0", seed=s) for s in (0, 5))
