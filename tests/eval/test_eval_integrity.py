@@ -263,6 +263,14 @@ def test_outputs_get_the_usual_file_mode(tiny_file, tmp_path, capsys):
     assert not [p for p in out.rglob("*.tmp")]
 
 
+def test_an_output_that_is_a_file_is_refused(tiny_file, tmp_path, capsys):
+    out = tmp_path / "taken"
+    out.write_text("mine")
+    assert main(eval_args(tiny_file, out, "uchain-k")) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a folder" in err[0] and out.read_text() == "mine"
+
+
 def test_the_atomic_writer_leaves_the_old_file_on_error(tmp_path):
     path = write_json_atomic(tmp_path / "sub" / "x.json", {"a": 1})
     with pytest.raises(RuntimeError), open_atomic(path) as fh:
