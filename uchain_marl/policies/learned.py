@@ -63,6 +63,7 @@ from typing import Any
 
 import numpy as np
 
+from ..io import open_atomic, write_json_atomic
 from ..sim.observation import OBS_INDEX, OBS_SIZE, RSSI_CENTER_DB, RSSI_SCALE_DB, layout_description
 from .base import Policy
 from .registry import PolicyError, register_policy
@@ -176,7 +177,8 @@ class MLPPolicy(Policy):
 
     # ------------------------------------------------------------------ files
     def save(self, path: str | Path) -> Path:
-        """Write ``PATH.json`` and ``PATH.npz`` (PATH without suffix); returns the JSON path."""
+        """Write ``PATH.json`` and ``PATH.npz`` (PATH without suffix), each atomically; returns
+        the JSON path."""
         path = Path(path)
         if path.suffix in (".json", ".npz"):
             path = path.with_suffix("")
@@ -187,7 +189,8 @@ class MLPPolicy(Policy):
             arrays[f"w{k}"], arrays[f"b{k}"] = w, b
             layers.append({"weight": f"w{k}", "bias": f"b{k}", "activation": act})
         weights = path.with_suffix(".npz")
-        np.savez_compressed(weights, **arrays)
+        with open_atomic(weights, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
         description = {
             "format": FORMAT_NAME,
             "format_version": FORMAT_VERSION,
@@ -203,8 +206,7 @@ class MLPPolicy(Policy):
         if self.schedule is not None:
             description["schedule"] = dict(self.schedule)
         json_path = path.with_suffix(".json")
-        json_path.write_text(json.dumps(description, indent=1) + "\n")
-        return json_path
+        return write_json_atomic(json_path, description)
 
 
 #: the drift integral's keys in a schedule, with their defaults (scheduled_action)
