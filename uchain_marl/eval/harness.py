@@ -59,7 +59,8 @@ CONFIG_FILE = "config.json"
 RUNS_DIR = "runs"
 CONFIG_VERSION = 2
 #: most seeds of one cell flown in one batch (one worker task): bigger batches share the
-#: per-step Python work among more episodes; a killed evaluation loses the batches in flight
+#: per-step Python work among more episodes; a killed evaluation loses the batches in flight.
+#: Under fastpath.SPECIALIZE_MIN_BATCH, from which the core compiles kernels of its own.
 MAX_BATCH = 128
 #: how often a worker checks that the evaluating process is alive, seconds
 PARENT_POLL_S = 0.5
