@@ -292,3 +292,10 @@ def test_no_library_module_imports_the_cli():
             if isinstance(node, ast.ImportFrom) and "cli" in (node.module or "").split("."):
                 offenders.append(f"{path.relative_to(package)}: from {'.' * node.level}{node.module}")
     assert offenders == []
+
+
+def test_eval_batches_stay_under_the_size_that_compiles_kernels_of_its_own():
+    from uchain_marl.eval.harness import MAX_BATCH
+    from uchain_marl.sim.fastpath import SPECIALIZE_MIN_BATCH
+
+    assert MAX_BATCH < SPECIALIZE_MIN_BATCH
