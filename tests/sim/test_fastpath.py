@@ -55,6 +55,9 @@ CASES = {
     "faults-2d": ("faults-link_blackout", {"faults": [
         {"kind": "tof_failure", "relay": 1, "at_s": 30, "duration_s": 10},
         {"kind": "optic_flow_failure", "relay": 2, "at_s": 35}]}, 2, 300, 0),
+    # multi-wall shadowing (links through the rock between legs), along the centerline and in 2-D
+    "serpentine-multiwall": ("serpentine", {"dynamics": "centerline"}, 2, 600, 0),
+    "rooms-multiwall-2d": ("rooms", {}, 2, 400, 0),
     # the kernels compiled for the slot count (fastpath.slot_tuple) in 2-D, on a small batch
     "specialized-2d": ("random", {"dynamics": "2d"}, 4, 150, 60),
 }

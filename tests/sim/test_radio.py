@@ -84,6 +84,48 @@ def test_walls_mode_counts_walls():
     np.testing.assert_allclose(capped, [[params.alpha_max, 2.0, params.alpha_max]])
 
 
+#: three parallel legs 1.2 m wide, 0.4 m of rock between them (the serpentine preset's shape)
+SERPENTINE = TunnelBatch([Tunnel.from_centerline([[0, 0], [10, 0], [10, 1.6], [0, 1.6], [0, 3.2], [10, 3.2]],
+                                                 1.2)])
+
+
+def test_multiwall_adds_exactly_the_wall_loss_per_wall_crossed():
+    params = PAPER.replace(shadowing="multiwall", wall_loss_db=5.0)
+    radio = RadioModel(params, SERPENTINE)
+    # line of sight along a leg, one wall to the next leg, two walls (and a leg) to the third
+    p = _pts((2.0, 0.0), (2.0, 0.0), (2.0, 0.0), (9.5, 0.3))
+    q = _pts((7.0, 0.1), (2.0, 1.6), (5.0, 3.2), (9.5, 2.0))
+    d = np.linalg.norm(q - p, axis=-1)
+    los = 10 * params.alpha_los * np.log10(d / params.d0_m)
+    alpha, walls = radio.alpha(p, q)
+    assert walls.tolist() == [[0, 1, 2, 0]]  # the last link runs along the U-turn, in the open
+    np.testing.assert_array_equal(alpha, params.alpha_los)
+    np.testing.assert_allclose(radio.true_rssi(p, q) - los, [[0.0, 5.0, 10.0, 0.0]], atol=1e-12)
+    # the wall loss scales the term and nothing else
+    louder = RadioModel(params.replace(wall_loss_db=12.5), SERPENTINE).true_rssi(p, q)
+    np.testing.assert_allclose(louder - los, [[0.0, 12.5, 25.0, 0.0]], atol=1e-12)
+
+
+def test_multiwall_link_through_a_thin_wall_beats_the_longer_one_around():
+    """RSSI is not monotone along the path: from a point of the first leg, a point of the
+    second leg reads worse near the U-turn than straight across the rock."""
+    radio = RadioModel(PAPER.replace(shadowing="multiwall"), SERPENTINE)
+    across = radio.true_rssi(_pts((2.0, 0.0)), _pts((2.0, 1.6)))[0, 0]
+    near_the_turn = radio.true_rssi(_pts((2.0, 0.0)), _pts((9.0, 1.6)))[0, 0]
+    assert across + 5.0 < near_the_turn
+
+
+def test_rock_runs_count_stretches_of_rock_and_ends_inside_it():
+    p = _pts((2.0, 0.0), (2.0, 0.0), (2.0, 0.8), (2.0, 0.8), (2.0, -3.0))
+    q = _pts((2.0, 1.6), (2.0, 3.2), (2.0, 1.6), (2.0, 0.9), (2.0, -2.0))
+    edges, rock, runs = SERPENTINE.obstruction_runs(p, q)
+    # an end inside the rock between the first two legs opens a stretch without an edge
+    assert edges.tolist() == [[2, 4, 1, 0, 0]]
+    assert runs.tolist() == [[1, 2, 1, 1, 1]]
+    np.testing.assert_allclose(rock, [[0.4, 0.8, 0.2, 0.1, 1.0]], atol=1e-12)
+    assert np.array_equal(SERPENTINE.obstruction(p, q)[0], edges)
+
+
 def test_measure_noise_and_loss_statistics():
     radio = RadioModel(PAPER, STRAIGHT)
     n = 100_000
@@ -175,7 +217,12 @@ def test_per_environment_noise_and_loss_overrides():
      ({"shadowing": "rock"}, "radio.shadowing"),
      ({"alpha_max": 1.0}, "radio.alpha_max"),
      ({"rssi_takeoff_db": 80.0}, "radio.rssi_takeoff_db"),
-     ({"kalman_q_db2": "0.1"}, "radio.kalman_q_db2")],
+     ({"kalman_q_db2": "0.1"}, "radio.kalman_q_db2"),
+     ({"shadowing": "multiwall", "wall_loss_db": -1.0}, "radio.wall_loss_db"),
+     ({"shadowing": "multiwall", "wall_loss_db": float("inf")}, "radio.wall_loss_db"),
+     ({"shadowing": "multiwall", "wall_loss_db": "5"}, "radio.wall_loss_db"),
+     ({"shadowing": "multiwall", "wall_loss_db": 71.0}, "radio.wall_loss_db"),
+     ({"shadowing": "multiwall", "corner_loss_db": 2.0}, "radio.corner_loss_db")],
 )
 def test_radio_params_validation_names_the_field(overrides, field):
     with pytest.raises(ValueError, match=field.replace(".", r"\.")):

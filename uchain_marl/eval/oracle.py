@@ -17,9 +17,25 @@ holds (RSSI grows with distance). Around a corner the distance may shrink
 while the other end moves on (a U-turn), but the rock crossed grows; whether
 RSSI stays monotone is a property of the map and radio, measured by
 :func:`exact_below_db` (the reproduction report prints it for
-each map). Where it is not monotone the oracle is a feasible configuration
-(an upper bound on the true optimum), not necessarily the optimum. The oracle
-ignores the too-close rule (RSSI under 40 pushes drones apart): the optimum
+each map): greedy is exact for every level under that one.
+
+Non-monotone maps. Where a link through a wall reads better than a longer one
+around it (the ``multiwall`` radio on the serpentine and rooms maps), greedy
+placement is not optimal. A problem whose greedy bottleneck is not under the
+map's exact-below level is solved again by dynamic programming over the table
+grid (:meth:`MapOracle.solve_dp`): with ``f_k(i)`` the best worst link of a
+chain base -> k relays ending at grid point ``s_i``, ``f_k(i) = min over
+i' <= i of max(f_{k-1}(i'), RSSI(s_i', s_i))``; the bottleneck for a head at
+``h`` is ``min over s_i <= h of max(f_n(i), RSSI(s_i, h))``. It is the exact
+optimum over relays on the grid (spacing ``TABLE_GRID_M``, table values are the
+exact model's), so it is achievable; the optimum over all abscissae is lower by
+at most ``K * TABLE_GRID_M``, where ``K`` bounds the slope of a link's RSSI in
+the abscissa of either end (each relay moves at most half a step to the grid,
+and a link has two ends) on the stretch the optimal chain's links sweep, as
+long as no such link is within half a step of grazing a wall corner (there a
+multi-wall link jumps by ``wall_loss_db``). :meth:`MapOracle.dp_error_bound_db`
+computes ``K * TABLE_GRID_M`` from the table away from those jumps.
+The oracle ignores the too-close rule (RSSI under 40 pushes drones apart): the optimum
 of the paper's maps never asks for links that short.
 
 Cost. Every (head, count) problem is solved in one vectorised batch. Along an
@@ -57,6 +73,10 @@ MONOTONE_GRID_M = 0.05
 MONOTONE_TOL_DB = 1e-6
 #: largest batch of link evaluations at once (bounds the memory of ray crossings)
 CHUNK_LINKS = 20000
+#: a step of a link's RSSI between neighbouring table points larger than this counts as a
+#: jump (a link grazing a wall corner), not as slope, in dp_error_bound_db; dB. In line of
+#: sight a table step is at most 20 log10((d + step) / d), about 0.9 dB at d = 0.5 m
+JUMP_DB = 1.0
 
 
 class MapOracle:
@@ -71,6 +91,10 @@ class MapOracle:
         #: relay count -> {head grid index: level dB}
         self._grid: dict[int, dict[int, float]] = {}
         self._rssi_table: tuple[np.ndarray, np.ndarray, float] | None = None
+        #: the dynamic programme's f_k (k+1, N+1) and its argmin pointers (k, N+1)
+        self._dp_best = np.zeros((0, 0))
+        self._dp_from = np.zeros((0, 0), dtype=np.int64)
+        self._exact_below: float | None = None
 
     # ------------------------------------------------------------ primitives
     def link_db(self, a_m: np.ndarray, b_m: np.ndarray) -> np.ndarray:
@@ -236,7 +260,81 @@ class MapOracle:
             new_lo = np.where(first_ok > 0, levels[rows, np.maximum(first_ok - 1, 0)], lo)
             lo, hi = new_lo, new_hi
         _, positions = self._greedy(head, count, hi, table=True)
+        level = self.chain_bottleneck_db(head, positions)
+        # greedy is exact under the map's exact-below level; elsewhere the grid optimum
+        redo = np.flatnonzero(level >= self.exact_below_level_db())
+        if len(redo):
+            dp_level, dp_positions = self.solve_dp(head[redo], count[redo])
+            better = dp_level < level[redo]
+            level[redo] = np.where(better, dp_level, level[redo])
+            width = max(positions.shape[1], dp_positions.shape[1])
+            positions = _pad_columns(positions, width)
+            positions[redo[better]] = _pad_columns(dp_positions, width)[better]
+        return level, positions
+
+    # ------------------------------------------------------ non-monotone maps
+    def exact_below_level_db(self) -> float:
+        """The level under which greedy placement is exact on this map's table (inf: monotone)."""
+        if self._exact_below is None:
+            s, table, _ = self._table()
+            self._exact_below = _first_drop(s, table, MONOTONE_TOL_DB)[0]
+        return self._exact_below
+
+    def _dp_tables(self, n_max: int) -> tuple[np.ndarray, np.ndarray]:
+        """f_k for k = 0..n_max (rows) over the table grid, and each f_k's argmin pointers."""
+        if len(self._dp_best) <= n_max:
+            _, table, _ = self._table()
+            size = len(table)
+            best = [np.full(size, np.inf)]
+            best[0][0] = 0.0  # no relay: the chain ends at the base
+            pointers: list[np.ndarray] = []
+            # cost[i', i]: a relay at s_i after one at s_i' (i' <= i)
+            later = np.triu(np.ones((size, size), dtype=bool))
+            for _ in range(n_max):
+                cost = np.where(later, np.maximum(best[-1][:, None], table), np.inf)
+                pointers.append(np.argmin(cost, axis=0))
+                best.append(cost[pointers[-1], np.arange(size)])
+            self._dp_best = np.stack(best)
+            self._dp_from = np.stack(pointers) if pointers else np.zeros((0, size), dtype=np.int64)
+        return self._dp_best, self._dp_from
+
+    def solve_dp(self, head_m, n_relays) -> tuple[np.ndarray, np.ndarray]:
+        """Grid optimum: bottleneck (K,) in dB and relay positions (K, max n), base first.
+
+        The exact minimum of the worst link over relays at table grid points in order
+        from the base, the head's link on the exact radio model (module docstring: the
+        error against any abscissae). The bottleneck returned is the exact model's worst
+        link of that configuration.
+        """
+        head, count = self._problems(head_m, n_relays)
+        n_max = int(count.max(initial=0))
+        best, pointers = self._dp_tables(n_max)
+        s, _, _ = self._table()
+        to_head = self.link_db(s[None, :], head[:, None])  # (K, N+1)
+        reachable = s[None, :] <= head[:, None] + POSITION_TOL_M
+        total = np.where(reachable, np.maximum(best[count], to_head), np.inf)
+        last = np.argmin(total, axis=1)
+        positions = np.full((len(head), n_max), np.nan)
+        index = last
+        for k in range(n_max, 0, -1):
+            active = k <= count
+            positions[:, k - 1] = np.where(active, s[index], np.nan)
+            index = np.where(active, pointers[k - 1][index], index)
         return self.chain_bottleneck_db(head, positions), positions
+
+    def dp_error_bound_db(self, level_db: float) -> float:
+        """``K * TABLE_GRID_M`` at a bottleneck level: how far the grid optimum may sit above
+        the optimum over all abscissae (module docstring).
+
+        Moving each relay to its nearest grid point moves each end of a link by at most half
+        a step, so a link changes by at most one table step in one end's abscissa. Only links
+        reading within JUMP_DB of the level can become the bottleneck that way; their largest
+        table step is the bound. Steps over JUMP_DB (a wall corner grazed) are left out.
+        """
+        _, table, _ = self._table()
+        steps = np.abs(np.diff(table, axis=1))
+        near = np.minimum(table[:, :-1], table[:, 1:]) >= level_db - JUMP_DB
+        return float(np.where(near & (steps <= JUMP_DB), steps, 0.0).max(initial=0.0))
 
     def chain_bottleneck_db(self, head_m: np.ndarray, positions_m: np.ndarray) -> np.ndarray:
         """Exact worst link (K,) of chains base -> positions (K, n, NaN-padded) -> head."""
@@ -290,6 +388,12 @@ class MapOracle:
         """
         s_min = self.params.rssi_takeoff_db if s_min_db is None else s_min_db
         head = np.array([min(max(float(head_m), 0.0), self.length_m)])
+        if s_min >= self.exact_below_level_db():
+            # non-monotone at that level: the grid optimum of each count, fewest first
+            for n in range(max_relays + 1):
+                if self.solve_dp(head, n)[0][0] <= s_min:
+                    return n
+            return None
         level = np.array([s_min])
         last = np.zeros(1)
         for n in range(max_relays + 1):
@@ -317,6 +421,11 @@ def exact_below_db(tunnel: Tunnel, params: RadioParams, grid_m: float = MONOTONE
     rssi = np.full((len(s), len(s)), np.nan)
     rssi[i, j] = oracle.link_db(s[i], s[j])
     rssi[j, i] = rssi[i, j]
+    return _first_drop(s, rssi, tol_db)
+
+
+def _first_drop(s: np.ndarray, rssi: np.ndarray, tol_db: float) -> tuple[float, float, float]:
+    """exact_below_db's scan of a table ``rssi`` (N, N) between grid abscissae ``s`` (N,)."""
     worst = (math.inf, math.nan, math.nan)
     for row in range(len(s)):
         for ahead, others in ((rssi[row, row + 1:], s[row + 1:]),
@@ -330,6 +439,13 @@ def exact_below_db(tunnel: Tunnel, params: RadioParams, grid_m: float = MONOTONE
                 if ahead[k] < worst[0]:
                     worst = (float(ahead[k]), float(s[row]), float(others[k]))
     return worst
+
+
+def _pad_columns(positions: np.ndarray, width: int) -> np.ndarray:
+    """NaN-pad relay positions (K, n) to (K, width) columns."""
+    out = np.full((len(positions), width), np.nan)
+    out[:, :positions.shape[1]] = positions
+    return out
 
 
 # ------------------------------------------------------------------ per map

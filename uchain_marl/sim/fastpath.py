@@ -126,8 +126,13 @@ nrt_free_kernel = njit(cache=True, error_model="numpy", _nrt=False)
  P_MAX_LATERAL, P_CT, P_CR, P_WALL_FOLLOW, P_WALL_RATIO, P_WALL_PUSH_M, P_WALL_PUSH_SPEED, P_MAX_YAW_RATE,
  P_TOF_RANGE, P_TOF_NOISE,
  # the sway average (observation.sway_weights)
- P_SWAY_KEEP, P_SWAY_GAIN, P_SIZE) = range(42)
+ P_SWAY_KEEP, P_SWAY_GAIN,
+ # multiwall shadowing
+ P_WALL_LOSS, P_SIZE) = range(43)
 HEAD_STATIC, HEAD_EXPLORE, HEAD_BACK_AND_FORTH = 0, 1, 2
+#: the radio's shadowing modes (RadioParams.shadowing), as the kernels' switch
+SHADOW_CONTINUOUS, SHADOW_WALLS, SHADOW_MULTIWALL = 0, 1, 2
+_SHADOW_MODES = {"continuous": SHADOW_CONTINUOUS, "walls": SHADOW_WALLS, "multiwall": SHADOW_MULTIWALL}
 _HEAD_MODES = {"static": HEAD_STATIC, "explore": HEAD_EXPLORE, "back_and_forth": HEAD_BACK_AND_FORTH}
 
 # random streams: the constants of rng.py (numba freezes module globals as constants)
@@ -187,6 +192,7 @@ def param_vector(params: RadioParams, head: HeadScript) -> np.ndarray:
     vec[P_ALPHA_MAX] = prm.alpha_max
     vec[P_ALPHA_PER_WALL] = prm.alpha_per_wall
     vec[P_ALPHA_PER_ROCK] = prm.alpha_per_rock_m
+    vec[P_WALL_LOSS] = prm.wall_loss_db
     vec[P_KALMAN_A] = prm.kalman_a_db_per_m
     vec[P_KALMAN_Q] = prm.kalman_q_db2
     vec[P_KALMAN_SLOW_Q] = prm.kalman_slow_q_db2
@@ -455,13 +461,20 @@ def _insertion_sort(a, n):
 
 
 @inline_kernel
-def _link_factors(count, start_inside, t_hits, dx, dy, n_edges, prm, walls_mode, widths, frames, left):
-    """RadioModel.true_rssi's ``d / d0`` and ``10 alpha`` of one link (no extensions), with
-    tunnel.obstruction's rock length, from its crossings: ``count`` hit parameters in
-    edge order in t_hits, whether its origin is inside, its direction d."""
+def _link_factors(count, start_inside, t_hits, dx, dy, n_edges, prm, shadow_mode, widths, frames, left):
+    """RadioModel.true_rssi's ``d / d0``, ``10 alpha`` and multi-wall loss (dB) of one link (no
+    extensions), with tunnel.obstruction_runs's rock length and stretches of rock, from its
+    crossings: ``count`` hit parameters in edge order in t_hits, whether its origin is
+    inside, its direction d."""
     length = math.sqrt(dx * dx + dy * dy)
-    if walls_mode:
+    wall_db = 0.0
+    if shadow_mode == SHADOW_WALLS:
         extra = prm[P_ALPHA_PER_WALL] * count
+    elif shadow_mode == SHADOW_MULTIWALL:
+        extra = 0.0
+        end_inside = start_inside == (count % 2 == 0)
+        runs = (count + (0 if start_inside else 1) + (0 if end_inside else 1)) // 2
+        wall_db = prm[P_WALL_LOSS] * runs
     elif count == 0:
         # no crossing: the one interval is free space or rock, and numpy's sum of
         # [1, 0, ...] or [0, ...] is exact
@@ -485,11 +498,11 @@ def _link_factors(count, start_inside, t_hits, dx, dy, n_edges, prm, walls_mode,
         extra = prm[P_ALPHA_PER_ROCK] * (rock_m * length)
     d = max(length, prm[P_D0])
     alpha = min(prm[P_ALPHA_LOS] + extra, prm[P_ALPHA_MAX])
-    return d / prm[P_D0], 10 * alpha
+    return d / prm[P_D0], 10 * alpha, wall_db
 
 
 @inline_kernel
-def _block_link_factors(k, ints, reals, t_all, prm, walls_mode, t_hits, widths, frames, left):
+def _block_link_factors(k, ints, reals, t_all, prm, shadow_mode, t_hits, widths, frames, left):
     """_link_factors of link k of a block, from _block_crossings."""
     n_edges = t_all.shape[0]
     count = 0
@@ -499,19 +512,19 @@ def _block_link_factors(k, ints, reals, t_all, prm, walls_mode, t_hits, widths, 
                 t_hits[count] = t_all[e, k]
                 count += 1
     return _link_factors(count, ints[_L_PARITY, k] % 2 == 1, t_hits, reals[_L_DX, k], reals[_L_DY, k],
-                         n_edges, prm, walls_mode, widths, frames, left)
+                         n_edges, prm, shadow_mode, widths, frames, left)
 
 
 @inline_kernel
-def _link_pass(ex0, ey0, ex1, ey1, prm, walls_mode, scratch, count, ratio, ten_alpha):
-    """One tunnel for all: the ``d / d0`` and ``10 alpha`` of a block's first ``count`` links
-    into ratio and ten_alpha."""
+def _link_pass(ex0, ey0, ex1, ey1, prm, shadow_mode, scratch, count, ratio, ten_alpha, wall_db):
+    """One tunnel for all: the ``d / d0``, ``10 alpha`` and wall loss of a block's first
+    ``count`` links into ratio, ten_alpha and wall_db."""
     ints, reals, t_all, t_hits, widths, frames, left = scratch[:7]
     _block_crossings(ex0, ey0, ex1, ey1, t_all.shape[0], ints, reals, count, t_all)
     for k in range(count):
         b, j = ints[_L_ENV, k], ints[_L_SLOT, k]
-        ratio[b, j], ten_alpha[b, j] = _block_link_factors(k, ints, reals, t_all, prm, walls_mode, t_hits,
-                                                           widths, frames, left)
+        ratio[b, j], ten_alpha[b, j], wall_db[b, j] = _block_link_factors(
+            k, ints, reals, t_all, prm, shadow_mode, t_hits, widths, frames, left)
 
 
 # ------------------------------------------------------------------------ step
@@ -857,7 +870,8 @@ def link_scratch(n_edges, n_columns, n_slots):
 
 
 @inline_kernel
-def _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, one_minus_u1,
+def _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, wall_db,
+                  one_minus_u1,
                   phase, tof_noise, joined, scratch, two_d):
     """ChainSim.step up to the radio's RSSI for environments first..stop-1.
 
@@ -868,7 +882,7 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
     kernels below, so each compiles only its own dynamics.
 
     Leaves, for the logarithm passes between the kernels (see FastPath.step), each link's
-    ``d / d0`` and ``10 alpha`` (RSSI = 10 alpha log10(d / d0)) and the Box-Muller
+    ``d / d0``, ``10 alpha`` and wall loss (RSSI = 10 alpha log10(d / d0) + wall loss) and the Box-Muller
     arguments ``1 - u1`` and ``u2`` of this step's optic-flow (rows 0..slots-2) and
     measurement noise (row slots - 2 + 2 slot + side) normals, one column per environment
     (_block_draws).
@@ -878,7 +892,7 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
      external_head, launches, tof, tof_ok) = state
     (seg_start, seg_tangent, cum_s, nseg, seg_heading, edges, length, seg_length, seg_mask, seg_cos,
      seg_sin, ex0, ey0, ex1, ey1) = geometry
-    substeps, head_mode, base_raw, walls_mode = config[0], config[1], config[2], config[3]
+    substeps, head_mode, base_raw, shadow_mode = config[0], config[1], config[2], config[3]
     n = len(slots) if len(slots) > 0 else s.shape[1]  # a constant where slots has a length (slot_tuple)
     r = n - 2
     ints, reals, t_hits, widths, frames, left, bases, t_columns = scratch[0], scratch[1], *scratch[3:9]
@@ -1007,16 +1021,16 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
             # 7. each member's back link: distance and attenuation factor; with one tunnel for
             # all, in blocks of links (_link_pass), the link's ends and _inside's ray collected here
             for j in range(n - 1):
-                ratio[b, j], ten_alpha[b, j] = 1.0, 0.0
+                ratio[b, j], ten_alpha[b, j], wall_db[b, j] = 1.0, 0.0, 0.0
                 if j == 0 or status[b, j - 1] == FLYING:
                     q = neighbours[b, j, BACK]
                     ox, oy = xy[b, j, 0], xy[b, j, 1]
                     if not single:
                         hits, inside = _crossings_and_inside(ex0, ey0, ex1, ey1, g, ox, oy, xy[b, q, 0],
                                                              xy[b, q, 1], t_columns, t_hits)
-                        ratio[b, j], ten_alpha[b, j] = _link_factors(
+                        ratio[b, j], ten_alpha[b, j], wall_db[b, j] = _link_factors(
                             hits, inside, t_hits, xy[b, q, 0] - ox, xy[b, q, 1] - oy, n_edges, prm,
-                            walls_mode, widths, frames, left)
+                            shadow_mode, widths, frames, left)
                         continue
                     k = block_links
                     ints[_L_ENV, k], ints[_L_SLOT, k] = b, j
@@ -1027,30 +1041,35 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
                     block_links += 1
             if block_links > capacity - (n - 1) or b - block_first + 1 == capacity or b == stop - 1:
                 if block_links:
-                    _link_pass(ex0, ey0, ex1, ey1, prm, walls_mode, scratch, block_links, ratio, ten_alpha)
+                    _link_pass(ex0, ey0, ex1, ey1, prm, shadow_mode, scratch, block_links, ratio, ten_alpha,
+                               wall_db)
                 _block_draws(keys, step_count, bases, block_first, b + 1, n, one_minus_u1, phase)
                 block_links = 0
                 block_first = b + 1
 
 
 @nrt_free_kernel
-def _advance_range_centerline(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha,
+def _advance_range_centerline(first, stop, slots, action, state, geometry, prm, config, ratio,
+                              ten_alpha, wall_db,
                               one_minus_u1, phase, tof_noise, joined, scratch):
     """_advance_envs along the centerline."""
-    _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, one_minus_u1,
+    _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, wall_db,
+                  one_minus_u1,
                   phase, tof_noise, joined, scratch, False)
 
 
 @nrt_free_kernel
-def _advance_range_2d(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha,
+def _advance_range_2d(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, wall_db,
                       one_minus_u1, phase, tof_noise, joined, scratch):
     """_advance_envs in the plane."""
-    _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, one_minus_u1,
+    _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, wall_db,
+                  one_minus_u1,
                   phase, tof_noise, joined, scratch, True)
 
 
 @nrt_free_kernel
-def _radio_range(first, stop, slots, state, settled_s, sway_ms2, prm, ten_alpha, log10_ratio, normals,
+def _radio_range(first, stop, slots, state, settled_s, sway_ms2, prm, ten_alpha, wall_db, log10_ratio,
+                 normals,
                  link_true, bottleneck, connected):
     """The rest of ChainSim.step for environments first..stop-1: optic flow, packets, Kalman filters.
 
@@ -1076,7 +1095,7 @@ def _radio_range(first, stop, slots, state, settled_s, sway_ms2, prm, ten_alpha,
         connected[b] = True
         for j in range(n - 1):
             if j == 0 or status[b, j - 1] == FLYING:
-                rssi = ten_alpha[b, j] * log10_ratio[b, j]
+                rssi = ten_alpha[b, j] * log10_ratio[b, j] + wall_db[b, j]
                 link_true[b, j] = rssi
                 worst = max(worst, rssi)
                 connected[b] &= rssi <= prm[P_LOST]
@@ -1289,7 +1308,8 @@ def _kalman(estimate, variance, initialised, ok, measurement, separation, kalman
 
 
 @parallel_kernel
-def _advance_parallel(slots, action, state, geometry, prm, config, ratio, ten_alpha, one_minus_u1, phase,
+def _advance_parallel(slots, action, state, geometry, prm, config, ratio, ten_alpha, wall_db,
+                      one_minus_u1, phase,
                       tof_noise, joined):
     size = action.shape[0]
     n_edges, n_columns = geometry[5].shape[1], geometry[11].shape[1]
@@ -1298,21 +1318,23 @@ def _advance_parallel(slots, action, state, geometry, prm, config, ratio, ten_al
         stop = min(first + PARALLEL_CHUNK, size)
         scratch = link_scratch(n_edges, n_columns, state[3].shape[1])
         if config[4]:  # two_d
-            _advance_range_2d(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha,
+            _advance_range_2d(first, stop, slots, action, state, geometry, prm, config, ratio,
+                              ten_alpha, wall_db,
                               one_minus_u1, phase, tof_noise, joined, scratch)
         else:
             _advance_range_centerline(first, stop, slots, action, state, geometry, prm, config, ratio,
-                                      ten_alpha, one_minus_u1, phase, tof_noise, joined, scratch)
+                                      ten_alpha, wall_db, one_minus_u1, phase, tof_noise, joined, scratch)
 
 
 @parallel_kernel
-def _radio_parallel(slots, state, settled_s, sway_ms2, prm, ten_alpha, log10_ratio, normals, link_true,
+def _radio_parallel(slots, state, settled_s, sway_ms2, prm, ten_alpha, wall_db, log10_ratio, normals,
+                    link_true,
                     bottleneck, connected):
     size = link_true.shape[0]
     for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
         first = np.int64(chunk) * PARALLEL_CHUNK
         _radio_range(first, min(first + PARALLEL_CHUNK, size), slots, state, settled_s, sway_ms2, prm,
-                     ten_alpha, log10_ratio, normals, link_true, bottleneck, connected)
+                     ten_alpha, wall_db, log10_ratio, normals, link_true, bottleneck, connected)
 
 
 # ------------------------------------------------------------------ observation
@@ -1446,9 +1468,9 @@ class FastPath:
         #: the slot count as a type, or () (slot_tuple)
         self.slots = slot_tuple(sim.n_slots, sim.batch_size)
         #: the kernels' switches: physics sub-steps, head script, the base's raw take-off
-        #: signal, walls shadowing, 2-D dynamics
+        #: signal, the shadowing mode, 2-D dynamics
         self.config = (self.substeps, _HEAD_MODES[sim.head.mode], sim.base_signal == "raw",
-                       sim.params.shadowing == "walls", self.two_d)
+                       _SHADOW_MODES[sim.params.shadowing], self.two_d)
         self._tunnels = None
         self._n_slots = sim.n_slots
         self._geometry_arrays: tuple = ()
@@ -1457,14 +1479,15 @@ class FastPath:
         self._advance_state = operator.attrgetter(*ADVANCE_ARRAYS)
         self._radio_state = operator.attrgetter(*RADIO_ARRAYS)
         b, n = sim.batch_size, sim.n_slots
-        #: d / d0 (then its log10), 10 alpha, 1 - u1 (then its log) and the Box-Muller phases
-        #: (rows: the step's 3 n - 3 usable normals; columns: environments; see _block_draws)
-        self._scratch = (np.empty((b, n - 1)), np.empty((b, n - 1)), np.empty((3 * n - 3, b)),
-                         np.empty((3 * n - 3, b)))
+        #: d / d0 (then its log10), 10 alpha, the multi-wall loss, 1 - u1 (then its log) and
+        #: the Box-Muller phases (rows: the step's 3 n - 3 usable normals; columns:
+        #: environments; see _block_draws)
+        self._scratch = (np.empty((b, n - 1)), np.empty((b, n - 1)), np.empty((b, n - 1)),
+                         np.empty((3 * n - 3, b)), np.empty((3 * n - 3, b)))
         #: the ToF noise's 1 - u1 (then its log) and phases, per sub-step (2-D only)
         self._tof_noise = np.empty((2, b, self.substeps, 4 * n) if self.two_d else (2, 1, 1, 1))
         #: the exponents of the logarithm passes (ln_into, log10_into), as long as the largest
-        self._exponents = np.empty(max(self._scratch[2].size, self._tof_noise[0].size))
+        self._exponents = np.empty(max(self._scratch[3].size, self._tof_noise[0].size))
         #: threads that step a batch of at least PARALLEL_MIN_BATCH environments
         self.threads = _threads_from_env()
 
@@ -1503,14 +1526,14 @@ class FastPath:
         parallel = self.threads > 1 and b >= PARALLEL_MIN_BATCH
         if parallel:
             numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
-        ratio, ten_alpha, one_minus_u1, phase = self._scratch
+        ratio, ten_alpha, wall_db, one_minus_u1, phase = self._scratch
         joined = np.empty((b, n - 2), dtype=bool)
         tof_noise = self._tof_noise
         if self.two_d:
             _tof_draws(sim.keys, sim.step_count, self.substeps, n, tof_noise)
             ln_into(tof_noise[0].reshape(-1), self._exponents[:tof_noise[0].size])
         args = (self.slots, action, self._advance_state(sim), geometry, self.prm, self.config, ratio,
-                ten_alpha, one_minus_u1, phase, tof_noise, joined)
+                ten_alpha, wall_db, one_minus_u1, phase, tof_noise, joined)
         if parallel:
             _advance_parallel(*args)
         elif self.two_d:
@@ -1525,7 +1548,8 @@ class FastPath:
         bottleneck = np.empty(b)
         connected = np.empty(b, dtype=bool)
         normals = phase
-        args = (self.slots, self._radio_state(sim), sim.settled_s, sim.sway_ms2, self.prm, ten_alpha, ratio,
+        args = (self.slots, self._radio_state(sim), sim.settled_s, sim.sway_ms2, self.prm, ten_alpha,
+                wall_db, ratio,
                 normals, link_true, bottleneck, connected)
         if parallel:
             _radio_parallel(*args)

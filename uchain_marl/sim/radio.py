@@ -8,7 +8,11 @@ Paper Eq. 22 (after Vinogradov et al. 2018)::
 ``alpha`` is ``alpha_los`` in line of sight and grows to ``alpha_max`` with the
 rock between the drones, either by counting walls (the paper) or continuously
 with the length of the segment inside rock (keeps RSSI continuous, which the
-convergence proof assumes). Optional extensions beyond the paper (off in the
+convergence proof assumes). The third mode, ``multiwall``, is the multi-wall
+model of indoor propagation (COST 231): line-of-sight path loss at ``alpha_los``
+plus a fixed ``wall_loss_db`` per wall crossed, a wall being one stretch of rock
+the segment passes through. A link through a thin wall then reads better than a
+longer one around it, so RSSI need not grow along the tunnel. Optional extensions beyond the paper (off in the
 paper preset): corner loss per wall pair, a two-slope model, log-normal
 correlated shadowing along the tunnel, and a yaw-dependent antenna term.
 
@@ -30,7 +34,7 @@ import numpy as np
 from .rng import log10
 from .tunnel import TunnelBatch
 
-SHADOWING_MODES = ("walls", "continuous")
+SHADOWING_MODES = ("walls", "continuous", "multiwall")
 
 
 @dataclass(frozen=True)
@@ -45,7 +49,8 @@ class RadioParams:
     alpha_los: float = 2.0
     #: attenuation factor cap through rock
     alpha_max: float = 6.0
-    #: "walls" (paper: alpha grows per wall crossed) or "continuous" (per metre of rock)
+    #: "walls" (paper: alpha grows per wall crossed), "continuous" (per metre of rock) or
+    #: "multiwall" (alpha_los plus wall_loss_db per stretch of rock crossed, COST 231)
     shadowing: str = "continuous"
     #: alpha added per wall crossed ("walls" mode)
     alpha_per_wall: float = 1.0
@@ -54,6 +59,10 @@ class RadioParams:
     #: at 0.5, RSSI past a corner rises ~13 dB/m and the relays' 0.1 m random walk
     #: moves the links by more than 3 dB (docs/research/convergence.md)
     alpha_per_rock_m: float = 0.25
+    #: loss per wall crossed ("multiwall" mode), dB; COST 231 measured a few dB for light
+    #: internal walls to about 7 dB for concrete ones. At most rssi_lost_db: a larger loss
+    #: loses every link through a wall, as that value already does
+    wall_loss_db: float = 5.0
     #: measurement noise variance, dB^2 (paper: 3)
     noise_var_db2: float = 3.0
     #: probability that a packet is lost
@@ -185,6 +194,12 @@ class RadioParams:
                 raise ValueError(f"radio.{name}: must be > 0, got {getattr(self, name)!r}")
         if not 0.0 <= self.packet_loss <= 1.0:
             raise ValueError(f"radio.packet_loss: must be in [0, 1], got {self.packet_loss!r}")
+        if self.wall_loss_db > self.rssi_lost_db:
+            raise ValueError(f"radio.wall_loss_db: must be <= rssi_lost_db ({self.rssi_lost_db:g}), "
+                             f"got {self.wall_loss_db!r}")
+        if self.shadowing == "multiwall" and self.corner_loss_db > 0:
+            raise ValueError("radio.corner_loss_db: must be 0 with shadowing multiwall (its wall loss "
+                             "already counts every wall crossed)")
         if self.alpha_max < self.alpha_los:
             raise ValueError("radio.alpha_max: must be >= alpha_los")
         if not self.rssi_too_close_db < self.rssi_takeoff_db < self.rssi_lost_db:
@@ -254,11 +269,19 @@ class RadioModel:
         self.tunnels = tunnels
 
     def alpha(self, p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Attenuation factor (B, L) and walls crossed (B, L) of links p -> q."""
+        """Attenuation factor (B, L) and walls crossed (B, L) of links p -> q.
+
+        Walls crossed are polygon edges in the ``walls`` and ``continuous`` modes (the
+        corner loss counts them in pairs) and stretches of rock in ``multiwall``, whose
+        alpha stays ``alpha_los`` (the walls add ``wall_loss_db`` each in :meth:`true_rssi`).
+        """
         prm = self.params
-        walls, rock_m = self.tunnels.obstruction(p, q)
+        walls, rock_m, rock_runs = self.tunnels.obstruction_runs(p, q)
         if prm.shadowing == "walls":
             extra = prm.alpha_per_wall * walls
+        elif prm.shadowing == "multiwall":
+            extra = np.zeros(walls.shape)
+            walls = rock_runs
         else:
             extra = prm.alpha_per_rock_m * rock_m
         return np.minimum(prm.alpha_los + extra, prm.alpha_max), walls
@@ -282,6 +305,8 @@ class RadioModel:
             rssi += 10 * np.maximum(alpha, prm.alpha_far) * log10(far)
         else:
             rssi = 10 * alpha * log10(d / prm.d0_m)
+        if prm.shadowing == "multiwall":
+            rssi = rssi + prm.wall_loss_db * walls
         if prm.corner_loss_db > 0:
             rssi = rssi + prm.corner_loss_db * (walls // 2)
         if prm.antenna_loss_db > 0 and yaw_p is not None and yaw_q is not None:

@@ -416,6 +416,17 @@ class TunnelBatch:
         The start point decides the first interval (inside or rock); each
         crossing flips it, so the rock length is exact for the polygon.
         """
+        count, rock_m, _ = self.obstruction_runs(p, q)
+        return count, rock_m
+
+    def obstruction_runs(self, p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`obstruction` and the stretches of rock (B, L) int the segments pass through.
+
+        A stretch is a maximal run of rock along the segment: a wall between two
+        parallel corridors is one stretch (two polygon edges). With both ends in
+        free space it is half the edges crossed; an end inside rock opens or closes
+        one more: (edges + ends in rock) / 2.
+        """
         t = self._crossing_params(p, q[:, :, None, :])[:, :, 0, :]  # (B, L, E)
         count = np.isfinite(t).sum(-1)
         t_sorted = np.sort(np.where(np.isfinite(t), t, 1.0), axis=-1)
@@ -425,7 +436,9 @@ class TunnelBatch:
         interval_inside = (np.arange(widths.shape[-1]) % 2 == 0) == start_inside[..., None]
         frac_rock = np.where(interval_inside, 0.0, widths).sum(-1)
         length = np.linalg.norm(q - p, axis=-1)
-        return count, frac_rock * length
+        end_inside = start_inside == (count % 2 == 0)
+        runs = (count + (~start_inside).astype(np.int64) + (~end_inside).astype(np.int64)) // 2
+        return count, frac_rock * length, runs
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
