@@ -58,6 +58,8 @@ CASES = {
     # multi-wall shadowing (links through the rock between legs), along the centerline and in 2-D
     "serpentine-multiwall": ("serpentine", {"dynamics": "centerline"}, 2, 600, 0),
     "rooms-multiwall-2d": ("rooms", {}, 2, 400, 0),
+    # a procedural serpentine per environment (the link pass's per-tunnel branch), re-drawn
+    "serpentine-random-2d": ("serpentine-random", {}, 3, 300, 110),
     # the kernels compiled for the slot count (fastpath.slot_tuple) in 2-D, on a small batch
     "specialized-2d": ("random", {"dynamics": "2d"}, 4, 150, 60),
 }

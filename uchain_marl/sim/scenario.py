@@ -23,17 +23,22 @@ import numpy as np
 
 from ..errors import UChainError
 from .radio import RadioParams, radio_preset
-from .tunnel import Tunnel, TunnelError, random_tunnel
+from .tunnel import Tunnel, TunnelError, random_tunnel, serpentine_tunnel
 
 SCENARIO_KEYS = {
     "name", "description", "tunnel", "head", "relays", "start", "duration_s", "radio",
     "seed", "dynamics", "faults",
 }
 TUNNEL_KEYS = {"centerline", "width_m", "procedural"}
-PROCEDURAL_KEYS = {
-    "n_segments", "segment_m", "width_m", "max_turn_deg", "room_probability", "room_width_m",
-    "min_length_m",
+#: procedural layouts: the generator of each, and the recipe keys it takes (besides
+#: ``layout`` and ``min_length_m``)
+PROCEDURAL_LAYOUTS = {
+    "corridor": (random_tunnel, {"n_segments", "segment_m", "width_m", "max_turn_deg", "room_probability",
+                                 "room_width_m"}),
+    "serpentine": (serpentine_tunnel, {"legs", "leg_m", "width_m", "rock_m", "room_probability",
+                                       "room_width_m", "room_m"}),
 }
+PROCEDURAL_KEYS = {"layout", "min_length_m"}.union(*(keys for _, keys in PROCEDURAL_LAYOUTS.values()))
 HEAD_KEYS = {"mode", "position_m", "speed_mps", "travel_s", "start_m", "period_s"}
 HEAD_MODES = ("static", "explore", "back_and_forth")
 START_MODES = ("random", "base")
@@ -43,7 +48,7 @@ END_CLEARANCE_M = 0.5
 #: maximum relay pool size a scenario may ask for
 MAX_RELAYS = 32
 #: procedural recipes: [low, high] ranges, and the most segments a recipe may ask for
-PROCEDURAL_RANGES = ("segment_m", "width_m", "room_width_m")
+PROCEDURAL_RANGES = ("segment_m", "width_m", "room_width_m", "leg_m", "rock_m", "room_m")
 MAX_PROCEDURAL_SEGMENTS = 64
 
 
@@ -110,9 +115,10 @@ class Scenario:
             return self.tunnel
         recipe = dict(self.procedural or {})
         min_length = float(recipe.pop("min_length_m", self.head.reach_m + 2 * END_CLEARANCE_M))
+        generator, _ = PROCEDURAL_LAYOUTS[recipe.pop("layout", "corridor")]
         for _ in range(200):
             try:
-                tunnel = random_tunnel(rng, **{k: _tuple(v) for k, v in recipe.items()})
+                tunnel = generator(rng, **{k: _tuple(v) for k, v in recipe.items()})
             except TunnelError as exc:
                 raise ScenarioError(f"{self.source}: tunnel.procedural: {exc}") from None
             if tunnel.length_m >= max(min_length, self.head.reach_m + END_CLEARANCE_M):
@@ -176,11 +182,20 @@ def _range(value: Any, field_name: str, source: str, integer: bool = False) -> t
 def _check_procedural(recipe: dict, source: str) -> None:
     """Validate a procedural recipe's values (they are only drawn when a tunnel is built)."""
     where = "tunnel.procedural."
-    if "n_segments" in recipe:
-        _, most = _range(recipe["n_segments"], where + "n_segments", source, integer=True)
-        if most > MAX_PROCEDURAL_SEGMENTS:
-            raise ScenarioError(f"{source}: {where}n_segments: at most {MAX_PROCEDURAL_SEGMENTS}, "
-                                f"got {most:g}")
+    layout = recipe.get("layout", "corridor")
+    if not isinstance(layout, str) or layout not in PROCEDURAL_LAYOUTS:
+        raise ScenarioError(f"{source}: {where}layout: must be one of {tuple(PROCEDURAL_LAYOUTS)}, "
+                            f"got {layout!r}")
+    _, layout_keys = PROCEDURAL_LAYOUTS[layout]
+    for key in sorted(set(recipe) - layout_keys - {"layout", "min_length_m"}):
+        raise ScenarioError(f"{source}: {where}{key}: not a key of the {layout!r} layout "
+                            f"(its keys: {', '.join(sorted(layout_keys))})")
+    for key in ("n_segments", "legs"):
+        if key in recipe:
+            _, most = _range(recipe[key], where + key, source, integer=True)
+            if most > MAX_PROCEDURAL_SEGMENTS:
+                raise ScenarioError(f"{source}: {where}{key}: at most {MAX_PROCEDURAL_SEGMENTS}, "
+                                    f"got {most:g}")
     for key in PROCEDURAL_RANGES:
         if key in recipe:
             _range(recipe[key], where + key, source)

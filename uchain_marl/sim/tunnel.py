@@ -493,3 +493,60 @@ def random_tunnel(
         except TunnelError:
             continue
     raise TunnelError("random tunnel: could not draw a valid tunnel (relax the ranges)")
+
+
+def serpentine_tunnel(
+    rng: np.random.Generator,
+    legs: tuple[int, int] = (2, 4),
+    leg_m: tuple[float, float] = (6.0, 12.0),
+    width_m: tuple[float, float] = (1.0, 1.5),
+    rock_m: tuple[float, float] = (0.3, 0.8),
+    room_probability: float = 0.0,
+    room_width_m: tuple[float, float] = (2.0, 2.5),
+    room_m: tuple[float, float] = (3.0, 5.0),
+    max_tries: int = 100,
+) -> Tunnel:
+    """A seeded serpentine: parallel legs, out and back, joined by U-turns.
+
+    Thin rock (``rock_m``) separates neighbouring legs, so a link through it is
+    shorter than the way round the U-turn. A leg is a corridor (the tunnel's
+    width) or, with ``room_probability``, a row of rooms of width
+    ``room_width_m`` and length ``room_m`` joined by doors as wide as the
+    corridor through walls as thick as the rock. The U-turns are corridors;
+    the serpentine turns left or right at random.
+    """
+    for _ in range(max_tries):
+        n_legs = int(rng.integers(legs[0], legs[1] + 1))
+        corridor = rng.uniform(*width_m)
+        rock = rng.uniform(*rock_m)
+        side = 1.0 if rng.random() < 0.5 else -1.0
+        lengths = rng.uniform(*leg_m, size=n_legs)
+        rooms = rng.random(n_legs) < room_probability
+        room_widths = rng.uniform(*room_width_m, size=n_legs)
+        half = np.where(rooms, room_widths, corridor) / 2.0
+        points = [np.zeros(2)]
+        widths: list[float] = []
+        for k in range(n_legs):
+            direction = 1.0 if k % 2 == 0 else -1.0
+            start = points[-1]
+            if rooms[k]:
+                # rooms and doors along the leg: room, door, room, ..., room
+                count = max(int(lengths[k] // rng.uniform(*room_m)), 1)
+                room = (lengths[k] - (count - 1) * rock) / count
+                pieces = [(room, 2 * half[k])] + [(rock, corridor), (room, 2 * half[k])] * (count - 1)
+            else:
+                pieces = [(lengths[k], corridor)]
+            along = 0.0
+            for piece_m, piece_width in pieces:
+                along += piece_m
+                points.append(start + np.array([direction * along, 0.0]))
+                widths.append(piece_width)
+            if k + 1 < n_legs:
+                spacing = half[k] + half[k + 1] + rock
+                points.append(points[-1] + np.array([0.0, side * spacing]))
+                widths.append(corridor)
+        try:
+            return Tunnel.from_centerline(np.asarray(points), np.asarray(widths), "serpentine")
+        except TunnelError:
+            continue
+    raise TunnelError("serpentine tunnel: could not draw a valid tunnel (relax the ranges)")
