@@ -34,7 +34,8 @@ the abscissa of either end (each relay moves at most half a step to the grid,
 and a link has two ends) on the stretch the optimal chain's links sweep, as
 long as no such link is within half a step of grazing a wall corner (there a
 multi-wall link jumps by ``wall_loss_db``). :meth:`MapOracle.dp_error_bound_db`
-computes ``K * TABLE_GRID_M`` from the table away from those jumps.
+computes ``K * TABLE_GRID_M`` from the table away from those jumps; a finer
+table (``MapOracle(..., table_grid_m=...)``) measures the actual error.
 The oracle ignores the too-close rule (RSSI under 40 pushes drones apart): the optimum
 of the paper's maps never asks for links that short.
 
@@ -82,9 +83,13 @@ JUMP_DB = 1.0
 class MapOracle:
     """Oracle bottleneck and relay count on one map under one radio preset."""
 
-    def __init__(self, tunnel: Tunnel, params: RadioParams):
+    def __init__(self, tunnel: Tunnel, params: RadioParams, table_grid_m: float = TABLE_GRID_M):
         self.tunnel = tunnel
         self.params = params
+        if not (math.isfinite(table_grid_m) and table_grid_m > 0):
+            raise ValueError(f"table_grid_m: must be a finite number > 0, got {table_grid_m!r}")
+        #: spacing of the RSSI table (and of the dynamic programme's grid), metres
+        self.table_grid_m = table_grid_m
         self.batch = TunnelBatch([tunnel])
         self.radio = RadioModel(params, self.batch)
         self.length_m = tunnel.length_m
@@ -175,7 +180,7 @@ class MapOracle:
     def _table(self) -> tuple[np.ndarray, np.ndarray, float]:
         """Grid abscissae (N+1,), RSSI between every pair (N+1, N+1), spacing."""
         if self._rssi_table is None:
-            n = max(int(np.ceil(self.length_m / TABLE_GRID_M)), 1)
+            n = max(int(np.ceil(self.length_m / self.table_grid_m)), 1)
             s = np.linspace(0.0, self.length_m, n + 1)
             i, j = np.triu_indices(n + 1, k=1)
             table = np.zeros((n + 1, n + 1))
