@@ -239,7 +239,9 @@ class MapOracle:
         bottleneck returned is the exact radio model's worst link of the
         configuration found, so it is always achievable. Its excess over the
         exact optimum is the table's interpolation error (bounded in the tests
-        against :meth:`solve_exact`).
+        against :meth:`solve_exact`). Problems whose level is not under
+        :meth:`exact_below_level_db` (greedy placement is not optimal there) are
+        solved again by :meth:`solve_dp`, and the lower of the two kept.
         """
         head, count = self._problems(head_m, n_relays)
         # any chain's longest link spans at least 1/(n+1) of the base-head distance, in
