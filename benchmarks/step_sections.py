@@ -64,10 +64,10 @@ def main(argv: list[str] | None = None) -> int:
         action = actions[k % 16]
         t0 = clock()
         geometry = f._geometry(sim.tunnels)
-        ratio, ten_alpha, one_minus_u1, phase = f._scratch
+        ratio, ten_alpha, wall_db, one_minus_u1, phase = f._scratch
         joined = np.empty((b, n - 2), dtype=bool)
         fp._advance_range_centerline(0, b, f.slots, action, f._advance_state(sim), geometry, f.prm, f.config,
-                                     ratio, ten_alpha, one_minus_u1, phase, f._tof_noise, joined,
+                                     ratio, ten_alpha, wall_db, one_minus_u1, phase, f._tof_noise, joined,
                                      f._link_scratch)
         t1 = clock()
         fp.log10_into(ratio.reshape(-1), f._exponents[:ratio.size])
@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         t3 = clock()
         link_true, bottleneck, connected = np.empty((b, n - 1)), np.empty(b), np.empty(b, dtype=bool)
         fp._radio_range(0, b, f.slots, f._radio_state(sim), sim.settled_s, sim.sway_ms2, f.prm, ten_alpha,
-                        ratio, phase, link_true, bottleneck, connected)
+                        wall_db, ratio, phase, link_true, bottleneck, connected)
         sim._link_true = link_true
         t4 = clock()
         sim.observations()

@@ -148,7 +148,8 @@ class MapOracle:
     # --------------------------------------------------------------- exact
     def solve_exact(self, head_m, n_relays) -> tuple[np.ndarray, np.ndarray]:
         """Oracle bottleneck (K,) in dB and relay positions (K, max n), by bisection
-        on the exact radio model (slow: for validating :meth:`solve`).
+        on the exact radio model (slow: for validating :meth:`solve`'s greedy search;
+        like it, optimal under :meth:`exact_below_level_db` only).
 
         ``head_m`` and ``n_relays`` broadcast to (K,); positions are abscissae
         ordered from the base, NaN past each problem's count.

@@ -871,8 +871,7 @@ def link_scratch(n_edges, n_columns, n_slots):
 
 @inline_kernel
 def _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, wall_db,
-                  one_minus_u1,
-                  phase, tof_noise, joined, scratch, two_d):
+                  one_minus_u1, phase, tof_noise, joined, scratch, two_d):
     """ChainSim.step up to the radio's RSSI for environments first..stop-1.
 
     Per block of PHYS_BLOCK environments: each slot's command and onboard rules (and, in
@@ -882,10 +881,10 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
     kernels below, so each compiles only its own dynamics.
 
     Leaves, for the logarithm passes between the kernels (see FastPath.step), each link's
-    ``d / d0``, ``10 alpha`` and wall loss (RSSI = 10 alpha log10(d / d0) + wall loss) and the Box-Muller
-    arguments ``1 - u1`` and ``u2`` of this step's optic-flow (rows 0..slots-2) and
-    measurement noise (row slots - 2 + 2 slot + side) normals, one column per environment
-    (_block_draws).
+    ``d / d0``, ``10 alpha`` and multi-wall loss (RSSI = 10 alpha log10(d / d0) + wall loss)
+    and the Box-Muller arguments ``1 - u1`` and ``u2`` of this step's optic-flow (rows
+    0..slots-2) and measurement noise (row slots - 2 + 2 slot + side) normals, one column
+    per environment (_block_draws).
     """
     (keys, step_count, t, s, xy, yaw, v_body, v_along, status, arm_timer, since_launch, est, init,
      unheard_s, neigh_speed, neighbours, raw, received, relay_cmd, head_cmd, speed_limit, head_override,
@@ -1050,12 +1049,10 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
 
 @nrt_free_kernel
 def _advance_range_centerline(first, stop, slots, action, state, geometry, prm, config, ratio,
-                              ten_alpha, wall_db,
-                              one_minus_u1, phase, tof_noise, joined, scratch):
+                              ten_alpha, wall_db, one_minus_u1, phase, tof_noise, joined, scratch):
     """_advance_envs along the centerline."""
     _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, wall_db,
-                  one_minus_u1,
-                  phase, tof_noise, joined, scratch, False)
+                  one_minus_u1, phase, tof_noise, joined, scratch, False)
 
 
 @nrt_free_kernel
@@ -1063,14 +1060,12 @@ def _advance_range_2d(first, stop, slots, action, state, geometry, prm, config, 
                       one_minus_u1, phase, tof_noise, joined, scratch):
     """_advance_envs in the plane."""
     _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, wall_db,
-                  one_minus_u1,
-                  phase, tof_noise, joined, scratch, True)
+                  one_minus_u1, phase, tof_noise, joined, scratch, True)
 
 
 @nrt_free_kernel
 def _radio_range(first, stop, slots, state, settled_s, sway_ms2, prm, ten_alpha, wall_db, log10_ratio,
-                 normals,
-                 link_true, bottleneck, connected):
+                 normals, link_true, bottleneck, connected):
     """The rest of ChainSim.step for environments first..stop-1: optic flow, packets, Kalman filters.
 
     Takes log10_into's log10(d / d0) and the step's normals (normals_into), and
@@ -1309,8 +1304,7 @@ def _kalman(estimate, variance, initialised, ok, measurement, separation, kalman
 
 @parallel_kernel
 def _advance_parallel(slots, action, state, geometry, prm, config, ratio, ten_alpha, wall_db,
-                      one_minus_u1, phase,
-                      tof_noise, joined):
+                      one_minus_u1, phase, tof_noise, joined):
     size = action.shape[0]
     n_edges, n_columns = geometry[5].shape[1], geometry[11].shape[1]
     for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
@@ -1319,8 +1313,7 @@ def _advance_parallel(slots, action, state, geometry, prm, config, ratio, ten_al
         scratch = link_scratch(n_edges, n_columns, state[3].shape[1])
         if config[4]:  # two_d
             _advance_range_2d(first, stop, slots, action, state, geometry, prm, config, ratio,
-                              ten_alpha, wall_db,
-                              one_minus_u1, phase, tof_noise, joined, scratch)
+                              ten_alpha, wall_db, one_minus_u1, phase, tof_noise, joined, scratch)
         else:
             _advance_range_centerline(first, stop, slots, action, state, geometry, prm, config, ratio,
                                       ten_alpha, wall_db, one_minus_u1, phase, tof_noise, joined, scratch)
@@ -1328,8 +1321,7 @@ def _advance_parallel(slots, action, state, geometry, prm, config, ratio, ten_al
 
 @parallel_kernel
 def _radio_parallel(slots, state, settled_s, sway_ms2, prm, ten_alpha, wall_db, log10_ratio, normals,
-                    link_true,
-                    bottleneck, connected):
+                    link_true, bottleneck, connected):
     size = link_true.shape[0]
     for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
         first = np.int64(chunk) * PARALLEL_CHUNK
@@ -1549,8 +1541,7 @@ class FastPath:
         connected = np.empty(b, dtype=bool)
         normals = phase
         args = (self.slots, self._radio_state(sim), sim.settled_s, sim.sway_ms2, self.prm, ten_alpha,
-                wall_db, ratio,
-                normals, link_true, bottleneck, connected)
+                wall_db, ratio, normals, link_true, bottleneck, connected)
         if parallel:
             _radio_parallel(*args)
         else:
