@@ -194,7 +194,7 @@ class RadioParams:
                 raise ValueError(f"radio.{name}: must be > 0, got {getattr(self, name)!r}")
         if not 0.0 <= self.packet_loss <= 1.0:
             raise ValueError(f"radio.packet_loss: must be in [0, 1], got {self.packet_loss!r}")
-        if self.wall_loss_db > self.rssi_lost_db:
+        if self.shadowing == "multiwall" and self.wall_loss_db > self.rssi_lost_db:
             raise ValueError(f"radio.wall_loss_db: must be <= rssi_lost_db ({self.rssi_lost_db:g}), "
                              f"got {self.wall_loss_db!r}")
         if self.shadowing == "multiwall" and self.corner_loss_db > 0:
