@@ -107,3 +107,9 @@ def test_non_monotone_presets_solve_by_the_programme(name):
     # under the exact-below level greedy's table search stays (its own interpolation error)
     assert np.all(level <= dp + TABLE_TOL_DB)
     assert np.array_equal(oracle.chain_bottleneck_db(heads, positions), level)
+
+
+@pytest.mark.parametrize("step_m", [0.0, -0.05, float("nan"), float("inf")])
+def test_a_bad_table_spacing_is_a_clear_error(step_m):
+    with pytest.raises(ValueError, match="table_grid_m: must be a finite number > 0"):
+        MapOracle(HAIRPIN, MULTIWALL, table_grid_m=step_m)
