@@ -17,9 +17,26 @@ holds (RSSI grows with distance). Around a corner the distance may shrink
 while the other end moves on (a U-turn), but the rock crossed grows; whether
 RSSI stays monotone is a property of the map and radio, measured by
 :func:`exact_below_db` (the reproduction report prints it for
-each map). Where it is not monotone the oracle is a feasible configuration
-(an upper bound on the true optimum), not necessarily the optimum. The oracle
-ignores the too-close rule (RSSI under 40 pushes drones apart): the optimum
+each map): greedy is exact for every level under that one.
+
+Non-monotone maps. Where a link through a wall reads better than a longer one
+around it (the ``multiwall`` radio on the serpentine and rooms maps), greedy
+placement is not optimal. A problem whose greedy bottleneck is not under the
+map's exact-below level is solved again by dynamic programming over the table
+grid (:meth:`MapOracle.solve_dp`): with ``f_k(i)`` the best worst link of a
+chain base -> k relays ending at grid point ``s_i``, ``f_k(i) = min over
+i' <= i of max(f_{k-1}(i'), RSSI(s_i', s_i))``; the bottleneck for a head at
+``h`` is ``min over s_i <= h of max(f_n(i), RSSI(s_i, h))``. It is the exact
+optimum over relays on the grid (spacing ``TABLE_GRID_M``, table values are the
+exact model's), so it is achievable; the optimum over all abscissae is lower by
+at most ``K * TABLE_GRID_M``, where ``K`` bounds the slope of a link's RSSI in
+the abscissa of either end (each relay moves at most half a step to the grid,
+and a link has two ends) on the stretch the optimal chain's links sweep, as
+long as no such link is within half a step of grazing a wall corner (there a
+multi-wall link jumps by ``wall_loss_db``). :meth:`MapOracle.dp_error_bound_db`
+computes ``K * TABLE_GRID_M`` from the table away from those jumps; a finer
+table (``MapOracle(..., table_grid_m=...)``) measures the actual error.
+The oracle ignores the too-close rule (RSSI under 40 pushes drones apart): the optimum
 of the paper's maps never asks for links that short.
 
 Cost. Every (head, count) problem is solved in one vectorised batch. Along an
@@ -60,14 +77,22 @@ MONOTONE_GRID_M = 0.05
 MONOTONE_TOL_DB = 1e-6
 #: largest batch of link evaluations at once (bounds the memory of ray crossings)
 CHUNK_LINKS = 20000
+#: a step of a link's RSSI between neighbouring table points larger than this counts as a
+#: jump (a link grazing a wall corner), not as slope, in dp_error_bound_db; dB. In line of
+#: sight a table step is at most 20 log10((d + step) / d), about 0.9 dB at d = 0.5 m
+JUMP_DB = 1.0
 
 
 class MapOracle:
     """Oracle bottleneck and relay count on one map under one radio preset."""
 
-    def __init__(self, tunnel: Tunnel, params: RadioParams):
+    def __init__(self, tunnel: Tunnel, params: RadioParams, table_grid_m: float = TABLE_GRID_M):
         self.tunnel = tunnel
         self.params = params
+        if not (math.isfinite(table_grid_m) and table_grid_m > 0):
+            raise ValueError(f"table_grid_m: must be a finite number > 0, got {table_grid_m!r}")
+        #: spacing of the RSSI table (and of the dynamic programme's grid), metres
+        self.table_grid_m = table_grid_m
         self.batch = TunnelBatch([tunnel])
         self.radio = RadioModel(params, self.batch)
         self.length_m = tunnel.length_m
@@ -76,6 +101,12 @@ class MapOracle:
         self._rssi_table: tuple[np.ndarray, np.ndarray, float] | None = None
         #: grid points (from the base) between which the table is filled
         self._table_points = 0
+        #: the dynamic programme's f_k (k+1, P) and its argmin pointers (k, P) over the
+        #: table's first P points
+        self._dp_best = np.zeros((0, 0))
+        self._dp_from = np.zeros((0, 0), dtype=np.int64)
+        #: exact-below level of the table's first j+1 points, for j < P (nonincreasing in j)
+        self._exact_below = np.zeros(0)
 
     # ------------------------------------------------------------ primitives
     def link_db(self, a_m: np.ndarray, b_m: np.ndarray) -> np.ndarray:
@@ -124,7 +155,8 @@ class MapOracle:
     # --------------------------------------------------------------- exact
     def solve_exact(self, head_m, n_relays) -> tuple[np.ndarray, np.ndarray]:
         """Oracle bottleneck (K,) in dB and relay positions (K, max n), by bisection
-        on the exact radio model (slow: for validating :meth:`solve`).
+        on the exact radio model (slow: for validating :meth:`solve`'s greedy search;
+        like it, optimal under :meth:`exact_below_level_db` only).
 
         ``head_m`` and ``n_relays`` broadcast to (K,); positions are abscissae
         ordered from the base, NaN past each problem's count.
@@ -159,7 +191,7 @@ class MapOracle:
         Filled from the base up to the point :meth:`_extend_table` was asked for (NaN past it).
         """
         if self._rssi_table is None:
-            n = max(int(np.ceil(self.length_m / TABLE_GRID_M)), 1)
+            n = max(int(np.ceil(self.length_m / self.table_grid_m)), 1)
             s = np.linspace(0.0, self.length_m, n + 1)
             table = np.full((n + 1, n + 1), np.nan)
             table[0, 0] = 0.0
@@ -215,7 +247,9 @@ class MapOracle:
         bottleneck returned is the exact radio model's worst link of the
         configuration found, so it is always achievable. Its excess over the
         exact optimum is the table's interpolation error (bounded in the tests
-        against :meth:`solve_exact`).
+        against :meth:`solve_exact`). Problems whose level is not under
+        :meth:`exact_below_level_db` (greedy placement is not optimal there) are
+        solved again by :meth:`solve_dp`, and the lower of the two kept.
         """
         head, count = self._problems(head_m, n_relays)
         self._extend_table(float(head.max(initial=0.0)))
@@ -246,7 +280,103 @@ class MapOracle:
             lo[open_] = np.where(first_ok > 0, levels[rows, np.maximum(first_ok - 1, 0)], lo_o)
             open_ = open_[hi[open_] - lo[open_] > LEVEL_TOL_DB]
         _, positions = self._greedy(head, count, hi, table=True)
+        level = self.chain_bottleneck_db(head, positions)
+        # greedy is exact under the exact-below level of the map up to the head; elsewhere
+        # the grid optimum
+        redo = np.flatnonzero(level >= self._exact_below_upto(head))
+        if len(redo):
+            dp_level, dp_positions = self.solve_dp(head[redo], count[redo])
+            better = dp_level < level[redo]
+            level[redo] = np.where(better, dp_level, level[redo])
+            width = max(positions.shape[1], dp_positions.shape[1])
+            positions = _pad_columns(positions, width)
+            positions[redo[better]] = _pad_columns(dp_positions, width)[better]
+        return level, positions
+
+    # ------------------------------------------------------ non-monotone maps
+    def exact_below_level_db(self) -> float:
+        """The level under which greedy placement is exact on this map's table (inf: monotone)."""
+        self._extend_table(self.length_m)
+        return float(self._exact_below_prefix()[-1])
+
+    def _exact_below_prefix(self) -> np.ndarray:
+        """Exact-below level of the table's first j+1 points, for every filled j (P,)."""
+        s, table, _ = self._table()
+        size = self._table_points
+        if len(self._exact_below) != size:
+            self._exact_below = _prefix_first_drop(s[:size], table[:size, :size], MONOTONE_TOL_DB)
+        return self._exact_below
+
+    def _exact_below_upto(self, head_m: np.ndarray) -> np.ndarray:
+        """Exact-below level of the map from the base to each head (K,): computed from the
+        table points a problem with that head reads (up to the head's cell), so it does not
+        depend on how far the table was filled for other problems."""
+        s, _, step = self._table()
+        self._extend_table(float(np.max(head_m, initial=0.0)))
+        last = np.minimum(_grid_cell(np.asarray(head_m, dtype=float), step, len(s)) + 1,
+                          self._table_points - 1)
+        return self._exact_below_prefix()[last]
+
+    def _dp_tables(self, n_max: int) -> tuple[np.ndarray, np.ndarray]:
+        """f_k for k = 0..n_max (rows) over the table's filled points, and each f_k's argmin
+        pointers. f_k(i) reads table entries between points up to i only, so the values at
+        the first points do not depend on how far the table was filled."""
+        size = self._table_points
+        if len(self._dp_best) <= n_max or self._dp_best.shape[1] != size:
+            _, table, _ = self._table()
+            table = table[:size, :size]
+            best = [np.full(size, np.inf)]
+            best[0][0] = 0.0  # no relay: the chain ends at the base
+            pointers: list[np.ndarray] = []
+            # cost[i', i]: a relay at s_i after one at s_i' (i' <= i)
+            later = np.triu(np.ones((size, size), dtype=bool))
+            for _ in range(n_max):
+                cost = np.where(later, np.maximum(best[-1][:, None], table), np.inf)
+                pointers.append(np.argmin(cost, axis=0))
+                best.append(cost[pointers[-1], np.arange(size)])
+            self._dp_best = np.stack(best)
+            self._dp_from = np.stack(pointers) if pointers else np.zeros((0, size), dtype=np.int64)
+        return self._dp_best, self._dp_from
+
+    def solve_dp(self, head_m, n_relays) -> tuple[np.ndarray, np.ndarray]:
+        """Grid optimum: bottleneck (K,) in dB and relay positions (K, max n), base first.
+
+        The exact minimum of the worst link over relays at table grid points in order
+        from the base, the head's link on the exact radio model (module docstring: the
+        error against any abscissae). The bottleneck returned is the exact model's worst
+        link of that configuration.
+        """
+        head, count = self._problems(head_m, n_relays)
+        self._extend_table(float(head.max(initial=0.0)))
+        n_max = int(count.max(initial=0))
+        best, pointers = self._dp_tables(n_max)
+        s = self._table()[0][:self._table_points]
+        to_head = self.link_db(s[None, :], head[:, None])  # (K, P)
+        reachable = s[None, :] <= head[:, None] + POSITION_TOL_M
+        total = np.where(reachable, np.maximum(best[count], to_head), np.inf)
+        last = np.argmin(total, axis=1)
+        positions = np.full((len(head), n_max), np.nan)
+        index = last
+        for k in range(n_max, 0, -1):
+            active = k <= count
+            positions[:, k - 1] = np.where(active, s[index], np.nan)
+            index = np.where(active, pointers[k - 1][index], index)
         return self.chain_bottleneck_db(head, positions), positions
+
+    def dp_error_bound_db(self, level_db: float) -> float:
+        """``K * TABLE_GRID_M`` at a bottleneck level: how far the grid optimum may sit above
+        the optimum over all abscissae (module docstring).
+
+        Moving each relay to its nearest grid point moves each end of a link by at most half
+        a step, so a link changes by at most one table step in one end's abscissa. Only links
+        reading within JUMP_DB of the level can become the bottleneck that way; their largest
+        table step is the bound. Steps over JUMP_DB (a wall corner grazed) are left out.
+        """
+        self._extend_table(self.length_m)
+        _, table, _ = self._table()
+        steps = np.abs(np.diff(table, axis=1))
+        near = np.minimum(table[:, :-1], table[:, 1:]) >= level_db - JUMP_DB
+        return float(np.where(near & (steps <= JUMP_DB), steps, 0.0).max(initial=0.0))
 
     def chain_bottleneck_db(self, head_m: np.ndarray, positions_m: np.ndarray) -> np.ndarray:
         """Exact worst link (K,) of chains base -> positions (K, n, NaN-padded) -> head."""
@@ -300,6 +430,12 @@ class MapOracle:
         s_min = self.params.rssi_takeoff_db if s_min_db is None else s_min_db
         head = np.array([min(max(float(head_m), 0.0), self.length_m)])
         self._extend_table(float(head[0]))
+        if s_min >= self._exact_below_upto(head)[0]:
+            # non-monotone at that level: the grid optimum of each count, fewest first
+            for n in range(max_relays + 1):
+                if self.solve_dp(head, n)[0][0] <= s_min:
+                    return n
+            return None
         level = np.array([s_min])
         last = np.zeros(1)
         for n in range(max_relays + 1):
@@ -327,6 +463,11 @@ def exact_below_db(tunnel: Tunnel, params: RadioParams, grid_m: float = MONOTONE
     rssi = np.full((len(s), len(s)), np.nan)
     rssi[i, j] = oracle.link_db(s[i], s[j])
     rssi[j, i] = rssi[i, j]
+    return _first_drop(s, rssi, tol_db)
+
+
+def _first_drop(s: np.ndarray, rssi: np.ndarray, tol_db: float) -> tuple[float, float, float]:
+    """exact_below_db's scan of a table ``rssi`` (N, N) between grid abscissae ``s`` (N,)."""
     worst = (math.inf, math.nan, math.nan)
     for row in range(len(s)):
         for ahead, others in ((rssi[row, row + 1:], s[row + 1:]),
@@ -340,6 +481,23 @@ def exact_below_db(tunnel: Tunnel, params: RadioParams, grid_m: float = MONOTONE
                 if ahead[k] < worst[0]:
                     worst = (float(ahead[k]), float(s[row]), float(others[k]))
     return worst
+
+
+def _prefix_first_drop(s: np.ndarray, rssi: np.ndarray, tol_db: float) -> np.ndarray:
+    """_first_drop's level for every prefix of the grid (N,): entry j is the lowest level at
+    which a link between points up to j stops growing with separation (inf: none)."""
+    lowest_ending_at = np.full(len(s), np.inf)
+    for row in range(len(s)):
+        ahead = rssi[row, row + 1:]
+        if len(ahead):
+            bad = np.flatnonzero(np.maximum.accumulate(ahead) - ahead > tol_db)
+            np.minimum.at(lowest_ending_at, row + 1 + bad, ahead[bad])
+        behind = rssi[row, :row][::-1]
+        if len(behind):
+            bad = np.flatnonzero(np.maximum.accumulate(behind) - behind > tol_db)
+            if len(bad):
+                lowest_ending_at[row] = min(lowest_ending_at[row], float(behind[bad].min()))
+    return np.minimum.accumulate(lowest_ending_at)
 
 
 def _grid_cell(x_m: np.ndarray, step_m: float, n_points: int) -> np.ndarray:
@@ -390,6 +548,13 @@ def _reach_kernel(s, table, step, a_m, head_m, level_db, head_link_db):
             span = head_link_db[k] - prev_v
             frac = _unit_clip((level - prev_v) / (span if span > 0 else 1.0))
             out[k] = prev_s + frac * (head - prev_s)
+    return out
+
+
+def _pad_columns(positions: np.ndarray, width: int) -> np.ndarray:
+    """NaN-pad relay positions (K, n) to (K, width) columns."""
+    out = np.full((len(positions), width), np.nan)
+    out[:, :positions.shape[1]] = positions
     return out
 
 
