@@ -57,6 +57,7 @@ from ..sim.observation import (
     sway_weights,
 )
 from ..sim.radio import RadioParams, radio_preset
+from .codegen import CodegenError, c_float, c_identifier, c_int, c_string, json_text, plain_text
 from .onboard import INPUT_FIELDS, INPUT_SIZE, link_timeout_steps
 
 FORMATS = ("onnx", "c", "crazyflie-app")
@@ -75,6 +76,11 @@ ONBOARD_PARAMS = (
 #: of those, the ones the Crazyflie app lets the host tune as firmware parameters
 TUNABLE_PARAMS = ("rssi_lost_db", "rssi_takeoff_db", "rssi_too_close_db", "rollback_speed_mps",
                   "push_speed_mps")
+
+
+#: the largest count or size the generated C writes as a plain ``int`` literal (C guarantees an
+#: int holds at least 16 bits)
+C_INT_MAX = 2**15 - 1
 
 
 class ExportError(UChainError):
@@ -156,16 +162,14 @@ def _template(*parts: str) -> Template:
     return Template(resources.files(__package__).joinpath("templates", *parts).read_text())
 
 
-def c_float(value: float) -> str:
-    """A float32 C literal that reads back as the same float32."""
-    text = str(np.float32(value))  # numpy prints the shortest text that reads back the same
-    if "e" not in text and "." not in text and "inf" not in text and "nan" not in text:
-        text += ".0"
-    return text + "f"
+def _names(policy: Policy, params: RadioParams) -> dict[str, str]:
+    """The policy's and the preset's names as every template writes them (see codegen)."""
+    return {"policy_name": plain_text(policy.name, "policy name"),
+            "radio_name": plain_text(params.name, "radio preset name")}
 
 
-def _c_array(values: np.ndarray, per_line: int = 6) -> str:
-    items = [c_float(v) for v in np.asarray(values, dtype=np.float64).ravel()]
+def _c_array(values: np.ndarray, field: str, per_line: int = 6) -> str:
+    items = [c_float(v, field) for v in np.asarray(values, dtype=np.float64).ravel()]
     lines = [", ".join(items[i:i + per_line]) for i in range(0, len(items), per_line)]
     return "\n  " + ",\n  ".join(lines) + "\n"
 
@@ -173,36 +177,40 @@ def _c_array(values: np.ndarray, per_line: int = 6) -> str:
 def _policy_defines(policy: Policy) -> str:
     mlp = mlp_of(policy)
     if mlp is not None:
-        layers = [f"{w.shape[0]} {activation}" for w, _, activation in mlp.layers]
+        layers = [f"{c_int(w.shape[0], f'layers[{k}] width', 1, C_INT_MAX)} "
+                  f"{plain_text(activation, f'layers[{k}].activation')}"
+                  for k, (w, _, activation) in enumerate(mlp.layers)]
         return (f"#define UCHAIN_POLICY_MLP 1\n"
                 f"/* layers after the observation: {', '.join(layers)} */\n")
     if isinstance(policy, FirmwarePolicy):
         lines = {
             "UCHAIN_POLICY_SIGNAL_RAW": "0",
             "UCHAIN_POLICY_BANG_BANG": "1",
-            "UCHAIN_POLICY_DEAD_BAND_DB": c_float(policy.dead_band_db),
-            "UCHAIN_POLICY_BANG_BANG_SPEED_MPS": c_float(policy.speed_mps),
+            "UCHAIN_POLICY_DEAD_BAND_DB": c_float(policy.dead_band_db, "dead_band_db"),
+            "UCHAIN_POLICY_BANG_BANG_SPEED_MPS": c_float(policy.speed_mps, "speed_mps"),
         }
     else:
         lines = {
             "UCHAIN_POLICY_SIGNAL_RAW": "1" if policy.signal == "raw" else "0",
             "UCHAIN_POLICY_BANG_BANG": "0",
-            "UCHAIN_POLICY_TOLERANCE_DB": c_float(policy.tolerance_db),
-            "UCHAIN_POLICY_K_DB_PER_M": c_float(policy.k_db_per_m),
+            "UCHAIN_POLICY_TOLERANCE_DB": c_float(policy.tolerance_db, "tolerance_db"),
+            "UCHAIN_POLICY_K_DB_PER_M": c_float(policy.k_db_per_m, "k_db_per_m"),
         }
     return "".join(f"#define {name} {value}\n" for name, value in lines.items())
 
 
 def _config_header(policy: Policy, params: RadioParams, runtime_thresholds: bool) -> str:
     param_defines = "".join(
-        f"#define UCHAIN_{name.upper()} {c_float(getattr(params, name))}\n"
+        f"#define UCHAIN_{c_identifier(name.upper(), name)} {c_float(getattr(params, name), name)}\n"
         for name in ONBOARD_PARAMS if name not in TUNABLE_PARAMS
     )
     keep, gain = sway_weights(params.control_dt_s, params.sway_time_s)
-    param_defines += (f"/* the sway average's weights (sway_time_s {params.sway_time_s:g} s) */\n"
-                      f"#define UCHAIN_SWAY_KEEP {c_float(keep)}\n#define UCHAIN_SWAY_GAIN {c_float(gain)}\n")
+    sway_time = c_float(params.sway_time_s, "sway_time_s")
+    param_defines += (f"/* the sway average's weights (sway_time_s = {sway_time} s) */\n"
+                      f"#define UCHAIN_SWAY_KEEP {c_float(keep, 'sway keep weight')}\n"
+                      f"#define UCHAIN_SWAY_GAIN {c_float(gain, 'sway gain')}\n")
     tunable_defines = "".join(
-        f"#define UCHAIN_DEFAULT_{name.upper()} {c_float(getattr(params, name))}\n"
+        f"#define UCHAIN_DEFAULT_{c_identifier(name.upper(), name)} {c_float(getattr(params, name), name)}\n"
         f"#if UCHAIN_RUNTIME_THRESHOLDS\n"
         f"extern float uchain_param_{name};\n"
         f"#define UCHAIN_{name.upper()} uchain_param_{name}\n"
@@ -212,15 +220,21 @@ def _config_header(policy: Policy, params: RadioParams, runtime_thresholds: bool
         for name in TUNABLE_PARAMS
     )
     obs_defines = "".join(
-        f"#define UCHAIN_OBS_{name.upper()} {k} /* {meaning} */\n"
+        f"#define UCHAIN_OBS_{c_identifier(name.upper(), 'observation field')} {k} "
+        f"/* {plain_text(meaning, f'observation field {name}')} */\n"
         for k, (name, meaning) in enumerate(OBS_FIELDS)
     )
     return _template("c", "uchain_config.h.in").substitute(
-        policy_name=policy.name, radio_name=params.name, param_defines=param_defines,
-        runtime_thresholds=int(runtime_thresholds), tunable_defines=tunable_defines,
-        link_timeout_periods=link_timeout_steps(params), obs_version=OBS_LAYOUT_VERSION,
-        obs_size=OBS_SIZE, rssi_center_db=c_float(RSSI_CENTER_DB), rssi_scale_db=c_float(RSSI_SCALE_DB),
-        var_scale_db2=c_float(VAR_SCALE_DB2), obs_low=c_float(OBS_LOW), obs_high=c_float(OBS_HIGH),
+        **_names(policy, params), policy_name_literal=c_string(policy.name, "policy name"),
+        param_defines=param_defines, runtime_thresholds=int(runtime_thresholds),
+        tunable_defines=tunable_defines,
+        link_timeout_periods=c_int(link_timeout_steps(params), "link_timeout_periods", 1, C_INT_MAX),
+        obs_version=c_int(OBS_LAYOUT_VERSION, "observation layout version", 0, C_INT_MAX),
+        obs_size=c_int(OBS_SIZE, "observation size", 1, C_INT_MAX),
+        rssi_center_db=c_float(RSSI_CENTER_DB, "RSSI_CENTER_DB"),
+        rssi_scale_db=c_float(RSSI_SCALE_DB, "RSSI_SCALE_DB"),
+        var_scale_db2=c_float(VAR_SCALE_DB2, "VAR_SCALE_DB2"), obs_low=c_float(OBS_LOW, "OBS_LOW"),
+        obs_high=c_float(OBS_HIGH, "OBS_HIGH"),
         obs_defines=obs_defines, policy_defines=_policy_defines(policy),
     )
 
@@ -230,8 +244,10 @@ def _mlp_source(policy: Policy, mlp: MLPPolicy) -> str:
     buffers = ("a", "b")
     for k, (weight, bias, activation) in enumerate(mlp.layers):
         n_out, n_in = weight.shape
-        arrays.append(f"static const float layer_{k}_weight[{n_out * n_in}] = {{{_c_array(weight)}}};\n")
-        arrays.append(f"static const float layer_{k}_bias[{n_out}] = {{{_c_array(bias)}}};\n")
+        arrays.append(f"static const float layer_{k}_weight[{n_out * n_in}] = "
+                      f"{{{_c_array(weight, f'layers[{k}].weight')}}};\n")
+        arrays.append(f"static const float layer_{k}_bias[{n_out}] = "
+                      f"{{{_c_array(bias, f'layers[{k}].bias')}}};\n")
         src, dst = buffers[k % 2], buffers[(k + 1) % 2]
         calls.append(f"  dense(layer_{k}_weight, layer_{k}_bias, {n_out}, {n_in}, {src}, {dst}, "
                      f"{int(activation == 'tanh')}); /* {activation} */")
@@ -239,9 +255,12 @@ def _mlp_source(policy: Policy, mlp: MLPPolicy) -> str:
     widths = [OBS_SIZE] + [w.shape[0] for w, _, _ in mlp.layers]
     lean = _lean_c(mlp.schedule)
     return _template("c", "uchain_policy_mlp.c").substitute(
-        policy_name=policy.name, n_layers=len(mlp.layers), obs_clip=c_float(mlp.obs_clip),
-        max_width=max(widths), obs_mean=_c_array(mlp.obs_mean),
-        obs_inv_std=_c_array(normalisation_inv_std(mlp)),
+        policy_name=plain_text(policy.name, "policy name"),
+        n_layers=c_int(len(mlp.layers), "layers", 1, C_INT_MAX),
+        obs_clip=c_float(mlp.obs_clip, "normalisation clip"),
+        max_width=c_int(max(widths), "layers width", 1, C_INT_MAX),
+        obs_mean=_c_array(mlp.obs_mean, "normalisation mean"),
+        obs_inv_std=_c_array(normalisation_inv_std(mlp), "normalisation var"),
         layer_arrays="".join(arrays), layer_calls="\n".join(calls), schedule_code=_schedule_c(mlp.schedule),
         lean_code=lean, lean_declaration="  float leaned[UCHAIN_OBS_SIZE];\n" if lean else "",
     )
@@ -362,7 +381,8 @@ def _harness_source() -> str:
         else:
             value = f"(float)value[{k}]"
         assignments.append(f"  input->{member} = {value};")
-        doc.append(f" *   {k:2d} {name}: {meaning}\n")
+        doc.append(f" *   {k:2d} {c_identifier(name, 'input field')}: "
+                   f"{plain_text(meaning, f'input field {name}')}\n")
     return _template("c", "uchain_host_harness.c").substitute(
         input_size=INPUT_SIZE, input_doc="".join(doc), parse_assignments="\n".join(assignments)
     )
@@ -378,7 +398,8 @@ def portable_sources(policy: Policy, params: RadioParams, runtime_thresholds: bo
     if mlp is not None:
         policy_source = _mlp_source(policy, mlp)
     else:
-        policy_source = _template("c", "uchain_policy_law.c").substitute(policy_name=policy.name)
+        policy_source = _template("c", "uchain_policy_law.c").substitute(
+            policy_name=plain_text(policy.name, "policy name"))
     return {
         "uchain_config.h": _config_header(policy, params, runtime_thresholds),
         "uchain_step.h": _template("c", "uchain_step.h").template,
@@ -396,16 +417,14 @@ def _manifest(policy: Policy, params: RadioParams, fmt: str) -> str:
         "inputs": [name for name, _ in INPUT_FIELDS],
         "link_timeout_periods": link_timeout_steps(params),
     }
-    return json.dumps(manifest, indent=2) + "\n"
+    return json_text(manifest, "manifest.json")
 
 
 def _c_files(policy: Policy, params: RadioParams) -> dict[str, str]:
     files = portable_sources(policy, params)
     files["uchain_host_harness.c"] = _harness_source()
     files["Makefile"] = _template("c", "Makefile").template
-    files["README.md"] = _template("c", "README.md").substitute(
-        policy_name=policy.name, radio_name=params.name
-    )
+    files["README.md"] = _template("c", "README.md").substitute(**_names(policy, params))
     files["manifest.json"] = _manifest(policy, params, "c")
     return files
 
@@ -415,9 +434,7 @@ def _app_files(policy: Policy, params: RadioParams) -> dict[str, str]:
     files = {f"src/{name}": text for name, text in sources.items()}
     for name in ("Makefile", "Kbuild", "app-config", "src/Kbuild", "src/uchain_app.c"):
         files[name] = _template("crazyflie_app", name).template
-    files["README.md"] = _template("crazyflie_app", "README.md").substitute(
-        policy_name=policy.name, radio_name=params.name
-    )
+    files["README.md"] = _template("crazyflie_app", "README.md").substitute(**_names(policy, params))
     files["manifest.json"] = _manifest(policy, params, "crazyflie-app")
     return files
 
@@ -485,7 +502,8 @@ def onnx_model(mlp: MLPPolicy, params: RadioParams | None = None):
     graph = helper.make_graph(nodes, "uchain_relay_policy", inputs, outputs, inits)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", ONNX_OPSET)],
                               producer_name="uchain-marl")
-    model.doc_string = (f"{mlp.name}: relay observation (layout v{OBS_LAYOUT_VERSION}) -> "
+    model.doc_string = (f"{plain_text(mlp.name, 'policy name')}: relay observation "
+                        f"(layout v{OBS_LAYOUT_VERSION}) -> "
                         "action in [-1, 1] (0 when not active)")
     if drift:
         model.doc_string += ("; the schedule's drift integral (m/s) is state: feed each relay's "
@@ -698,7 +716,11 @@ def export_policy(policy: str | Policy, fmt: str, out: str | Path,
     params = resolve_radio(radio, pol)
     pol.bind(params)
     builders = {"c": _c_files, "crazyflie-app": _app_files, "onnx": _onnx_files}
-    files = builders[fmt](pol, params)
+    try:
+        files = builders[fmt](pol, params)
+    except CodegenError as exc:  # a value that cannot be written into the sources: name its origin
+        origin = policy if isinstance(policy, str) else "policy"
+        raise ExportError(f"{origin}: {exc}") from None
     out = Path(out)
     _write_atomically(files, out, force)
     return out
