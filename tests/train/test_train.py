@@ -63,7 +63,9 @@ def test_training_writes_policies_checkpoints_tensorboard_and_a_summary(trained)
     summary = json.loads((trained / "summary.json").read_text())
     assert summary["timesteps"] >= TINY["total_timesteps"]
     assert summary["wall_time_s"] > 0
-    assert sorted(trained.glob("checkpoints/model_*.zip"))
+    checkpoints = sorted(trained.glob("checkpoints/model_*.json"))
+    assert checkpoints and all(p.with_suffix(".pt").is_file() for p in checkpoints)
+    assert not list(trained.glob("checkpoints/*.zip")), "checkpoints hold no pickle"
     assert list((trained / "tb").rglob("events.out.tfevents.*"))
     description = json.loads((trained / "final" / "policy.json").read_text())
     assert description["observation_layout"]["size"] == OBS_SIZE

@@ -1,4 +1,4 @@
-"""``uchain train [--config FILE] [--timesteps N] [--out DIR] [--seed N] [--resume]``."""
+"""``uchain train [--config FILE] [--timesteps N] [--out DIR] [--seed N] [--resume]`` and ``import-sb3``."""
 
 from __future__ import annotations
 
@@ -17,7 +17,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         config = dataclasses.replace(config, total_timesteps=args.timesteps)
     if args.seed is not None:
         config = dataclasses.replace(config, seed=args.seed)
-    train(config, args.out, resume=args.resume, progress=not args.no_progress)
+    train(config, args.out, resume=args.resume, progress=not args.no_progress,
+          trust_file=args.i_trust_this_file)
     return 0
 
 
@@ -37,6 +38,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=nonneg_int, default=None, help="training seed (overrides the config)")
     p.add_argument("--out", default="out/train", help="output folder (default out/train)")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
+    p.add_argument("--i-trust-this-file", action="store_true",
+                   help="with --resume: allow a checkpoint that is only an SB3 zip (it is unpickled, "
+                        "which runs code from the file); the project's own checkpoints need no trust")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
     p = sub.add_parser("import-sb3", help="convert a trusted SB3 PPO zip into a safe policy file")

@@ -6,7 +6,7 @@
    config's scenario groups, wrapped in VecNormalize (observations always,
    rewards optionally);
 2. makes a PPO with an MLP policy (tanh), or resumes the latest checkpoint
-   of ``out/checkpoints``; with a ``teacher``, clones the teacher policy into
+   of ``out/checkpoints`` (see below); with a ``teacher``, clones the teacher policy into
    the new actor first (:func:`clone_teacher`, DAgger) and keeps the actor
    frozen while the critic warms up;
 3. learns, logging TensorBoard scalars under ``out/tb`` (SB3's own, plus
@@ -21,13 +21,25 @@
 Policies are written as :mod:`uchain_marl.policies.learned` files (JSON +
 npz, no pickle) beside SB3's zip. A timestep is one relay's step (one VecEnv
 slot), so ``total_timesteps`` counts relay decisions.
+
+Checkpoints hold no pickle: ``checkpoints/model_N.pt`` is the policy's and the
+optimiser's torch state dicts (tensors and numbers, read back with
+``torch.load(weights_only=True)``, which refuses any other object),
+``model_N.norm.npz`` the VecNormalize statistics (read with ``allow_pickle=False``)
+and ``model_N.json``, written last, the counters. ``resume`` builds the PPO from
+the config and loads those into it. An SB3 zip is unpickled when SB3 loads it (that
+runs code from the file): a checkpoint folder whose latest checkpoint is only an SB3
+zip is resumed from only with ``trust_file=True`` (``--i-trust-this-file``).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import pickle
 import time
+import warnings
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -35,8 +47,9 @@ import numpy as np
 from ..envs.vec_env import ChainGroup, UChainVecEnv
 from ..errors import UChainError
 from ..policies.learned import MLPPolicy, ignoring_inputs
-from ..sim.observation import OBS_FIELDS
+from ..sim.observation import OBS_FIELDS, OBS_SIZE
 from .config import TrainConfig
+from .sb3_import import UnsafeLoadWarning
 
 #: the evaluation score of a chain that loses its link: dB added per missing fraction
 DISCONNECTION_PENALTY_DB = 20.0
@@ -277,27 +290,132 @@ def _oracle_or_none():
     return oracle
 
 
+#: ``format`` of a checkpoint's JSON description
+CHECKPOINT_FORMAT = "uchain-marl-ppo-checkpoint"
+CHECKPOINT_VERSION = 1
+#: what a checkpoint's files are named after: model_<timesteps>
+CHECKPOINT_PREFIX = "model_"
+#: what makes a checkpoint unreadable: a missing, truncated or foreign file, a network of other
+#: shapes (load_state_dict's RuntimeError), a pickle weights_only refuses
+_CHECKPOINT_ERRORS = (OSError, ValueError, KeyError, TypeError, RuntimeError, EOFError,
+                      pickle.UnpicklingError, zipfile.BadZipFile)
+
+
+def _checkpoint_steps(path: Path) -> int | None:
+    """N of ``model_N.<suffix>``; None for any other name."""
+    digits = path.name.split(".")[0].removeprefix(CHECKPOINT_PREFIX)
+    return int(digits) if path.name.startswith(CHECKPOINT_PREFIX) and digits.isdigit() else None
+
+
 def _latest_checkpoint(folder: Path) -> Path | None:
-    zips = sorted(folder.glob("model_*.zip"), key=lambda p: int(p.stem.split("_")[1]))
-    return zips[-1] if zips else None
+    """The latest checkpoint: its ``.json`` (the safe form), else a bare SB3 ``.zip``."""
+    found: dict[int, Path] = {}
+    for path in [*folder.glob(f"{CHECKPOINT_PREFIX}*.zip"), *folder.glob(f"{CHECKPOINT_PREFIX}*.json")]:
+        steps = _checkpoint_steps(path)
+        if steps is not None and (steps not in found or path.suffix == ".json"):
+            found[steps] = path
+    return found[max(found)] if found else None
 
 
-def _save_normaliser(venv, path: Path) -> None:
-    np.savez(path, obs_mean=venv.obs_rms.mean, obs_var=venv.obs_rms.var, obs_count=venv.obs_rms.count,
-             ret_mean=venv.ret_rms.mean, ret_var=venv.ret_rms.var, ret_count=venv.ret_rms.count)
+def _normaliser_path(path: Path) -> Path:
+    return path.with_suffix(".norm.npz")
+
+
+def _write_replacing(path: Path, write) -> None:
+    """``write(temporary path)``, then rename it to ``path``: never a half-written file."""
+    partial = path.with_name(f".{path.name}.partial")
+    write(partial)
+    os.replace(partial, path)
+
+
+def _save_checkpoint(model, venv, folder: Path) -> Path:
+    """``model_N.pt``, ``model_N.norm.npz``, then ``model_N.json`` (N: the model's timesteps)."""
+    import torch
+
+    description = folder / f"{CHECKPOINT_PREFIX}{model.num_timesteps}.json"
+    state = {"policy": model.policy.state_dict(), "optimizer": model.policy.optimizer.state_dict()}
+    _write_replacing(description.with_suffix(".pt"), lambda path: torch.save(state, path))
+    rms = (venv.obs_rms, venv.ret_rms)
+
+    def save_normaliser(path: Path) -> None:
+        with open(path, "wb") as fh:
+            np.savez(fh, obs_mean=rms[0].mean, obs_var=rms[0].var, obs_count=rms[0].count,
+                     ret_mean=rms[1].mean, ret_var=rms[1].var, ret_count=rms[1].count)
+
+    _write_replacing(_normaliser_path(description), save_normaliser)
+    counters = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
+                "num_timesteps": int(model.num_timesteps), "n_updates": int(model._n_updates)}
+    _write_replacing(description, lambda path: path.write_text(json.dumps(counters, indent=1) + "\n"))
+    return description
+
+
+def _counter(description: dict, key: str) -> int:
+    value = description.get(key)
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f"{key}: expected a non-negative integer, got {value!r}")
+    return value
+
+
+def _load_checkpoint(model, venv, description_path: Path) -> None:
+    """Load a checkpoint's safe files into ``model`` (built from the config) and ``venv``."""
+    import torch
+
+    path = description_path
+    try:
+        description = json.loads(path.read_text())
+        if not isinstance(description, dict) or description.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"format: not a {CHECKPOINT_FORMAT} description")
+        if description.get("version") != CHECKPOINT_VERSION:
+            raise ValueError(f"version: {description.get('version')!r}, this build reads "
+                             f"{CHECKPOINT_VERSION}")
+        steps, n_updates = _counter(description, "num_timesteps"), _counter(description, "n_updates")
+        path = description_path.with_suffix(".pt")
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        model.policy.load_state_dict(state["policy"])
+        model.policy.optimizer.load_state_dict(state["optimizer"])
+        path = _normaliser_path(description_path)
+        _load_normaliser(venv, path)
+    except _CHECKPOINT_ERRORS as exc:
+        text = " ".join(str(exc).split())  # one line: torch's messages span several
+        raise UChainError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {text})") from None
+    model.num_timesteps, model._n_updates = steps, n_updates
 
 
 def _load_normaliser(venv, path: Path) -> None:
     with np.load(path, allow_pickle=False) as data:
-        venv.obs_rms.mean, venv.obs_rms.var = data["obs_mean"], data["obs_var"]
+        obs_mean, obs_var = np.asarray(data["obs_mean"], float), np.asarray(data["obs_var"], float)
+        if obs_mean.shape != (OBS_SIZE,) or obs_var.shape != (OBS_SIZE,):
+            raise ValueError(f"obs_mean, obs_var: expected shape ({OBS_SIZE},), got {obs_mean.shape}, "
+                             f"{obs_var.shape}")
+        venv.obs_rms.mean, venv.obs_rms.var = obs_mean, obs_var
         venv.obs_rms.count = float(data["obs_count"])
         venv.ret_rms.mean, venv.ret_rms.var = data["ret_mean"], data["ret_var"]
         venv.ret_rms.count = float(data["ret_count"])
 
 
+def _load_sb3_checkpoint(path: Path, venv, trust_file: bool):
+    """A bare SB3 zip checkpoint, unpickled only on the user's say-so."""
+    from stable_baselines3 import PPO
+
+    if not trust_file:
+        raise UChainError(
+            f"{path}: an SB3 zip is unpickled when loaded, which can run code from the file; resume "
+            "from it only if you trust its source, with --i-trust-this-file (trust_file=True)")
+    warnings.warn(f"unpickling {path} on explicit request", UnsafeLoadWarning, stacklevel=3)
+    try:
+        model = PPO.load(path, env=venv, device="cpu")
+        _load_normaliser(venv, _normaliser_path(path))
+    except Exception as exc:  # SB3 raises many kinds for a bad zip
+        raise UChainError(f"{path}: not a loadable SB3 checkpoint ({type(exc).__name__}: {exc})") from None
+    return model
+
+
 def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True,
-          verbose: bool = True) -> dict:
-    """Train (or resume) and write policies, checkpoints, TensorBoard logs and a summary."""
+          verbose: bool = True, trust_file: bool = False) -> dict:
+    """Train (or resume) and write policies, checkpoints, TensorBoard logs and a summary.
+
+    ``trust_file``: resume from a checkpoint that is only an SB3 zip (it is unpickled).
+    """
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -318,10 +436,8 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
     latest = _latest_checkpoint(ckpt_dir) if resume else None
     if resume and latest is None:
         raise UChainError(f"--resume: no checkpoint in {ckpt_dir}")
-    if latest is not None:
-        model = PPO.load(latest, env=venv, device="cpu")
-        _load_normaliser(venv, latest.with_suffix(".norm.npz"))
-        done_before = model.num_timesteps
+    if latest is not None and latest.suffix == ".zip":
+        model = _load_sb3_checkpoint(latest, venv, trust_file)
     else:
         model = PPO(
             "MlpPolicy", venv, learning_rate=ppo.learning_rate, n_steps=ppo.n_steps,
@@ -332,7 +448,9 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
                            "activation_fn": torch.nn.Tanh, "log_std_init": ppo.log_std_init},
             tensorboard_log=str(out / "tb"), verbose=0,
         )
-        done_before = 0
+        if latest is not None:
+            _load_checkpoint(model, venv, latest)
+    done_before = model.num_timesteps
     teacher_summary = None
     if config.teacher.policy and latest is None:
         teacher_summary = clone_teacher(model, venv, base_env, config.teacher,
@@ -412,9 +530,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
             if steps >= warmup_end:
                 set_actor_trainable(self.model, True)
             if steps >= self.next_ckpt:
-                path = ckpt_dir / f"model_{steps}.zip"
-                self.model.save(path)
-                _save_normaliser(venv, path.with_suffix(".norm.npz"))
+                _save_checkpoint(self.model, venv, ckpt_dir)
                 self.next_ckpt += config.checkpoint_every
             if self.next_eval is not None and steps >= self.next_eval and config.eval.episodes > 0:
                 result = run_evaluation()
@@ -430,9 +546,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
     model.learn(total_timesteps=remaining, callback=TrainingCallback(), reset_num_timesteps=latest is None,
                 tb_log_name="ppo")
     wall_s = time.time() - t_start
-    final_path = ckpt_dir / f"model_{model.num_timesteps}.zip"
-    model.save(final_path)
-    _save_normaliser(venv, final_path.with_suffix(".norm.npz"))
+    _save_checkpoint(model, venv, ckpt_dir)
     final = current_policy("ppo")
     final.save(out / "final" / "policy")
     model.save(out / "final" / "sb3_model.zip")
