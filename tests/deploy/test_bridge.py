@@ -38,7 +38,7 @@ from uchain_marl.sim.core import FLYING, GONE
 from uchain_marl.sim.scenario import load_scenario
 from uchain_marl.trace import Trace
 
-from .loopback import PORT_RANGE, serve_on_random_ports
+from .loopback import BIND_ATTEMPTS, PORT_RANGE, serve_on_random_ports
 
 TIME_SCALE = 10.0
 LOG_PERIOD_MS = 10
@@ -285,3 +285,107 @@ def test_keyboard_drives_the_head_and_q_lands_the_chain(tmp_path: Path) -> None:
     assert child.returncode == 0, output
     assert "uchain fly:" in output
     assert bool(snap["head_landed"])
+
+
+class _Lines:
+    """A child's merged output, read line by line in a thread, waited on with a timeout."""
+
+    def __init__(self, child: subprocess.Popen) -> None:
+        self.lines: list[str] = []
+        self._new = threading.Condition()
+        self._reader = threading.Thread(target=self._read, args=(child.stdout,), daemon=True)
+        self._reader.start()
+
+    def _read(self, stream) -> None:
+        for line in stream:
+            with self._new:
+                self.lines.append(line.rstrip("\n"))
+                self._new.notify_all()
+        with self._new:
+            self.lines.append("")  # end of output
+            self._new.notify_all()
+
+    def wait_for(self, text: str, timeout_s: float = WAIT_S) -> str | None:
+        """The first line holding ``text`` (None at the end of output or after the timeout)."""
+        deadline = time.monotonic() + timeout_s
+        seen = 0
+        with self._new:
+            while time.monotonic() < deadline:
+                for line in self.lines[seen:]:
+                    if text in line:
+                        return line
+                seen = len(self.lines)
+                if self.lines and self.lines[-1] == "" and not self._reader.is_alive():
+                    return None
+                self._new.wait(max(0.0, deadline - time.monotonic()))
+        return None
+
+
+def _cli(*argv: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "uchain_marl.cli", *argv], stdin=subprocess.DEVNULL,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _stop(child: subprocess.Popen) -> None:
+    if child.poll() is None:
+        child.kill()
+    child.wait(WAIT_S)
+
+
+@contextmanager
+def sim_crazyflie_process(scenario_path: Path) -> Iterator[tuple[subprocess.Popen, list[str]]]:
+    """``uchain sim-crazyflie`` in a child process on random free loopback ports."""
+    rng = random.Random()
+    for _ in range(BIND_ATTEMPTS):
+        server = _cli("sim-crazyflie", "--scenario", str(scenario_path), "--base-port",
+                      str(rng.randrange(*PORT_RANGE)), "--time-scale", str(TIME_SCALE))
+        lines = _Lines(server)
+        hint = lines.wait_for("fly them with:")
+        if hint is None:  # the ports were taken: another draw
+            _stop(server)
+            continue
+        try:
+            yield server, hint.split("--uris ")[1].split()[0].split(",")
+        finally:
+            _stop(server)
+        return
+    pytest.fail("no free consecutive UDP ports found")
+
+
+def test_fly_exits_when_the_software_crazyflie_process_is_killed_mid_flight(tmp_path: Path) -> None:
+    """The pair of processes a user runs: SIGKILL of the chain's server while the bridge
+    flies it ends ``uchain fly`` (exit 1, one "flight aborted" line), never a hang."""
+    path = tmp_path / "short.json"
+    path.write_text(json.dumps(short_explore()))
+    with sim_crazyflie_process(path) as (server, uris):
+        flight_process = _cli("fly", "--uris", ",".join(uris), "--policy", "uchain-k", "--scenario",
+                              str(path), "--log-period-ms", str(LOG_PERIOD_MS), "--no-oracle",
+                              "--out", str(tmp_path / "out"))
+        try:
+            output = _Lines(flight_process)
+            assert output.wait_for(" flying ") is not None, "\n".join(output.lines)
+            server.kill()  # mid-flight: the bridge is streaming and the head flies
+            server.wait(WAIT_S)
+            code = flight_process.wait(WAIT_S)  # a hang fails here
+            output.wait_for("\x00", timeout_s=WAIT_S)  # the rest of its output
+        finally:
+            _stop(flight_process)
+    assert code == 1, "\n".join(output.lines)
+    aborted = [line for line in output.lines if "flight aborted" in line]
+    assert len(aborted) == 1 and aborted[0].startswith("uchain fly: flight aborted: "), output.lines
+    assert any(uri in aborted[0] for uri in uris)
+    assert not any("Traceback" in line for line in output.lines), "\n".join(output.lines)
+
+
+def test_connection_refused_is_one_line(tmp_path: Path) -> None:
+    port = random.randrange(*PORT_RANGE)
+    uris = [f"udp://127.0.0.1:{port + k}" for k in range(load_scenario("paper-explore").relays + 2)]
+    child = _cli("fly", "--uris", ",".join(uris), "--policy", "uchain-k", "--connect-timeout", "2",
+                 "--out", str(tmp_path / "out"))
+    try:
+        output, _ = child.communicate(timeout=WAIT_S)
+    finally:
+        _stop(child)
+    assert child.returncode == 1
+    assert output.strip().splitlines() == [output.strip()], output
+    assert output.startswith(f"uchain fly: flight aborted: cannot connect to {uris[0]}")

@@ -13,6 +13,17 @@ Safety: a drone with no log data for :data:`LOST_AFTER_S` or a link error, an
 exception or Ctrl-C sends every flying drone down (a short descent, then a stop
 setpoint and notify-stop) and ends the flight with a :class:`FlightAborted`.
 
+Every wait is bounded: each connect by its timeout, the landing by
+:data:`LANDING_S`, the closing of the links by :data:`CLOSE_TIMEOUT_S` (a link still
+closing then is abandoned to its daemon threads). A watchdog thread holds a deadline
+for each phase (connecting, each pass of the control loop, landing, closing); when
+one passes, whatever the main thread is doing, it tells every flying drone to land
+(bounded too) and calls ``FlightConfig.on_stall``: ``uchain fly`` prints one line
+and exits 1. So the drones are told to land at most :data:`LOST_AFTER_S` +
+:data:`WATCHDOG_STALL_S` after a drone falls silent, and a flight's links are down,
+or the process gone, within :data:`FLY_EXIT_BOUND_S` of it (then, on the normal
+path, the trace is written and the metrics computed: the oracle's can take minutes).
+
 The bridge writes a :class:`~uchain_marl.trace.Trace` in the format of ``uchain
 simulate``, one row per control step. ``link_true_db`` is the software Crazyflie's
 simulator-only truth (``uchain.bTrue``) when the drones expose it, else the drones'
@@ -28,7 +39,6 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
@@ -39,7 +49,7 @@ from ..policies.registry import make_policy
 from ..sim.core import ARMING, FLYING, GONE, GROUND, ChainSim
 from ..sim.scenario import Scenario, load_scenario
 from ..trace import TRACE_ARRAYS, Trace, episode_meta
-from .cflink import DEFAULT_CONNECT_TIMEOUT_S, close_link, connect_with_timeout
+from .cflink import ABORT_GRACE_S, DEFAULT_CONNECT_TIMEOUT_S, close_link, connect_with_timeout, one_line
 from .onboard import INPUT_INDEX, INPUT_SIZE, OnboardStep
 from .simchain import (
     FLAG_BACK_RECEIVED,
@@ -53,8 +63,8 @@ from .simchain import (
     TICK_MODULUS,
 )
 
-__all__ = ["FlightAborted", "FlightConfig", "FlightResult", "fly", "LOST_AFTER_S",
-           "SETPOINT_PERIOD_S"]
+__all__ = ["FLY_EXIT_BOUND_S", "FlightAborted", "FlightConfig", "FlightResult", "fly", "LOST_AFTER_S",
+           "SETPOINT_PERIOD_S", "WATCHDOG_STALL_S"]
 
 logger = logging.getLogger(__name__)
 
@@ -67,6 +77,16 @@ LOOP_PERIOD_S = 0.005
 """Sleep of the control loop between polls, s."""
 LANDING_S = 1.0
 """Descent from the hover height before the motors stop, s."""
+CLOSE_TIMEOUT_S = 3.0
+"""Longest wait for the links to close, s (cflib's close joins threads that poll once a
+second)."""
+WATCHDOG_STALL_S = 2.0
+"""Slack of every watchdog deadline, s: the control loop must come round within it
+(it does every :data:`LOOP_PERIOD_S`), the landing and the closing within their own
+bounds plus it."""
+FLY_EXIT_BOUND_S = LOST_AFTER_S + 2 * (LANDING_S + WATCHDOG_STALL_S) + CLOSE_TIMEOUT_S
+"""After a drone falls silent, the links are down or the process gone within this, s:
+detection, a landing that may stall, the closing, the watchdog's own landing."""
 STATUS_PERIOD_S = 0.5
 """Refresh of the status lines on a terminal, s."""
 STATUS_PERIOD_LOG_S = 5.0
@@ -130,6 +150,10 @@ class FlightConfig:
     a map can take minutes)."""
     status: TextIO | None = field(default=None, repr=False)
     """Where the status lines go (default: stderr)."""
+    on_stall: Callable[[str], None] | None = field(default=None, repr=False)
+    """Called from the watchdog thread, with a one-line reason, once it has told the drones
+    to land after a phase overran its deadline (the main thread may never come back:
+    ``uchain fly`` prints the reason and ends the process). Default: log it."""
 
 
 @dataclass
@@ -236,8 +260,8 @@ class _Bridge:
         for drone in self.drones:
             try:
                 drone.scf = connect_with_timeout(drone.uri, self.config.connect_timeout_s)
-            except (TimeoutError, ConnectionError) as err:
-                raise FlightAborted(f"cannot connect to {drone.uri}: {err}") from None
+            except (TimeoutError, ConnectionError) as err:  # the message names the URI
+                raise FlightAborted(f"cannot connect to {err}") from None
             cf = drone.scf.cf
             cf.connection_lost.add_callback(self._on_link_error(drone))
             cf.disconnected.add_callback(self._on_link_error(drone, "disconnected"))
@@ -247,7 +271,7 @@ class _Bridge:
     def _on_link_error(self, drone: _Drone, fixed: str | None = None) -> Callable:
         def callback(uri: str, message: str = "") -> None:
             with self.lock:
-                drone.error = drone.error or fixed or f"link error: {message}"
+                drone.error = drone.error or fixed or f"link error: {one_line(message)}"
         return callback
 
     def _start_logging(self, drone: _Drone) -> None:
@@ -312,11 +336,12 @@ class _Bridge:
         return tick
 
     # ------------------------------------------------------------------ control
-    def run(self) -> None:
+    def run(self, watchdog: _Watchdog) -> None:
         if self.config.head == "keyboard":
             self.keyboard = _Keyboard(self.params.max_speed_mps)
         try:
             while True:
+                watchdog.arm(WATCHDOG_STALL_S, "the control loop")
                 now = time.monotonic()
                 self._check_links(now)
                 with self.lock:
@@ -498,12 +523,70 @@ class _Bridge:
             drone.flying = False
 
     def close(self) -> None:
-        """Close every link, all at once (cflib's close waits for its threads)."""
-        links = [d.scf for d in self.drones if d.scf is not None]
-        if links:
-            with ThreadPoolExecutor(len(links)) as pool:
-                for scf in links:
-                    pool.submit(_quietly, close_link, scf)
+        """Close every link, all at once (cflib's close waits for its threads), for at most
+        CLOSE_TIMEOUT_S: a link still closing then is left to its daemon thread."""
+        closers = [threading.Thread(target=_quietly, args=(close_link, d.scf), daemon=True,
+                                    name=f"uchain-fly-close {d.uri}")
+                   for d in self.drones if d.scf is not None]
+        deadline = time.monotonic() + CLOSE_TIMEOUT_S
+        for closer in closers:
+            closer.start()
+        for closer in closers:
+            closer.join(max(0.0, deadline - time.monotonic()))
+        stuck = [c.name.split(" ", 1)[1] for c in closers if c.is_alive()]
+        if stuck:
+            logger.warning("links still closing after %.0f s, abandoned: %s", CLOSE_TIMEOUT_S,
+                           ", ".join(stuck))
+
+    def stalled(self, what: str, allowed_s: float) -> None:
+        """The watchdog's action: tell every flying drone to land (for a bounded time), then
+        report through ``on_stall``."""
+        lander = threading.Thread(target=self.land_all, name="uchain-fly-watchdog-landing", daemon=True)
+        lander.start()
+        lander.join(LANDING_S + WATCHDOG_STALL_S)
+        reason = (f"watchdog: {what} did not finish within {allowed_s:.1f} s; told every flying "
+                  "drone to land")
+        if self.config.on_stall is not None:
+            self.config.on_stall(reason)
+        else:
+            logger.error("uchain fly: %s", reason)
+
+
+class _Watchdog:
+    """One deadline at a time, in a daemon thread; past it, ``expire(what, allowed_s)`` runs
+    there, once, whatever the thread that set the deadline is doing."""
+
+    def __init__(self, expire: Callable[[str, float], None]) -> None:
+        self._expire = expire
+        self._condition = threading.Condition()
+        self._deadline: float | None = None
+        self._what, self._allowed_s = "", 0.0
+        self._stopped = False
+        self._thread = threading.Thread(target=self._watch, name="uchain-fly-watchdog", daemon=True)
+        self._thread.start()
+
+    def arm(self, allowed_s: float, what: str) -> None:
+        """``what`` must be done within ``allowed_s`` from now (replaces the last deadline)."""
+        with self._condition:
+            self._deadline = time.monotonic() + allowed_s
+            self._what, self._allowed_s = what, allowed_s
+            self._condition.notify()
+
+    def stop(self) -> None:
+        with self._condition:
+            self._stopped = True
+            self._condition.notify()
+
+    def _watch(self) -> None:
+        with self._condition:
+            while not self._stopped:
+                left = None if self._deadline is None else self._deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    break
+                self._condition.wait(left)
+            else:
+                return
+        self._expire(self._what, self._allowed_s)
 
 
 def _quietly(fn: Callable, *args: object) -> None:
@@ -554,15 +637,24 @@ def fly(config: FlightConfig) -> FlightResult:
     cflib.crtp.init_drivers()
     bridge = _Bridge(config)
     failure: BaseException | None = None
+    watchdog = _Watchdog(bridge.stalled)
+    landing_s = LANDING_S + WATCHDOG_STALL_S
     try:
+        # each connect ends within its timeout and cflink's grace for an abandoned one
+        watchdog.arm(len(bridge.drones) * (config.connect_timeout_s + ABORT_GRACE_S) + WATCHDOG_STALL_S,
+                     "connecting")
         bridge.connect()
-        bridge.run()
+        bridge.run(watchdog)
+        watchdog.arm(landing_s, "landing")
         bridge.land_all()
     except BaseException as err:
         failure = err
+        watchdog.arm(landing_s, "landing")
         bridge.land_all()
     finally:
+        watchdog.arm(CLOSE_TIMEOUT_S + WATCHDOG_STALL_S, "closing the links")
         bridge.close()
+        watchdog.stop()
     trace = bridge.trace()
     metrics: dict = {}
     if trace.n_steps > 1:

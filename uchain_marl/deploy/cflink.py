@@ -6,6 +6,17 @@ helpers here run the connect in a worker thread and give up after a deadline, fa
 the pending connection through cflib's own ``connection_failed`` event so that cflib
 closes the link and its threads end.
 
+An open link runs no latency pings: cflib's ping thread (started on connect, not a
+daemon) sends under the Crazyflie's send lock, and when a send fails (the drone is
+gone) cflib's link-error handling, still inside that send, stops the ping thread. From
+the ping thread itself that fails (a thread cannot join itself) and leaves the send
+lock held; from another thread it waits for the ping thread, which waits for the lock.
+Either way every later send, a landing setpoint included, waits forever, and the
+process cannot exit. :func:`connect_with_timeout` stops the pings once connected.
+
+cflib's error messages carry a traceback; :func:`one_line` keeps their first lines,
+one line.
+
 Call ``cflib.crtp.init_drivers()`` once before using them.
 """
 
@@ -19,7 +30,7 @@ from contextlib import contextmanager
 from cflib.crazyflie import Crazyflie
 from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
 
-__all__ = ["LinkTimeoutError", "connect_with_timeout", "connected"]
+__all__ = ["LinkTimeoutError", "close_link", "connect_with_timeout", "connected", "one_line"]
 
 DEFAULT_CONNECT_TIMEOUT_S = 10.0
 """Default deadline for a connect, s."""
@@ -28,6 +39,10 @@ ABORT_POLL_S = 0.1
 ABORT_GRACE_S = 5.0
 """How long an abandoned connect may take to close its link, s (cflib's close joins
 threads that poll once a second)."""
+
+
+#: where cflib's error messages start the traceback they carry
+TRACEBACK_MARK = "Traceback (most recent call last)"
 
 
 class LinkTimeoutError(TimeoutError):
@@ -80,12 +95,13 @@ def connect_with_timeout(
                 close_link(scf)
             raise LinkTimeoutError(f"{uri}: no connection within {timeout_s} s")
         if outcome[0] is not None:
-            raise ConnectionError(f"{uri}: {outcome[0]}") from outcome[0]
+            raise ConnectionError(f"{uri}: {one_line(str(outcome[0]))}") from None
         if wait_for_params and not params_ready.wait(max(0.0, deadline - time.monotonic())):
             close_link(scf)
             raise LinkTimeoutError(f"{uri}: parameter values not received within {timeout_s} s")
     finally:
         cf.fully_connected.remove_callback(on_fully_connected)
+    cf.link_statistics.stop()  # no ping thread (see the module)
     return scf
 
 
@@ -103,6 +119,13 @@ def connected(
         yield scf
     finally:
         close_link(scf)
+
+
+def one_line(message: str) -> str:
+    """cflib's error text on one line: what precedes its traceback, whitespace collapsed."""
+    head = message.split(TRACEBACK_MARK)[0]
+    lines = [" ".join(line.split()) for line in head.splitlines() if line.strip()]
+    return "; ".join(lines) or "no reason given"
 
 
 def close_link(scf: SyncCrazyflie) -> None:

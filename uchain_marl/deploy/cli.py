@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import logging
+import os
 import signal
 import sys
 import threading
@@ -19,6 +20,8 @@ from ..errors import UChainError
 
 #: how long the bridge waits for each drone's handshake by default, s
 FLY_CONNECT_TIMEOUT_S = 10.0
+#: ``uchain fly``'s exit code for a flight cut short (the drones were sent down)
+FLY_ABORTED_EXIT = 1
 
 
 def _port(text: str) -> int:
@@ -129,19 +132,20 @@ def cmd_sim_crazyflie(args: argparse.Namespace) -> int:
 def cmd_fly(args: argparse.Namespace) -> int:
     from .bridge import FlightAborted, FlightConfig, fly
 
-    # without a cache folder cflib warns once per TOC that it cannot save one
-    logging.getLogger("cflib.crazyflie.toccache").setLevel(logging.ERROR)
+    # cflib logs each link error as a warning with a traceback, and warns once per TOC that
+    # it cannot cache it; the bridge reports what matters on one line of its own
+    logging.getLogger("cflib").setLevel(logging.CRITICAL)
     default_out = Path("out") / f"fly-{Path(str(args.scenario)).stem}-{Path(args.policy).stem}"
     out = Path(args.out) if args.out else default_out
     config = FlightConfig(uris=args.uris, policy=args.policy, scenario=args.scenario,
                           head=args.head, out=out, connect_timeout_s=args.connect_timeout,
                           log_period_ms=args.log_period_ms, duration_s=args.duration,
-                          seed=args.seed, oracle=args.oracle)
+                          seed=args.seed, oracle=args.oracle, on_stall=_abort_process)
     try:
         result = fly(config)
     except FlightAborted as exc:
         print(f"uchain fly: flight aborted: {exc}", file=sys.stderr)
-        return 1
+        return FLY_ABORTED_EXIT
     m = result.metrics
     if not m:
         print(f"uchain fly: flew {result.trace['time_s'][-1]:.0f} s, but the harness could not "
@@ -155,6 +159,14 @@ def cmd_fly(args: argparse.Namespace) -> int:
           f"{100 * m['connected_fraction']:.1f} % of steps")
     print(f"  wrote {out}/trace.npz, metrics.json ({result.trace.meta['link_true_source']})")
     return 0
+
+
+def _abort_process(reason: str) -> None:
+    """The bridge's watchdog fired (the drones were told to land): one line, exit 1 now,
+    whatever the other threads are doing."""
+    print(f"uchain fly: flight aborted: {reason}", file=sys.stderr, flush=True)
+    sys.stdout.flush()
+    os._exit(FLY_ABORTED_EXIT)
 
 
 def run(args: argparse.Namespace) -> int:
