@@ -29,7 +29,8 @@ import numpy as np
 import pytest
 
 from uchain_marl import cli
-from uchain_marl.deploy.bridge import FlightAborted, FlightConfig, fly
+from uchain_marl.deploy import bridge as bridge_module
+from uchain_marl.deploy.bridge import FlightAborted, FlightConfig, _Watchdog, fly
 from uchain_marl.deploy.cflink import connected
 from uchain_marl.deploy.simchain import HOVER_HEIGHT_M, STATE_LANDED, SimChainServer
 from uchain_marl.eval.metrics import compute_metrics, link_spread_db
@@ -389,3 +390,56 @@ def test_connection_refused_is_one_line(tmp_path: Path) -> None:
     assert child.returncode == 1
     assert output.strip().splitlines() == [output.strip()], output
     assert output.startswith(f"uchain fly: flight aborted: cannot connect to {uris[0]}")
+
+
+def test_watchdog_fires_once_past_its_deadline_and_not_after_stop() -> None:
+    fired: list[tuple[str, float]] = []
+    done = threading.Event()
+    watchdog = _Watchdog(lambda what, allowed_s: (fired.append((what, allowed_s)), done.set()))
+    watchdog.arm(0.01, "a phase")
+    assert done.wait(WAIT_S)
+    assert fired == [("a phase", 0.01)]
+    quiet = _Watchdog(lambda what, allowed_s: fired.append((what, allowed_s)))
+    quiet.arm(WAIT_S, "a long phase")
+    quiet.stop()
+    quiet._thread.join(WAIT_S)
+    assert not quiet._thread.is_alive() and len(fired) == 1
+
+
+def test_a_stalled_control_loop_lands_the_drones_and_reports(tmp_path: Path, monkeypatch) -> None:
+    """The main thread stuck (here: in the control step) does not keep the drones up."""
+    scenario = short_explore()
+    release, stalled = threading.Event(), threading.Event()
+    reasons: list[str] = []
+    real_control = bridge_module._Bridge._control
+
+    def control_that_sticks(self) -> None:
+        if self.drones[0].flying:
+            release.wait(WAIT_S)  # stuck until the test has seen the watchdog act
+        real_control(self)
+
+    monkeypatch.setattr(bridge_module._Bridge, "_control", control_that_sticks)
+    with chain(scenario) as server:
+        config = flight(server, scenario, "uchain-k", tmp_path / "stall")
+        config.on_stall = lambda reason: (reasons.append(reason), stalled.set())
+        outcome: list[BaseException] = []
+
+        def fly_and_keep_the_outcome() -> None:
+            try:
+                fly(config)
+            except BaseException as err:  # noqa: BLE001 - checked below
+                outcome.append(err)
+
+        flying = threading.Thread(target=fly_and_keep_the_outcome, daemon=True)
+        flying.start()
+        try:
+            assert stalled.wait(WAIT_S), "the watchdog never fired"
+            snap = server.world.snapshot()
+        finally:
+            release.set()
+            flying.join(WAIT_S)
+    assert len(reasons) == 1 and "the control loop" in reasons[0] and "land" in reasons[0]
+    assert bool(snap["head_landed"])
+    # back from the stall, the bridge ends the flight rather than fly on
+    assert not flying.is_alive()
+    assert len(outcome) == 1 and isinstance(outcome[0], FlightAborted) and "watchdog" in str(outcome[0])

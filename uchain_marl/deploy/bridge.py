@@ -254,6 +254,8 @@ class _Bridge:
         self.status_lines = 0
         self.keyboard: _Keyboard | None = None
         self.head_speed_mps = 0.0
+        #: set by the watchdog once it has sent the drones down
+        self.stall_reason: str | None = None
 
     # ------------------------------------------------------------------ link set-up
     def connect(self) -> None:
@@ -363,6 +365,8 @@ class _Bridge:
         return (self.last_row_tick - self.tick0) * self.dt
 
     def _check_links(self, now: float) -> None:
+        if self.stall_reason is not None:
+            raise FlightAborted(self.stall_reason)
         with self.lock:
             for drone in self.drones:
                 if drone.error:
@@ -546,6 +550,7 @@ class _Bridge:
         lander.join(LANDING_S + WATCHDOG_STALL_S)
         reason = (f"watchdog: {what} did not finish within {allowed_s:.1f} s; told every flying "
                   "drone to land")
+        self.stall_reason = reason  # should the main thread come back, the flight is over
         if self.config.on_stall is not None:
             self.config.on_stall(reason)
         else:
