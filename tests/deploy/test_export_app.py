@@ -31,6 +31,10 @@ FLAG_FRONT, FLAG_BACK = simchain.FLAG_FRONT_RECEIVED, simchain.FLAG_BACK_RECEIVE
 LOG_NO_NEIGHBOUR = simchain.NO_NEIGHBOUR_ID
 HOVER_HEIGHT_M = simchain.HOVER_HEIGHT_M
 LOG_TYPES = {"LOG_UINT8": "uint8_t", "LOG_UINT16": "uint16_t", "LOG_FLOAT": "float"}
+#: the firmware's commander.h: the app commands at the host's CRTP level, below an external receiver
+COMMANDER_PRIORITY_CRTP = 2
+#: the firmware option under which the app must arm the motors
+ARMING_OPTION = "-DCONFIG_MOTORS_REQUIRE_ARMING=1"
 P2P_MAX_DATA_SIZE = 60
 
 
@@ -99,16 +103,21 @@ def _periods(host_control: int = 0, head_sends: bool = True) -> list[dict]:
     return rows
 
 
-def _run_fake(out: Path, tmp_path: Path, periods: list[dict], my_id: int = 1) -> list[dict]:
+def _run_fake(out: Path, tmp_path: Path, periods: list[dict], my_id: int = 1,
+              options: tuple[str, ...] = (), console: list[str] | None = None) -> list[dict]:
+    """Run the app on the fake firmware (built with the ``-D`` firmware ``options``); its
+    console output goes to ``console``."""
     assert CC is not None, "gcc is needed to test the app export"
     binary = tmp_path / "fake_app"
     sources = [*sorted((out / "src").glob("*.c")), STUBS / "fake_firmware.c"]
-    subprocess.run([CC, *CFLAGS, "-I", str(out / "src"), "-I", str(STUBS), "-o", str(binary),
+    subprocess.run([CC, *CFLAGS, *options, "-I", str(out / "src"), "-I", str(STUBS), "-o", str(binary),
                     *map(str, sources)], check=True, capture_output=True, text=True)
     keys = ("fly", "host_ctl", "own_speed", "front_sent", "front_rssi", "front_speed", "back_sent",
             "back_rssi", "back_speed")
     stdin = "".join(" ".join(str(p[k]) for k in keys) + "\n" for p in periods)
     run = subprocess.run([str(binary), str(my_id)], input=stdin, check=True, capture_output=True, text=True)
+    if console is not None:
+        console += run.stderr.splitlines()
     report = [dict(item.split("=") for item in line.split()) for line in run.stdout.splitlines()]
     assert len(report) == len(periods)
     return [{k: float(v) for k, v in row.items()} for row in report]
@@ -162,7 +171,9 @@ def _check_links_against_the_reference(periods, report, my_id: int = 1) -> list:
 def test_app_glue_runs_the_step_and_flies(tmp_path: Path) -> None:
     out = export_policy("uchain-k", "crazyflie-app", tmp_path / "app", radio="firmware")
     periods = _periods()
-    report = _run_fake(out, tmp_path, periods)
+    console: list[str] = []
+    report = _run_fake(out, tmp_path, periods, console=console)
+    assert console and all(line.startswith("UCHAIN: ") for line in console), console
     states = [int(r["state"]) for r in report]
     assert [s for k, s in enumerate(states) if k == 0 or s != states[k - 1]] == [
         IDLE, ARMED, FLYING, LANDED]
@@ -170,6 +181,8 @@ def test_app_glue_runs_the_step_and_flies(tmp_path: Path) -> None:
     seen_rules = set()
     for k, got in enumerate(report):
         assert got["role"] == ROLE_RELAY
+        if got["setpoints"]:
+            assert got["priority"] == COMMANDER_PRIORITY_CRTP
         if k > 0 and states[k - 1] == FLYING and states[k] == FLYING:
             assert got["setpoints"] == 1 and got["vx"] == pytest.approx(got["cmd"])
             assert got["z"] == pytest.approx(HOVER_HEIGHT_M) and got["body"] == 1
@@ -181,7 +194,22 @@ def test_app_glue_runs_the_step_and_flies(tmp_path: Path) -> None:
         assert got["sent_speed"] == pytest.approx(0.05)
     assert {"hover", "move"} <= seen_rules, seen_rules
     assert report[-1]["zmode"] == 0 and report[-1]["z"] == 0, "after landing the motors get a stop setpoint"
-    assert report[-1]["relaxations"] == 0
+    relaxed = [k for k in range(1, len(report)) if report[k]["relaxations"] > report[k - 1]["relaxations"]]
+    assert len(relaxed) == 1 and report[relaxed[0]]["setpoints"] == 1 and report[relaxed[0]]["zmode"] == 0, (
+        "the commander is relaxed once, with the stop setpoint after landing")
+    assert all(r["setpoints"] == 0 for r in report[relaxed[0] + 1:]), "and then left to the host"
+    assert report[-1]["arm_requests"] == 0, "a firmware that needs no arming gets no call"
+
+
+def test_app_arms_the_motors_where_the_firmware_requires_it(tmp_path: Path) -> None:
+    out = export_policy("uchain-k", "crazyflie-app", tmp_path / "app", radio="firmware")
+    report = _run_fake(out, tmp_path, _periods(), options=(ARMING_OPTION,))
+    states = [int(r["state"]) for r in report]
+    first_armed = states.index(ARMED)
+    assert report[first_armed]["arm_requests"] == 1 and report[first_armed]["armed"] == 1
+    assert report[first_armed - 1]["arm_requests"] == 0, "no arming before the take-off"
+    assert all(r["armed"] == 1 for r, s in zip(report, states, strict=True) if s == FLYING)
+    assert report[-1]["arm_requests"] == 2 and report[-1]["armed"] == 0, "disarmed once landed"
 
 
 def test_app_under_host_control_leaves_the_flying_to_the_host(tmp_path: Path) -> None:
@@ -193,8 +221,9 @@ def test_app_under_host_control_leaves_the_flying_to_the_host(tmp_path: Path) ->
     states = [int(r["state"]) for r in report]
     flying = [k for k in range(1, len(states)) if states[k - 1] == FLYING and states[k] == FLYING]
     assert flying and all(report[k]["setpoints"] == 0 for k in flying)
-    assert report[-1]["relaxations"] == 1, "the commander is handed over once, on joining"
+    assert report[flying[0]]["relaxations"] == 1, "the commander is handed to the host on joining"
     assert report[-1]["zmode"] == 0, "the app still lands the relay"
+    assert report[-1]["relaxations"] == 2, "and hands the commander back once landed"
 
 
 def test_app_on_the_head_only_measures(tmp_path: Path) -> None:

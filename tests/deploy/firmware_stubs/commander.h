@@ -4,6 +4,12 @@
 #ifndef STUB_COMMANDER_H
 #define STUB_COMMANDER_H
 #include "stabilizer_types.h"
+/* the firmware's setpoint priorities (commander.h) */
+#define COMMANDER_PRIORITY_DISABLE 0
+#define COMMANDER_PRIORITY_LOWEST 1
+#define COMMANDER_PRIORITY_HIGHLEVEL 1
+#define COMMANDER_PRIORITY_CRTP 2
+#define COMMANDER_PRIORITY_EXTRX 3
 void commanderSetSetpoint(setpoint_t *setpoint, int priority);
 void commanderRelaxPriority(void);
 #endif

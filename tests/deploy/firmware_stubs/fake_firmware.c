@@ -11,8 +11,9 @@
  * queues status packets through the app's P2P callback from the head (the
  * "front" columns) and the base (the "back" columns) when sent, plus one from
  * relay 2 on the ground and a foreign packet. After each period it prints one
- * line of key=value pairs: the app's log group, the last setpoint, the commander
- * priority relaxations and the last broadcast.
+ * line of key=value pairs: the app's log group, the last setpoint and its
+ * priority, the commander priority relaxations, the motors' arming (requests and
+ * state, as with CONFIG_MOTORS_REQUIRE_ARMING) and the last broadcast.
  */
 #include <setjmp.h>
 #include <stdarg.h>
@@ -29,6 +30,7 @@
 #include "pm.h"
 #include "queue.h"
 #include "radiolink.h"
+#include "supervisor.h"
 #include "task.h"
 
 extern const struct stub_log_entry stub_log_uchain[];
@@ -56,6 +58,9 @@ static int setpoints_this_period;
 static P2PPacket last_broadcast;
 static int broadcasts_this_period;
 static int relaxations;
+static int last_priority = -1;
+static int arm_requests;
+static bool armed;
 static uint64_t my_address = FAKE_ADDRESS_PREFIX | 1u;
 
 QueueHandle_t xQueueCreate(UBaseType_t uxQueueLength, UBaseType_t uxItemSize)
@@ -102,12 +107,19 @@ bool radiolinkSendP2PPacketBroadcast(P2PPacket *p2pp)
 
 void commanderSetSetpoint(setpoint_t *setpoint, int priority)
 {
-  (void)priority;
+  last_priority = priority;
   last_setpoint = *setpoint;
   setpoints_this_period++;
 }
 
 void commanderRelaxPriority(void) { relaxations++; }
+
+bool supervisorRequestArming(const bool doArm)
+{
+  arm_requests++;
+  armed = doArm;
+  return true;
+}
 
 uint64_t configblockGetRadioAddress(void) { return my_address; }
 logVarId_t logGetVarId(const char *group, const char *name)
@@ -178,8 +190,9 @@ static void report(void)
     }
   }
   memcpy(&speed, &last_broadcast.data[5], sizeof speed);
-  printf(" setpoints=%d vx=%.9g z=%.9g zmode=%d body=%d relaxations=%d", setpoints_this_period,
-         (double)vx, (double)z, (int)last_setpoint.mode.z, (int)last_setpoint.velocity_body, relaxations);
+  printf(" setpoints=%d vx=%.9g z=%.9g zmode=%d body=%d priority=%d relaxations=%d arm_requests=%d armed=%d",
+         setpoints_this_period, (double)vx, (double)z, (int)last_setpoint.mode.z,
+         (int)last_setpoint.velocity_body, last_priority, relaxations, arm_requests, (int)armed);
   printf(" broadcasts=%d size=%u magic=%u sender=%u sent_state=%u sent_speed=%.9g\n",
          broadcasts_this_period, (unsigned)last_broadcast.size, (unsigned)last_broadcast.data[0],
          (unsigned)last_broadcast.data[2], (unsigned)last_broadcast.data[3], (double)speed);

@@ -18,16 +18,27 @@
  *
  * The log group "uchain" is the one the host bridge and the software
  * Crazyflie of uchain_marl use (uchain_marl/deploy/simchain.py).
+ *
+ * The commander: the app's setpoints go in at COMMANDER_PRIORITY_CRTP, above
+ * the high-level commander, level with the host's CRTP setpoints and below an
+ * external receiver's (a safety pilot's transmitter always wins). Whenever the
+ * app stops commanding (the relay has landed, or the host flies it) it relaxes
+ * the priority, so that host and high-level setpoints are obeyed again. With
+ * CONFIG_MOTORS_REQUIRE_ARMING the app arms the motors before a take-off and
+ * disarms them once landed; firmware without that option (or older than the
+ * arming API) arms by itself and gets no call.
  */
 #include <math.h> /* NAN only: no libm function is called */
 #include <stdbool.h>
 #include <stdint.h>
 #include <string.h>
 
+#include "autoconf.h"
 #include "app.h"
 #include "FreeRTOS.h"
 #include "commander.h"
 #include "configblock.h"
+#define DEBUG_MODULE "UCHAIN" /* before debug.h, which prefixes DEBUG_PRINT with it */
 #include "debug.h"
 #include "log.h"
 #include "param.h"
@@ -36,9 +47,14 @@
 #include "radiolink.h"
 #include "task.h"
 
-#include "uchain_step.h"
+#if defined(CONFIG_MOTORS_REQUIRE_ARMING) && CONFIG_MOTORS_REQUIRE_ARMING
+#include "supervisor.h"
+#define UCHAIN_APP_ARMS_MOTORS 1
+#else
+#define UCHAIN_APP_ARMS_MOTORS 0
+#endif
 
-#define DEBUG_MODULE "UCHAIN"
+#include "uchain_step.h"
 
 /* ids are the last nibble of the radio address */
 #define UCHAIN_APP_MAX_PEERS 16
@@ -58,8 +74,8 @@
 /* hover height and vertical speed of take-off and landing */
 #define UCHAIN_APP_HOVER_HEIGHT_M 0.3f
 #define UCHAIN_APP_CLIMB_SPEED_MPS 0.2f
-/* higher than the CRTP commander's priority: while the app flies, host setpoints wait */
-#define UCHAIN_APP_SETPOINT_PRIORITY 3
+/* level with the host's CRTP setpoints, below an external receiver's (see the top) */
+#define UCHAIN_APP_SETPOINT_PRIORITY COMMANDER_PRIORITY_CRTP
 #define UCHAIN_APP_PERIOD_MS ((uint32_t)(UCHAIN_CONTROL_DT_S * 1000.0f + 0.5f))
 /* bits of uchain.flags: a packet arrived this period from the front / back neighbour */
 #define UCHAIN_APP_FLAG_FRONT_RECEIVED 0x01
@@ -105,6 +121,8 @@ static uchain_output_t step_output;
 static setpoint_t setpoint;
 static P2PPacket status_packet;
 static float height_m;
+/* the app's setpoints hold the commander (its priority is not relaxed) */
+static bool commanding;
 
 /* parameters */
 static uint8_t param_fly;
@@ -216,13 +234,37 @@ static void hover_setpoint(float forward_mps, float z_m)
   setpoint.velocity.y = 0.0f;
   setpoint.velocity_body = true;
   commanderSetSetpoint(&setpoint, UCHAIN_APP_SETPOINT_PRIORITY);
+  commanding = true;
+}
+
+/* The app stops commanding: host CRTP and high-level setpoints are obeyed again. */
+static void release_commander(void)
+{
+  if (commanding) {
+    commanderRelaxPriority();
+    commanding = false;
+  }
+}
+
+/* Arm the motors where the firmware requires it; false if it refuses (not ready). */
+static bool arm_motors(bool arm)
+{
+#if UCHAIN_APP_ARMS_MOTORS
+  return supervisorRequestArming(arm);
+#else
+  (void)arm;
+  return true;
+#endif
 }
 
 static void stop_setpoint(void)
 {
-  /* all modes disabled, no thrust: motors off */
+  /* all modes disabled, no thrust: motors off; then the commander is the host's again */
   memset(&setpoint, 0, sizeof setpoint);
   commanderSetSetpoint(&setpoint, UCHAIN_APP_SETPOINT_PRIORITY);
+  commanding = true;
+  release_commander();
+  arm_motors(false);
 }
 
 /* The radio update, observation, policy and rules of this period (every role). */
@@ -267,7 +309,9 @@ static void relay_flight(void)
   case UCHAIN_APP_IDLE:
   case UCHAIN_APP_LANDED:
     if (param_fly && height_m <= 0.0f) {
-      app_state = UCHAIN_APP_ARMED;
+      if (arm_motors(true)) {
+        app_state = UCHAIN_APP_ARMED;
+      }
     } else if (height_m > 0.0f) {
       height_m -= climb_m;
       if (height_m <= 0.0f) {
@@ -283,10 +327,6 @@ static void relay_flight(void)
     if (height_m >= UCHAIN_APP_HOVER_HEIGHT_M) {
       height_m = UCHAIN_APP_HOVER_HEIGHT_M;
       app_state = UCHAIN_APP_FLYING;
-      if (param_host_control) {
-        /* hand the commander to the host's (lower priority) setpoints */
-        commanderRelaxPriority();
-      }
     }
     hover_setpoint(0.0f, height_m);
     break;
@@ -297,6 +337,8 @@ static void relay_flight(void)
       hover_setpoint(0.0f, height_m);
     } else if (!param_host_control) {
       hover_setpoint(step_output.command_mps, UCHAIN_APP_HOVER_HEIGHT_M);
+    } else {
+      release_commander(); /* the host's setpoints fly it */
     }
     break;
   }
