@@ -42,7 +42,8 @@ def test_app_has_the_out_of_tree_build_files(tmp_path: Path) -> None:
     out = export_policy("uchain-k", "crazyflie-app", tmp_path / "app")
     makefile = (out / "Makefile").read_text()
     assert "CRAZYFLIE_BASE ?=" in makefile and "include $(CRAZYFLIE_BASE)/tools/make/oot.mk" in makefile
-    assert "OOT_CONFIG := $(PWD)/app-config" in makefile
+    assert "OOT := $(CURDIR)" in makefile and "OOT_CONFIG := $(OOT)/app-config" in makefile
+    assert "check-firmware:" in makefile
     assert "CONFIG_APP_ENABLE=y" in (out / "app-config").read_text().splitlines()
     assert (out / "Kbuild").read_text().strip() == "obj-y += src/"
     objects = {line.split("+=")[1].strip() for line in (out / "src" / "Kbuild").read_text().splitlines()}
