@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import shutil
 import subprocess
+from importlib import resources
 from pathlib import Path
 from urllib.parse import unquote
 
@@ -91,6 +92,9 @@ def test_hostile_name_in_the_crazyflie_app_compiles_inert(name: str, tmp_path: P
     for path in [*out.iterdir(), *(out / "src").iterdir()]:
         if path.is_file():
             assert name not in path.read_text(), path.name
+    templates = resources.files("uchain_marl.deploy") / "templates" / "crazyflie_app"
+    for build_file in ("Makefile", "Kbuild", "app-config", "src/Kbuild"):  # they hold no data at all
+        assert (out / build_file).read_text() == templates.joinpath(build_file).read_text(), build_file
     for source in sorted((out / "src").glob("*.c")):
         result = subprocess.run([CC, *APP_CFLAGS, "-I", str(out / "src"), "-I", str(STUBS), "-c",
                                  str(source), "-o", str(tmp_path / f"{source.stem}.o")],

@@ -570,24 +570,14 @@ def test_several_drones_on_consecutive_ports() -> None:
         assert state.y_m == pytest.approx(vy * 0.5, abs=0.1)
 
 
-def test_close_link_stops_the_latency_pings_before_the_socket_closes() -> None:
-    # cflib closes the socket first and stops its ping thread from the disconnected
-    # callback: a ping in between fails and that thread then tries to join itself
+def test_a_connected_link_runs_no_latency_pings_and_closes() -> None:
+    # cflib's ping thread (not a daemon) sends under the Crazyflie's send lock, and a failed
+    # send stops it from inside that send: a deadlock, or the lock left held (see cflink)
     with serve([StaticBackend()]) as server:
         scf = connect_with_timeout(server.uris[0], CONNECT_TIMEOUT_S)
-        latency = scf.cf.link_statistics.latency
-        pinger = latency._ping_thread_instance
-        assert pinger is not None and pinger.is_alive()  # cflib pings while connected
-        seen: list[bool] = []
-        cflib_close = scf.close_link
-
-        def close_and_record() -> None:
-            seen.append(pinger.is_alive())
-            cflib_close()
-
-        scf.close_link = close_and_record
+        assert scf.is_link_open()
+        assert scf.cf.link_statistics.latency._ping_thread_instance is None
         close_link(scf)
-        assert seen == [False]  # the pings had stopped when cflib closed the socket
         assert not scf.is_link_open()
 
 

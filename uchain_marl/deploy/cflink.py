@@ -129,7 +129,8 @@ def one_line(message: str) -> str:
 
 
 def close_link(scf: SyncCrazyflie) -> None:
-    """Close ``scf``'s link, stopping cflib's latency pings first.
+    """Close ``scf``'s link, stopping cflib's latency pings first (a link that
+    :func:`connect_with_timeout` returned has none left; one it gives up on may).
 
     cflib 0.1.34 closes the socket before it stops its ping thread (the stop runs
     from the disconnected callback), so a ping sent in between fails, and the
