@@ -1,4 +1,4 @@
-"""What sets the position std after convergence? (issue 4, point 6)
+"""What sets the position std after convergence? (docs/research/position-std.md)
 
 Flies hand-made relay laws next to uchain-k on the held-out seeds of the
 PPO comparison (centerline) and prints, per law and map, the whole-episode
@@ -18,9 +18,9 @@ its ratio to uchain-k's. The laws:
 - ``uchain-ma``: the package's momentum 0.7 + anneal-2 law;
 - ``ppo``: the shipped learned policy;
 - ``ppo+momentum-B+anneal-T`` (either part may be left out): the shipped
-  ``ppo``'s network with this action schedule (policies.learned, step 4) in
-  place of its own. docs/eval-notes.md section h flew it on the ppo shipped
-  before, which had been trained without any schedule.
+  ``ppo``'s network with this action schedule (uchain_marl.schedule) in
+  place of its own (docs/research/schedule-in-the-loop.md#after-a-network-not-trained-for-it
+  flies a network trained without any schedule this way).
 
 A lower gain or a smoother signal alone does not lower the std (the drift of
 the convergence tail lasts longer); lowering the gain with the time spent
@@ -45,7 +45,7 @@ from multiprocessing import get_context
 import numpy as np
 
 MAPS = ("random", "paper-explore", "paper-a", "paper-b", "paper-c")
-#: the first held-out seed of the PPO comparison (docs/eval-notes.md, section d)
+#: the first selection seed of the PPO comparison (docs/research/README.md#conventions)
 FIRST_SEED = 1_000_000_000
 #: anneal time constants T of the gain 1 / (1 + t / T), seconds
 ANNEAL_TIMES_S = (5.0, 10.0, 20.0)
@@ -59,15 +59,11 @@ def make_law(name: str):
     if name in ("uchain-k", "uchain-ma", "ppo"):
         return make_policy(name)
     if name.startswith("ppo+"):
-        from uchain_marl.policies.learned import check_schedule
-        from uchain_marl.policies.registry import PolicyError
+        from uchain_marl.schedule import ActionSchedule
 
         options = _schedule_options(name, name.removeprefix("ppo+"), ("momentum", "anneal_s"))
         policy = make_policy("ppo")  # a fresh copy of the shipped network
-        try:
-            policy.schedule = check_schedule(options, name)
-        except PolicyError as exc:
-            raise ValueError(str(exc)) from None
+        policy.schedule = ActionSchedule.from_json(options, name)
         policy.name = name
         return policy
     if name == "slow":
