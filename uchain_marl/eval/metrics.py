@@ -40,8 +40,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..sim.core import ARMING, FLYING
-from ..trace import Trace
+from ..sim.core import FLYING
+from ..trace import Trace, in_air, relays_flown
 
 METRIC_KEYS = (
     "scenario", "policy", "seed", "duration_s", "relays_launched", "oracle_relays",
@@ -141,7 +141,7 @@ def takeoff_decision_rows(status: np.ndarray) -> np.ndarray:
     """Step indices at which the base decided a take-off (a relay left the ground)."""
     rows = []
     for r in range(status.shape[1]):
-        left = np.flatnonzero(status[:, r] >= ARMING)
+        left = np.flatnonzero(in_air(status[:, r]))
         if len(left) and left[0] > 0:  # relays flying from t = 0 (random starts) never took off
             rows.append(int(left[0]))
     return np.asarray(sorted(rows), dtype=np.int64)
@@ -152,6 +152,27 @@ def base_link_true_db(link_true_db: np.ndarray) -> np.ndarray:
     members = ~np.isnan(link_true_db)
     last = link_true_db.shape[1] - 1 - np.argmax(members[:, ::-1], axis=1)
     return link_true_db[np.arange(len(link_true_db)), last]
+
+
+def settled_index(trace: Trace, tolerance_db: float = CONVERGENCE_TOLERANCE_DB,
+                  window_s: float = CONVERGENCE_WINDOW_S) -> int | None:
+    """Step index from which the chain counts as converged (None: it does not): the
+    convergence rule of the module docstring, settled for CONVERGENCE_MIN_SETTLED_S."""
+    t = trace["time_s"]
+    conv = convergence_index(link_spread_db(trace["link_true_db"]), evaluation_start_index(trace),
+                             tolerance_db, judged_spread_db(trace, window_s))
+    if conv is not None and t[-1] - t[conv] < CONVERGENCE_MIN_SETTLED_S:
+        return None
+    return conv
+
+
+def convergence_time_s(trace: Trace, tolerance_db: float = CONVERGENCE_TOLERANCE_DB,
+                       window_s: float = CONVERGENCE_WINDOW_S) -> float | None:
+    """The ``convergence_time_s`` metric alone: from the evaluation start to
+    :func:`settled_index`, seconds (None: never converged)."""
+    conv = settled_index(trace, tolerance_db, window_s)
+    t = trace["time_s"]
+    return None if conv is None else float(t[conv] - t[evaluation_start_index(trace)])
 
 
 def compute_metrics(
@@ -172,10 +193,7 @@ def compute_metrics(
     radio = trace.meta.get("radio", {})
     bottleneck = np.nanmax(links, axis=1)
     start = evaluation_start_index(trace)
-    conv = convergence_index(link_spread_db(links), start, tolerance_db,
-                             judged_spread_db(trace, window_s))
-    if conv is not None and t[-1] - t[conv] < CONVERGENCE_MIN_SETTLED_S:
-        conv = None
+    conv = settled_index(trace, tolerance_db, window_s)
     converged = conv is not None
     flying_final = status[-1] == FLYING
     position_std = mean_speed = reversals = None
@@ -202,7 +220,7 @@ def compute_metrics(
         "policy": trace.meta.get("policy"),
         "seed": trace.meta.get("seed"),
         "duration_s": float(t[-1] - t[0]),
-        "relays_launched": int(np.sum(np.any(status >= FLYING, axis=0))),
+        "relays_launched": int(np.sum(relays_flown(status))),
         "noise_triggered_takeoffs": noise_triggered,
         "bottleneck_rssi_mean": float(np.mean(bottleneck)),
         "converged": bool(converged),
@@ -230,12 +248,12 @@ def oracle_metrics(trace: Trace, map_oracle, oracle_series_db: np.ndarray) -> di
     settled = t >= t[-1] - SETTLED_WINDOW_S
     oracle_relays = map_oracle.min_relays(float(trace["position_m"][-1, 0]))
     status = trace["status"]
-    launched = int(np.sum(np.any(status >= FLYING, axis=0)))
+    launched = int(np.sum(relays_flown(status)))
     s_min = map_oracle.params.rssi_takeoff_db
     head = trace["position_m"][:, 0]
     unneeded = 0
     for row in takeoff_decision_rows(status):
-        before = int(np.sum(status[row - 1] >= ARMING))
+        before = int(np.sum(in_air(status[row - 1])))
         worst_after = map_oracle.bottleneck_db(head[row:], np.full(len(head) - row, before)).max()
         unneeded += bool(worst_after <= s_min)
     return {

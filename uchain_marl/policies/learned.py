@@ -59,6 +59,7 @@ from typing import Any
 
 import numpy as np
 
+from ..io import open_atomic, write_json_atomic
 from ..schedule import ActionSchedule, ScheduleError
 from ..sim.observation import OBS_INDEX, OBS_SIZE, layout_description
 from .base import Policy
@@ -178,7 +179,8 @@ class MLPPolicy(Policy):
 
     # ------------------------------------------------------------------ files
     def save(self, path: str | Path) -> Path:
-        """Write ``PATH.json`` and ``PATH.npz`` (PATH without suffix); returns the JSON path."""
+        """Write ``PATH.json`` and ``PATH.npz`` (PATH without suffix), each atomically; returns
+        the JSON path."""
         path = Path(path)
         if path.suffix in (".json", ".npz"):
             path = path.with_suffix("")
@@ -189,7 +191,8 @@ class MLPPolicy(Policy):
             arrays[f"w{k}"], arrays[f"b{k}"] = w, b
             layers.append({"weight": f"w{k}", "bias": f"b{k}", "activation": act})
         weights = path.with_suffix(".npz")
-        np.savez_compressed(weights, **arrays)
+        with open_atomic(weights, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
         description = {
             "format": FORMAT_NAME,
             "format_version": FORMAT_VERSION,
@@ -205,8 +208,7 @@ class MLPPolicy(Policy):
         if self.schedule:
             description["schedule"] = self.schedule.to_json()
         json_path = path.with_suffix(".json")
-        json_path.write_text(json.dumps(description, indent=1) + "\n")
-        return json_path
+        return write_json_atomic(json_path, description)
 
 
 def _description_path(path: Path) -> Path:
@@ -215,6 +217,18 @@ def _description_path(path: Path) -> Path:
     if path.suffix == ".npz":
         return path.with_suffix(".json")
     return path
+
+
+def _weights_path(json_path: Path, description: dict) -> Path:
+    """The weights file a description names (default: beside it, same stem, ``.npz``)."""
+    return json_path.parent / str(description.get("weights", json_path.with_suffix(".npz").name))
+
+
+def policy_files(path: str | Path) -> tuple[Path, Path]:
+    """The description and weights files that loading the policy at ``path`` reads
+    (``path`` must hold a loadable policy: see :func:`load_policy`)."""
+    json_path = _description_path(Path(path))
+    return json_path, _weights_path(json_path, json.loads(json_path.read_text()))
 
 
 def _layout_difference(saved: Any) -> str | None:
@@ -311,7 +325,7 @@ def load_policy(path: str | Path, name: str | None = None) -> MLPPolicy:
     if description.get("action", ACTION_RULE) != rule:
         raise PolicyError(f"{json_path}: action: this build applies {rule!r}, "
                           f"the file says {description.get('action')!r}")
-    weights_path = json_path.parent / str(description.get("weights", json_path.with_suffix(".npz").name))
+    weights_path = _weights_path(json_path, description)
     try:
         with np.load(weights_path, allow_pickle=False) as data:
             arrays = {key: data[key] for key in data.files}
