@@ -26,14 +26,16 @@ Checkpoints hold no pickle: ``checkpoints/model_N.pt`` is the policy's and the
 optimiser's torch state dicts (tensors and numbers, read back with
 ``torch.load(weights_only=True)``, which refuses any other object),
 ``model_N.norm.npz`` the VecNormalize statistics (read with ``allow_pickle=False``)
-and ``model_N.json``, written last, the counters. ``resume`` builds the PPO from
-the config and loads those into it. An SB3 zip is unpickled when SB3 loads it (that
-runs code from the file): a checkpoint folder whose latest checkpoint is only an SB3
-zip is resumed from only with ``trust_file=True`` (``--i-trust-this-file``).
+and ``model_N.json``, written last, the counters (each file written atomically).
+``resume`` builds the PPO from the config and loads those into it. An SB3 zip is
+unpickled when SB3 loads it (that runs code from the file): a checkpoint folder whose
+latest checkpoint is only an SB3 zip is resumed from only with ``trust_file=True``
+(``--i-trust-this-file``).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import pickle
 import time
@@ -45,7 +47,7 @@ import numpy as np
 
 from ..envs.vec_env import ChainGroup, UChainVecEnv
 from ..errors import UChainError
-from ..io import write_json_atomic
+from ..io import open_atomic, write_json_atomic
 from ..policies.learned import MLPPolicy, ignoring_inputs
 from ..schedule import ActionSchedule
 from ..sim.observation import OBS_FIELDS, OBS_SIZE
@@ -314,31 +316,21 @@ def _normaliser_path(path: Path) -> Path:
     return path.with_suffix(".norm.npz")
 
 
-def _write_replacing(path: Path, write) -> None:
-    """``write(temporary path)``, then rename it to ``path``: never a half-written file."""
-    partial = path.with_name(f".{path.name}.partial")
-    write(partial)
-    os.replace(partial, path)
-
-
 def _save_checkpoint(model, venv, folder: Path) -> Path:
     """``model_N.pt``, ``model_N.norm.npz``, then ``model_N.json`` (N: the model's timesteps)."""
     import torch
 
     description = folder / f"{CHECKPOINT_PREFIX}{model.num_timesteps}.json"
-    state = {"policy": model.policy.state_dict(), "optimizer": model.policy.optimizer.state_dict()}
-    _write_replacing(description.with_suffix(".pt"), lambda path: torch.save(state, path))
-    rms = (venv.obs_rms, venv.ret_rms)
-
-    def save_normaliser(path: Path) -> None:
-        with open(path, "wb") as fh:
-            np.savez(fh, obs_mean=rms[0].mean, obs_var=rms[0].var, obs_count=rms[0].count,
-                     ret_mean=rms[1].mean, ret_var=rms[1].var, ret_count=rms[1].count)
-
-    _write_replacing(_normaliser_path(description), save_normaliser)
-    counters = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
-                "num_timesteps": int(model.num_timesteps), "n_updates": int(model._n_updates)}
-    _write_replacing(description, lambda path: path.write_text(json.dumps(counters, indent=1) + "\n"))
+    with open_atomic(description.with_suffix(".pt"), "wb") as fh:
+        torch.save({"policy": model.policy.state_dict(), "optimizer": model.policy.optimizer.state_dict()},
+                   fh)
+    obs, ret = venv.obs_rms, venv.ret_rms
+    with open_atomic(_normaliser_path(description), "wb") as fh:
+        np.savez(fh, obs_mean=obs.mean, obs_var=obs.var, obs_count=obs.count,
+                 ret_mean=ret.mean, ret_var=ret.var, ret_count=ret.count)
+    write_json_atomic(description, {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
+                                    "num_timesteps": int(model.num_timesteps),
+                                    "n_updates": int(model._n_updates)})
     return description
 
 
