@@ -29,7 +29,8 @@ import numpy as np
 import pytest
 
 from uchain_marl import cli
-from uchain_marl.deploy.bridge import FlightAborted, FlightConfig, fly
+from uchain_marl.deploy import bridge as bridge_module
+from uchain_marl.deploy.bridge import FlightAborted, FlightConfig, _Watchdog, fly
 from uchain_marl.deploy.cflink import connected
 from uchain_marl.deploy.simchain import HOVER_HEIGHT_M, STATE_LANDED, SimChainServer
 from uchain_marl.eval.metrics import compute_metrics, link_spread_db
@@ -38,7 +39,7 @@ from uchain_marl.sim.core import FLYING, GONE
 from uchain_marl.sim.scenario import load_scenario
 from uchain_marl.trace import Trace
 
-from .loopback import PORT_RANGE, serve_on_random_ports
+from .loopback import BIND_ATTEMPTS, PORT_RANGE, serve_on_random_ports
 
 TIME_SCALE = 10.0
 LOG_PERIOD_MS = 10
@@ -285,3 +286,160 @@ def test_keyboard_drives_the_head_and_q_lands_the_chain(tmp_path: Path) -> None:
     assert child.returncode == 0, output
     assert "uchain fly:" in output
     assert bool(snap["head_landed"])
+
+
+class _Lines:
+    """A child's merged output, read line by line in a thread, waited on with a timeout."""
+
+    def __init__(self, child: subprocess.Popen) -> None:
+        self.lines: list[str] = []
+        self._new = threading.Condition()
+        self._reader = threading.Thread(target=self._read, args=(child.stdout,), daemon=True)
+        self._reader.start()
+
+    def _read(self, stream) -> None:
+        for line in stream:
+            with self._new:
+                self.lines.append(line.rstrip("\n"))
+                self._new.notify_all()
+        with self._new:
+            self.lines.append("")  # end of output
+            self._new.notify_all()
+
+    def wait_for(self, text: str, timeout_s: float = WAIT_S) -> str | None:
+        """The first line holding ``text`` (None at the end of output or after the timeout)."""
+        deadline = time.monotonic() + timeout_s
+        seen = 0
+        with self._new:
+            while time.monotonic() < deadline:
+                for line in self.lines[seen:]:
+                    if text in line:
+                        return line
+                seen = len(self.lines)
+                if self.lines and self.lines[-1] == "" and not self._reader.is_alive():
+                    return None
+                self._new.wait(max(0.0, deadline - time.monotonic()))
+        return None
+
+
+def _cli(*argv: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "uchain_marl.cli", *argv], stdin=subprocess.DEVNULL,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _stop(child: subprocess.Popen) -> None:
+    if child.poll() is None:
+        child.kill()
+    child.wait(WAIT_S)
+
+
+@contextmanager
+def sim_crazyflie_process(scenario_path: Path) -> Iterator[tuple[subprocess.Popen, list[str]]]:
+    """``uchain sim-crazyflie`` in a child process on random free loopback ports."""
+    rng = random.Random()
+    for _ in range(BIND_ATTEMPTS):
+        server = _cli("sim-crazyflie", "--scenario", str(scenario_path), "--base-port",
+                      str(rng.randrange(*PORT_RANGE)), "--time-scale", str(TIME_SCALE))
+        lines = _Lines(server)
+        hint = lines.wait_for("fly them with:")
+        if hint is None:  # the ports were taken: another draw
+            _stop(server)
+            continue
+        try:
+            yield server, hint.split("--uris ")[1].split()[0].split(",")
+        finally:
+            _stop(server)
+        return
+    pytest.fail("no free consecutive UDP ports found")
+
+
+def test_fly_exits_when_the_software_crazyflie_process_is_killed_mid_flight(tmp_path: Path) -> None:
+    """The pair of processes a user runs: SIGKILL of the chain's server while the bridge
+    flies it ends ``uchain fly`` (exit 1, one "flight aborted" line), never a hang."""
+    path = tmp_path / "short.json"
+    path.write_text(json.dumps(short_explore()))
+    with sim_crazyflie_process(path) as (server, uris):
+        flight_process = _cli("fly", "--uris", ",".join(uris), "--policy", "uchain-k", "--scenario",
+                              str(path), "--log-period-ms", str(LOG_PERIOD_MS), "--no-oracle",
+                              "--out", str(tmp_path / "out"))
+        try:
+            output = _Lines(flight_process)
+            assert output.wait_for(" flying ") is not None, "\n".join(output.lines)
+            server.kill()  # mid-flight: the bridge is streaming and the head flies
+            server.wait(WAIT_S)
+            code = flight_process.wait(WAIT_S)  # a hang fails here
+            output.wait_for("\x00", timeout_s=WAIT_S)  # the rest of its output
+        finally:
+            _stop(flight_process)
+    assert code == 1, "\n".join(output.lines)
+    aborted = [line for line in output.lines if "flight aborted" in line]
+    assert len(aborted) == 1 and aborted[0].startswith("uchain fly: flight aborted: "), output.lines
+    assert any(uri in aborted[0] for uri in uris)
+    assert not any("Traceback" in line for line in output.lines), "\n".join(output.lines)
+
+
+def test_connection_refused_is_one_line(tmp_path: Path) -> None:
+    port = random.randrange(*PORT_RANGE)
+    uris = [f"udp://127.0.0.1:{port + k}" for k in range(load_scenario("paper-explore").relays + 2)]
+    child = _cli("fly", "--uris", ",".join(uris), "--policy", "uchain-k", "--connect-timeout", "2",
+                 "--out", str(tmp_path / "out"))
+    try:
+        output, _ = child.communicate(timeout=WAIT_S)
+    finally:
+        _stop(child)
+    assert child.returncode == 1
+    assert output.strip().splitlines() == [output.strip()], output
+    assert output.startswith(f"uchain fly: flight aborted: cannot connect to {uris[0]}")
+
+
+def test_watchdog_fires_once_past_its_deadline_and_not_after_stop() -> None:
+    fired: list[tuple[str, float]] = []
+    done = threading.Event()
+    watchdog = _Watchdog(lambda what, allowed_s: (fired.append((what, allowed_s)), done.set()))
+    watchdog.arm(0.01, "a phase")
+    assert done.wait(WAIT_S)
+    assert fired == [("a phase", 0.01)]
+    quiet = _Watchdog(lambda what, allowed_s: fired.append((what, allowed_s)))
+    quiet.arm(WAIT_S, "a long phase")
+    quiet.stop()
+    quiet._thread.join(WAIT_S)
+    assert not quiet._thread.is_alive() and len(fired) == 1
+
+
+def test_a_stalled_control_loop_lands_the_drones_and_reports(tmp_path: Path, monkeypatch) -> None:
+    """The main thread stuck (here: in the control step) does not keep the drones up."""
+    scenario = short_explore()
+    release, stalled = threading.Event(), threading.Event()
+    reasons: list[str] = []
+    real_control = bridge_module._Bridge._control
+
+    def control_that_sticks(self) -> None:
+        if self.drones[0].flying:
+            release.wait(WAIT_S)  # stuck until the test has seen the watchdog act
+        real_control(self)
+
+    monkeypatch.setattr(bridge_module._Bridge, "_control", control_that_sticks)
+    with chain(scenario) as server:
+        config = flight(server, scenario, "uchain-k", tmp_path / "stall")
+        config.on_stall = lambda reason: (reasons.append(reason), stalled.set())
+        outcome: list[BaseException] = []
+
+        def fly_and_keep_the_outcome() -> None:
+            try:
+                fly(config)
+            except BaseException as err:  # noqa: BLE001 - checked below
+                outcome.append(err)
+
+        flying = threading.Thread(target=fly_and_keep_the_outcome, daemon=True)
+        flying.start()
+        try:
+            assert stalled.wait(WAIT_S), "the watchdog never fired"
+            snap = server.world.snapshot()
+        finally:
+            release.set()
+            flying.join(WAIT_S)
+    assert len(reasons) == 1 and "the control loop" in reasons[0] and "land" in reasons[0]
+    assert bool(snap["head_landed"])
+    # back from the stall, the bridge ends the flight rather than fly on
+    assert not flying.is_alive()
+    assert len(outcome) == 1 and isinstance(outcome[0], FlightAborted) and "watchdog" in str(outcome[0])

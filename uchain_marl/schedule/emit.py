@@ -1,4 +1,5 @@
-"""What the stages' C and ONNX emitters share: float literals, state slots, a graph builder.
+"""What the stages' C and ONNX emitters share: float literals (``deploy.codegen``'s), state
+slots, a graph builder.
 
 C: the generated ``uchain_policy.c`` evaluates in float32; a stage's state is one slot of
 the relay's ``float policy_state[UCHAIN_POLICY_STATE_SIZE]`` (``uchain_step.h``), indexed
@@ -14,15 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from ..deploy.codegen import c_float as c_float  # the one writer of float literals (finite float32)
 from ..sim.observation import OBS_INDEX
-
-
-def c_float(value: float) -> str:
-    """A float32 C literal that reads back as the same float32."""
-    text = str(np.float32(value))  # numpy prints the shortest text that reads back the same
-    if "e" not in text and "." not in text and "inf" not in text and "nan" not in text:
-        text += ".0"
-    return text + "f"
 
 
 def c_clip(value: str, low: str, high: str) -> str:
