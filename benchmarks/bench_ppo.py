@@ -56,11 +56,10 @@ def ppo_steps_per_second(venv, config, seconds: float) -> float:
 
 def mean_gap(policy, episodes: int) -> float:
     from uchain_marl.eval.metrics import compute_metrics
-    from uchain_marl.eval.oracle import trace_oracle_metrics
     from uchain_marl.runner import run_episode
 
     gaps = [compute_metrics(run_episode("paper-explore", policy, seed=EVAL_SEED_OFFSET + k,
-                                        dynamics="centerline"), oracle=trace_oracle_metrics)
+                                        dynamics="centerline"))
             ["bottleneck_gap_db"] for k in range(episodes)]
     return float(np.mean(gaps))
 

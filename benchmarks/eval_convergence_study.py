@@ -49,7 +49,7 @@ def one(job: tuple[str, str, dict, int]) -> dict:
            "tail_std_m": float(np.mean(np.std(trace["position_m"][tail, 1:-1], axis=0))),
            "tail_under_3db": float(np.mean(spread[tail] < 3.0))}
     for w in WINDOWS_S:
-        m = compute_metrics(trace, oracle=None if w else "default", window_s=w)
+        m = compute_metrics(trace, oracle=not w, window_s=w)
         row[f"conv_{w:g}s"] = m["convergence_time_s"]
         if not w:
             row["settled_gap_db"] = m["settled_bottleneck_gap_db"]

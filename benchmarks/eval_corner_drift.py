@@ -45,7 +45,8 @@ def relay_rows(scenario: str, law: str, seed: int, dynamics: str) -> list[dict]:
     from eval_gain_schedule_study import make_law
 
     from uchain_marl.runner import run_episode
-    from uchain_marl.sim.core import FLYING, NE, NW, SE, SW, _side_valid
+    from uchain_marl.sim.common import FLYING, NE, NW, SE, SW
+    from uchain_marl.sim.core import _side_valid
 
     steps: list[tuple] = []
 

@@ -63,8 +63,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.tunnel or args.scenario)
     trace = run_episode(scenario, args.policy, seed=args.seed, dynamics=args.dynamics)
-    oracle = _oracle_or_none()
-    metrics = compute_metrics(trace, oracle=oracle)
+    metrics = compute_metrics(trace)
     launches = trace.launch_times_s()
     out = Path(args.out) if args.out else Path("out") / f"{scenario.name}-{args.policy}-{trace.meta['seed']}"
     out.mkdir(parents=True, exist_ok=True)
@@ -95,15 +94,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
               f"oracle relays {metrics['oracle_relays']}")
     print(f"  wrote {out}/metrics.json, trace.npz, trace.csv, figure.png")
     return 0
-
-
-def _oracle_or_none():
-    """The harness's oracle when it is available (it fills the oracle keys)."""
-    try:
-        from .eval.oracle import trace_oracle_metrics
-    except ImportError:
-        return None
-    return trace_oracle_metrics
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:

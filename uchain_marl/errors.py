@@ -7,3 +7,7 @@ the CLI turns it into one line on stderr and exit code 2.
 
 class UChainError(ValueError):
     """A problem with the user's input (a file, a name, a parameter)."""
+
+
+class ScenarioError(UChainError):
+    """A scenario file or dict that cannot be used; the message names the field."""

@@ -20,7 +20,8 @@ import numpy as np
 
 from .policies.base import Policy
 from .policies.registry import make_policy
-from .sim.core import ChainSim, StepResult
+from .sim.common import StepResult
+from .sim.core import ChainSim
 from .sim.scenario import Scenario, load_scenario
 from .trace import BatchRecorder, Trace, episode_meta
 

@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from .io import open_atomic
-from .sim.core import ARMING, BACK, FLYING, ChainSim, StepResult
+from .sim.common import ARMING, BACK, FLYING, StepResult
+from .sim.core import ChainSim
 
 TRACE_VERSION = 1
 #: per-step arrays and their shapes (T steps, N slots, L = N - 1 links)

@@ -34,7 +34,7 @@ from uchain_marl.deploy.cflink import connected
 from uchain_marl.deploy.simchain import HOVER_HEIGHT_M, STATE_LANDED, SimChainServer
 from uchain_marl.eval.metrics import compute_metrics, link_spread_db
 from uchain_marl.policies.registry import PolicyError, make_policy, policy_names
-from uchain_marl.sim.core import FLYING, GONE
+from uchain_marl.sim.common import FLYING, GONE
 from uchain_marl.sim.scenario import load_scenario
 from uchain_marl.trace import Trace
 
@@ -87,7 +87,7 @@ def flight(server: SimChainServer, scenario: dict, policy: str, out: Path) -> Fl
 
 
 def assert_equalised(trace: Trace) -> None:
-    metrics = compute_metrics(trace, oracle=None)
+    metrics = compute_metrics(trace, oracle=False)
     final = trace["link_true_db"][-1]
     assert metrics["relays_launched"] >= 1, "no relay took off: nothing to equalise"
     assert np.sum(~np.isnan(final)) >= 2
@@ -103,7 +103,7 @@ def test_uchain_k_flight_through_cflib_equalises_the_links(tmp_path: Path) -> No
     assert "truth" in result.trace.meta["link_true_source"]
     saved = Trace.load(tmp_path / "k" / "trace.npz")
     assert json.loads((tmp_path / "k" / "metrics.json").read_text())["converged"]
-    assert compute_metrics(saved, oracle=None) == compute_metrics(result.trace, oracle=None)
+    assert compute_metrics(saved, oracle=False) == compute_metrics(result.trace, oracle=False)
     # the bridge's time axis is the control period's, from 0 to the scenario's end
     dt = load_scenario(scenario).radio.control_dt_s
     assert np.allclose(np.diff(saved["time_s"]), dt)

@@ -9,7 +9,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 from uchain_marl.envs import uchain_v0
 from uchain_marl.envs.vec_env import ChainGroup, UChainVecEnv
 from uchain_marl.errors import UChainError
-from uchain_marl.sim.core import FLYING
+from uchain_marl.sim.common import FLYING
 from uchain_marl.sim.observation import OBS_INDEX
 
 #: short episodes so that the comparison crosses an episode boundary (paper-explore

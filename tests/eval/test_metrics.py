@@ -12,7 +12,7 @@ from uchain_marl.eval.metrics import (
     METRIC_KEYS,
     compute_metrics,
 )
-from uchain_marl.sim.core import ARMING, FLYING, GROUND
+from uchain_marl.sim.common import ARMING, FLYING, GROUND
 from uchain_marl.sim.radio import RADIO_PRESETS
 from uchain_marl.trace import Trace
 
@@ -55,41 +55,41 @@ def settling_links(steps: int, settle_step: int, spread_db: float = 8.0) -> np.n
 
 
 def test_keys_are_the_design_contract_then_the_extensions():
-    m = compute_metrics(make_trace(settling_links(100, 10)), oracle=None)
+    m = compute_metrics(make_trace(settling_links(100, 10)), oracle=False)
     assert tuple(m) == ALL_METRIC_KEYS
     assert ALL_METRIC_KEYS[: len(METRIC_KEYS)] == METRIC_KEYS
     assert m["oracle_relays"] is None and m["bottleneck_gap_db"] is None
 
 
 def test_a_trace_that_settles_at_12_s_converges_at_12_s():
-    m = compute_metrics(make_trace(settling_links(600, 60)), oracle=None)
+    m = compute_metrics(make_trace(settling_links(600, 60)), oracle=False)
     assert m["converged"] is True
     assert m["convergence_time_s"] == pytest.approx(12.0)
-    assert compute_metrics(make_trace(settling_links(600, 60)), oracle=None,
+    assert compute_metrics(make_trace(settling_links(600, 60)), oracle=False,
                            window_s=0.0)["convergence_time_s"] == pytest.approx(12.0)
 
 
 def test_isolated_flicker_after_settling_is_averaged_out_but_not_a_sustained_excursion():
     links = settling_links(600, 60)
     links[300, 0] += 6.0  # one step over the tolerance at t = 60 s
-    averaged = compute_metrics(make_trace(links), oracle=None)
-    instant = compute_metrics(make_trace(links), oracle=None, window_s=0.0)
+    averaged = compute_metrics(make_trace(links), oracle=False)
+    instant = compute_metrics(make_trace(links), oracle=False, window_s=0.0)
     assert averaged["convergence_time_s"] == pytest.approx(12.0)
     assert instant["convergence_time_s"] == pytest.approx(60.2)
     links[300:330, 0] += 6.0  # six seconds over: no averaging hides that
-    assert compute_metrics(make_trace(links), oracle=None)["convergence_time_s"] == pytest.approx(66.0)
+    assert compute_metrics(make_trace(links), oracle=False)["convergence_time_s"] == pytest.approx(66.0)
 
 
 def test_never_settling_is_not_converged():
     links = settling_links(200, 200)
-    m = compute_metrics(make_trace(links), oracle=None)
+    m = compute_metrics(make_trace(links), oracle=False)
     assert m["converged"] is False
     assert m["convergence_time_s"] is None and m["position_std_m"] is None
 
 
 def test_exploration_counts_from_the_heads_stop():
     m = compute_metrics(make_trace(settling_links(600, 300), head_mode="explore", travel_s=50.0),
-                        oracle=None)
+                        oracle=False)
     assert m["convergence_time_s"] == pytest.approx(10.0)
 
 
@@ -101,7 +101,7 @@ def test_position_std_mean_speed_and_reversals_after_convergence():
     pos[:, 1] += amplitude_m * np.sin(2 * np.pi * t / period_s)
     commands = np.cos(2 * np.pi * t / period_s)[:, None]
     m = compute_metrics(make_trace(np.full((steps, 2), 55.0), positions_m=pos, commands=commands),
-                        oracle=None)
+                        oracle=False)
     assert m["convergence_time_s"] == 0.0
     assert m["position_std_m"] == pytest.approx(amplitude_m / math.sqrt(2), rel=0.02)
     mean_speed = amplitude_m * 2 * np.pi / period_s * 2 / np.pi  # mean |cos| = 2 / pi
@@ -115,7 +115,7 @@ def test_bottleneck_connectivity_delivery_and_relays_launched():
     links = np.tile([50.0, 58.0], (steps, 1))
     connected = np.arange(steps) % 4 != 0
     delivered = np.arange(steps) % 2 == 0
-    m = compute_metrics(make_trace(links, connected=connected, delivered=delivered), oracle=None)
+    m = compute_metrics(make_trace(links, connected=connected, delivered=delivered), oracle=False)
     assert m["bottleneck_rssi_mean"] == pytest.approx(58.0)
     assert m["connected_fraction"] == pytest.approx(0.75)
     assert m["delivery_ratio"] == pytest.approx(0.5)
@@ -140,7 +140,7 @@ def _launch_trace(base_link_db: float, head_m: float = 20.0) -> Trace:
 @pytest.mark.parametrize(("base_link_db", "noise_triggered"), [(58.0, 1), (63.0, 0)])
 def test_a_takeoff_is_noise_triggered_when_the_true_base_link_was_under_s_min(base_link_db,
                                                                               noise_triggered):
-    m = compute_metrics(_launch_trace(base_link_db), oracle=None)
+    m = compute_metrics(_launch_trace(base_link_db), oracle=False)
     assert m["relays_launched"] == 2
     assert m["noise_triggered_takeoffs"] == noise_triggered
 
@@ -168,5 +168,5 @@ def test_oracle_keys_on_a_straight_tunnel():
 
 def test_settling_only_in_the_last_seconds_is_not_convergence():
     steps = 600  # 120 s
-    assert compute_metrics(make_trace(settling_links(steps, steps - 10)), oracle=None)["converged"] is False
-    assert compute_metrics(make_trace(settling_links(steps, steps - 50)), oracle=None)["converged"] is True
+    assert compute_metrics(make_trace(settling_links(steps, steps - 10)), oracle=False)["converged"] is False
+    assert compute_metrics(make_trace(settling_links(steps, steps - 50)), oracle=False)["converged"] is True

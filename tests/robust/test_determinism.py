@@ -47,7 +47,7 @@ def test_same_seed_same_trace_across_runs(name):
     assert_same_arrays(first, second)
     assert first.meta == second.meta
     # the oracle is a function of the trace alone; leaving it out keeps the test fast
-    assert compute_metrics(first, oracle=None) == compute_metrics(second, oracle=None)
+    assert compute_metrics(first, oracle=False) == compute_metrics(second, oracle=False)
 
 
 def test_another_seed_gives_another_trace():

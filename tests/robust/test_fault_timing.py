@@ -6,7 +6,8 @@ import pytest
 
 from uchain_marl.eval.metrics import compute_metrics, takeoff_decision_rows
 from uchain_marl.runner import run_episode
-from uchain_marl.sim.core import FLYING, GONE, GROUND, ChainSim
+from uchain_marl.sim.common import FLYING, GONE, GROUND
+from uchain_marl.sim.core import ChainSim
 from uchain_marl.sim.faults import first_step_at
 from uchain_marl.sim.scenario import load_scenario
 

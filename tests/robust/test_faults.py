@@ -5,7 +5,8 @@ import numpy as np
 from uchain_marl.policies.registry import make_policy
 from uchain_marl.robust.harness import fault_metrics, fault_scenario_names, run_batch
 from uchain_marl.runner import run_episode
-from uchain_marl.sim.core import BACK, FLYING, FRONT, GONE, ChainSim
+from uchain_marl.sim.common import BACK, FLYING, FRONT, GONE
+from uchain_marl.sim.core import ChainSim
 from uchain_marl.sim.faults import FAULT_KINDS
 from uchain_marl.sim.scenario import load_scenario
 

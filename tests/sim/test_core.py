@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from uchain_marl.policies.registry import make_policy
-from uchain_marl.sim.core import ARMING, BACK, FLYING, FRONT, GROUND, ChainSim
+from uchain_marl.sim.common import ARMING, BACK, FLYING, FRONT, GROUND
+from uchain_marl.sim.core import ChainSim
 from uchain_marl.sim.observation import OBS_INDEX
 from uchain_marl.sim.scenario import load_scenario, parse_scenario
 

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from uchain_marl.sim.core import BACK, FRONT, ChainSim
+from uchain_marl.sim.common import BACK, FRONT
+from uchain_marl.sim.core import ChainSim
 from uchain_marl.sim.radio import RADIO_PRESETS, RadioModel, RadioParams, radio_preset
 from uchain_marl.sim.scenario import parse_scenario
 from uchain_marl.sim.tunnel import Tunnel, TunnelBatch

@@ -37,7 +37,8 @@ import numpy as np
 
 from ..io import write_json_atomic
 from ..policies.registry import make_policy
-from ..sim.core import ARMING, FLYING, GONE, GROUND, ChainSim
+from ..sim.common import ARMING, FLYING, GONE, GROUND
+from ..sim.core import ChainSim
 from ..sim.scenario import Scenario, load_scenario
 from ..trace import TRACE_ARRAYS, Trace, episode_meta
 from .cflink import DEFAULT_CONNECT_TIMEOUT_S, close_link, connect_with_timeout
@@ -584,14 +585,7 @@ def fly(config: FlightConfig) -> FlightResult:
 
 
 def _metrics(trace: Trace, with_oracle: bool) -> dict:
-    """The harness's metrics, with the oracle's keys where asked and installed."""
+    """The harness's metrics, with the oracle's keys where asked."""
     from ..eval.metrics import compute_metrics
 
-    if with_oracle:
-        try:
-            from ..eval.oracle import trace_oracle_metrics
-        except ImportError:  # no oracle installed: its keys stay null
-            pass
-        else:
-            return compute_metrics(trace, oracle=trace_oracle_metrics)
-    return compute_metrics(trace, oracle=None)
+    return compute_metrics(trace, oracle=with_oracle)

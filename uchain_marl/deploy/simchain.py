@@ -47,7 +47,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..sim.core import ARMING, BACK, FLYING, FRONT, GONE, GROUND, ChainSim
+from ..sim.common import ARMING, BACK, FLYING, FRONT, GONE, GROUND
+from ..sim.core import ChainSim
 from ..sim.scenario import Scenario, load_scenario
 from .softcf import (
     DEFAULT_BASE_PORT,

@@ -18,7 +18,8 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils import parallel_to_aec, wrappers
 
 from ..errors import UChainError
-from ..sim.core import FLYING, ChainSim
+from ..sim.common import FLYING
+from ..sim.core import ChainSim
 from ..sim.observation import OBS_HIGH, OBS_LOW, OBS_SIZE
 from ..sim.scenario import SCENARIO_KEYS, Scenario, load_scenario
 from ..trace import Trace, TraceRecorder, episode_meta

@@ -43,7 +43,8 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
 from ..errors import UChainError
-from ..sim.core import FLYING, ChainSim
+from ..sim.common import FLYING
+from ..sim.core import ChainSim
 from ..sim.observation import OBS_HIGH, OBS_LOW, OBS_SIZE
 from ..sim.scenario import Scenario, load_scenario
 from .reward import (

@@ -25,7 +25,6 @@ whose contents changed since, is refused, and nothing in it is touched.
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import json
 import math
@@ -44,8 +43,9 @@ from typing import Any, TypeVar
 import numpy as np
 
 from ..errors import UChainError
-from ..io import write_json_atomic, write_text_atomic
+from ..io import write_json_atomic
 from .metrics import ALL_METRIC_KEYS, METRICS_VERSION
+from .report import write_summaries
 
 #: the reference of the paired differences when it is among the policies
 DEFAULT_REFERENCE = "uchain-k"
@@ -254,12 +254,12 @@ def run_chunk(task: dict) -> list[dict]:
 
 def run_record(trace, run_id: str, policy: str, config_hash: str) -> dict:
     """The record of one run: metrics, launches, final positions and the figures' series."""
-    from ..sim.core import FLYING
+    from ..sim.common import FLYING
     from .metrics import compute_metrics, convergence_time_s
-    from .oracle import oracle_bottleneck_series_db, trace_oracle_metrics
+    from .oracle import oracle_bottleneck_series_db
 
     oracle_db = oracle_bottleneck_series_db(trace)
-    metrics = compute_metrics(trace, oracle=lambda tr: trace_oracle_metrics(tr, oracle_db))
+    metrics = compute_metrics(trace, oracle_series_db=oracle_db)
     metrics["policy"] = policy  # the name the user asked for (paths stay paths)
     t = trace["time_s"]
     step = max(int(round(SERIES_PERIOD_S / float(np.median(np.diff(t))))), 1)
@@ -448,8 +448,6 @@ def run_evaluation(
     finally:
         bar.close()
     ordered = [records[s.run_id] for s in plan]
-    from .report import write_summaries
-
     return write_summaries(out, config, ordered, reference, figures=figures)
 
 
@@ -485,21 +483,3 @@ def _execute(fn: Callable[[Task], Result], tasks: Sequence[Task], workers: int) 
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 
-
-def write_runs_csv(path: Path, records: Sequence[dict]) -> None:
-    """One row per run, the metric keys as columns (empty cell = null)."""
-    import io
-
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(ALL_METRIC_KEYS)
-    for record in records:
-        m = record["metrics"]
-        writer.writerow(["" if m.get(k) is None else _csv_value(m[k]) for k in ALL_METRIC_KEYS])
-    write_text_atomic(path, buf.getvalue())
-
-
-def _csv_value(value) -> str:
-    if isinstance(value, float):
-        return repr(round(value, 9))
-    return str(value)

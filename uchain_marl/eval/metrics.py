@@ -4,7 +4,7 @@ environment, so the same seed gives the same numbers through every path.
 
 All signal measures use the true, noiseless link RSSI. The oracle keys come
 from :mod:`uchain_marl.eval.oracle` (computed from the map and radio stored in
-the trace's metadata); pass ``oracle=None`` to skip them (they are then null).
+the trace's metadata); pass ``oracle=False`` to skip them (they are then null).
 
 Definitions (beyond docs/model.md#measures, where it leaves a choice):
 
@@ -36,12 +36,12 @@ Definitions (beyond docs/model.md#measures, where it leaves a choice):
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import numpy as np
 
-from ..sim.core import FLYING
+from ..sim.common import FLYING
 from ..trace import Trace, in_air, relays_flown
+from .oracle import MapOracle, oracle_bottleneck_series_db, trace_oracle
 
 METRIC_KEYS = (
     "scenario", "policy", "seed", "duration_s", "relays_launched", "oracle_relays",
@@ -177,14 +177,17 @@ def convergence_time_s(trace: Trace, tolerance_db: float = CONVERGENCE_TOLERANCE
 
 def compute_metrics(
     trace: Trace,
-    oracle: Callable[[Trace], dict] | None | str = "default",
+    oracle: bool = True,
     tolerance_db: float = CONVERGENCE_TOLERANCE_DB,
     window_s: float = CONVERGENCE_WINDOW_S,
+    oracle_series_db: np.ndarray | None = None,
 ) -> dict:
     """The METRIC_KEYS (then EXTRA_METRIC_KEYS) for one episode.
 
-    ``oracle``: "default" (the harness's oracle), a callable returning the
-    oracle keys, or None (oracle keys null).
+    ``oracle``: fill the oracle keys from the map and radio in the trace's
+    metadata (False leaves them null); ``oracle_series_db`` is the trace's
+    :func:`~uchain_marl.eval.oracle.oracle_bottleneck_series_db` when the
+    caller has it already.
     """
     t = trace["time_s"]
     links = trace["link_true_db"]
@@ -231,16 +234,20 @@ def compute_metrics(
         "delivery_ratio": float(np.mean(trace["delivered"])),
         "direction_reversals_per_min": reversals,
     }
-    if oracle == "default":
-        from .oracle import trace_oracle_metrics
-
-        oracle = trace_oracle_metrics
-    if oracle is not None:
-        out.update(oracle(trace))
+    if oracle:
+        out.update(trace_oracle_metrics(trace, oracle_series_db))
     return {k: _clean(out.get(k)) for k in ALL_METRIC_KEYS}
 
 
-def oracle_metrics(trace: Trace, map_oracle, oracle_series_db: np.ndarray) -> dict:
+def trace_oracle_metrics(trace: Trace, series_db: np.ndarray | None = None) -> dict:
+    """The oracle keys of METRIC_KEYS for one trace; ``series_db`` is the trace's
+    :func:`~uchain_marl.eval.oracle.oracle_bottleneck_series_db` when the caller has it already."""
+    if series_db is None:
+        series_db = oracle_bottleneck_series_db(trace)
+    return oracle_metrics(trace, trace_oracle(trace), series_db)
+
+
+def oracle_metrics(trace: Trace, map_oracle: MapOracle, oracle_series_db: np.ndarray) -> dict:
     """Oracle keys from the per-step oracle bottleneck (T,) and the map's oracle."""
     t = trace["time_s"]
     links = trace["link_true_db"]

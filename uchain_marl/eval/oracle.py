@@ -38,7 +38,7 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 
-from ..sim.core import FLYING
+from ..sim.common import FLYING
 from ..sim.radio import RadioModel, RadioParams
 from ..sim.scenario import MAX_RELAYS
 from ..sim.tunnel import Tunnel, TunnelBatch
@@ -425,12 +425,3 @@ def oracle_bottleneck_series_db(trace: Trace) -> np.ndarray:
     flying = np.sum(trace["status"] == FLYING, axis=1)
     return oracle.bottleneck_db(trace["position_m"][:, 0], flying)
 
-
-def trace_oracle_metrics(trace: Trace, series_db: np.ndarray | None = None) -> dict:
-    """The oracle keys of METRIC_KEYS for one trace (see metrics.py); ``series_db``
-    is the trace's :func:`oracle_bottleneck_series_db` when the caller has it already."""
-    from .metrics import oracle_metrics
-
-    if series_db is None:
-        series_db = oracle_bottleneck_series_db(trace)
-    return oracle_metrics(trace, trace_oracle(trace), series_db)

@@ -9,6 +9,8 @@ and the number of pairs where both are defined).
 
 from __future__ import annotations
 
+import csv
+import io
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -155,8 +157,6 @@ def summary_markdown(summary: dict, title: str = "uchain eval") -> str:
 def write_summaries(out: Path, config, records: Sequence[dict], reference: str,
                     figures: bool = True) -> dict:
     """runs.csv, summary.json, summary.md and (optionally) the figures."""
-    from .harness import write_runs_csv
-
     write_runs_csv(out / "runs.csv", records)
     summary = summarise(records, reference)
     summary["config"] = {"scenarios": list(config.scenarios), "policies": list(config.policies),
@@ -169,3 +169,20 @@ def write_summaries(out: Path, config, records: Sequence[dict], reference: str,
 
         summary["figures"] = [str(p) for p in evaluation_figures(out, records)]
     return summary
+
+
+def write_runs_csv(path: Path, records: Sequence[dict]) -> None:
+    """One row per run, the metric keys as columns (empty cell = null)."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(ALL_METRIC_KEYS)
+    for record in records:
+        m = record["metrics"]
+        writer.writerow(["" if m.get(k) is None else _csv_value(m[k]) for k in ALL_METRIC_KEYS])
+    write_text_atomic(path, buf.getvalue())
+
+
+def _csv_value(value) -> str:
+    if isinstance(value, float):
+        return repr(round(value, 9))
+    return str(value)

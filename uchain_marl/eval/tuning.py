@@ -48,7 +48,7 @@ def record_runs(task: tuple) -> list[dict]:
     """Fly the seeds of one scenario in one batch and record every filter's inputs and the
     true RSSI, one dict per seed (spawn-safe)."""
     from ..rollout import rollout
-    from ..sim.core import BACK, FRONT
+    from ..sim.common import BACK, FRONT
 
     scenario, policy, seeds = task
     rows: dict[str, list] = {"raw": [], "received": [], "separation": [], "true": [],

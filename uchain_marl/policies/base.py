@@ -13,7 +13,12 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
+from ..errors import UChainError
 from ..sim.radio import RadioParams
+
+
+class PolicyError(UChainError):
+    """Unknown policy name or unusable policy file."""
 
 
 class Policy(ABC):

@@ -62,8 +62,7 @@ import numpy as np
 from ..io import open_atomic, write_json_atomic
 from ..schedule import ActionSchedule, ScheduleError
 from ..sim.observation import OBS_INDEX, OBS_SIZE, layout_description
-from .base import Policy
-from .registry import PolicyError, register_policy
+from .base import Policy, PolicyError
 
 FORMAT_NAME = "uchain-mlp"
 FORMAT_VERSION = 1
@@ -360,9 +359,6 @@ def shipped_policy_path() -> Path:
     return Path(str(resources.files("uchain_marl") / "policies" / "data" / f"{SHIPPED_NAME}.json"))
 
 
-def _shipped() -> MLPPolicy:
+def shipped_policy() -> MLPPolicy:
+    """The shipped ``ppo`` policy (the registry's entry for that name)."""
     return load_policy(shipped_policy_path(), name=SHIPPED_NAME)
-
-
-register_policy(SHIPPED_NAME, _shipped,
-                "PPO-trained MLP relays shipped with the package (uchain train; see README)")

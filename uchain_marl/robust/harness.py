@@ -37,7 +37,8 @@ from ..errors import UChainError
 from ..policies.base import Policy
 from ..policies.registry import make_policy, policy_names
 from ..rollout import rollout
-from ..sim.core import FLYING, GONE, ChainSim
+from ..sim.common import FLYING, GONE
+from ..sim.core import ChainSim
 from ..sim.faults import FAULT_KINDS, FaultSpec, first_step_at
 from ..sim.scenario import Scenario, load_scenario
 from ..trace import Trace, relays_flown

@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..rollout import rollout
-from ..sim.core import BACK, FLYING, ChainSim
+from ..sim.common import BACK, FLYING
+from ..sim.core import ChainSim
 from ..sim.scenario import Scenario, parse_scenario
 
 #: the long-flight map: paper-explore's tunnel (45 degree bend after 8 m), longer

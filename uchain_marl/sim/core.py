@@ -28,11 +28,32 @@ One control step (``control_dt_s``):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from . import rng as crng
+from .common import (
+    ARM_TIMER_SLACK_S,
+    ARMING,
+    BACK,
+    END_CLEARANCE_M,
+    FLYING,
+    FRONT,
+    GROUND,
+    MAX_SUBSTEPS,
+    MIN_TOF_READING_M,
+    MIN_WALL_LENGTH2_M2,
+    NE,
+    NW,
+    SE,
+    STREAM_FLOW,
+    STREAM_MEAS_LOSS,
+    STREAM_MEAS_NOISE,
+    STREAM_TOF,
+    SW,
+    TOF_ANGLES_RAD,
+    StepResult,
+)
+from .faults import FaultInjector
 from .kalman import kalman_step
 from .observation import (
     OBS_INDEX,
@@ -46,46 +67,16 @@ from .observation import (
 )
 from .radio import RadioModel, RadioParams
 from .rules import lost_flags, onboard_rules
-from .scenario import END_CLEARANCE_M, HeadScript, Scenario
+from .scenario import HeadScript, Scenario
 from .tunnel import Tunnel, TunnelBatch
 
-GROUND, ARMING, FLYING, GONE = 0, 1, 2, 3
-FRONT, BACK = 0, 1
-#: ToF sensor directions relative to the body x axis: NW, NE, SW, SE
-TOF_ANGLES_RAD = np.deg2rad([45.0, -45.0, 135.0, -135.0])
-NW, NE, SW, SE = 0, 1, 2, 3
 #: minimum gap between random initial positions, metres
 RANDOM_START_GAP_M = 0.3
 #: candidates drawn for a connected random start, and the margin under the lost threshold, dB
 RANDOM_START_CANDIDATES = 256
 RANDOM_START_MARGIN_DB = 3.0
-
-# counter-based random streams (see rng.py); one id per use keeps them independent
-_S_MEAS_NOISE, _S_MEAS_LOSS, _S_FLOW, _S_TOF = 1, 2, 3, 4
-#: ToF draws are counted per physics sub-step: step * _MAX_SUBSTEPS + sub-step
-_MAX_SUBSTEPS = 1024
-#: an arming timer within this of zero has run out (it sums control periods), seconds
-ARM_TIMER_SLACK_S = 1e-9
-#: floor of a wall's squared length in the wall slide (padding edges are never degenerate), m^2
-MIN_WALL_LENGTH2_M2 = 1e-12
-#: floor of the larger ToF reading when a wall's two readings are compared, metres
-MIN_TOF_READING_M = 1e-6
 #: ``backend`` choices: numba's compiled step where eligible ("auto"), or one of them
 BACKENDS = ("auto", "numpy", "numba")
-
-
-@dataclass
-class StepResult:
-    """What one step produced (arrays over the batch)."""
-
-    #: true noiseless RSSI of each member's back link, (B, R + 1); NaN if not a member
-    link_true_db: np.ndarray
-    #: worst true link of the chain, (B,)
-    bottleneck_db: np.ndarray
-    #: every link below the lost threshold, (B,)
-    connected: np.ndarray
-    #: relays that joined the chain this step, (B, R)
-    joined: np.ndarray
 
 
 class ChainSim:
@@ -124,8 +115,6 @@ class ChainSim:
         self._alloc()
         self.faults = None
         if scenario.faults:
-            from .faults import FaultInjector
-
             self.faults = FaultInjector(self, scenario.faults)
         self._fast = self._fast_path(backend)
         #: the backend that steps this sim: "numba" or "numpy"
@@ -137,12 +126,8 @@ class ChainSim:
             raise ValueError(f"backend: must be one of {BACKENDS}, got {backend!r}")
         if backend == "numpy":
             return None
-        try:
-            from . import fastpath
-        except ImportError as exc:
-            if backend == "numba":
-                raise ValueError(f"backend: 'numba' needs the numba package ({exc})") from None
-            return None
+        from . import fastpath  # loads numba (half a second): only sims that may use it pay
+
         reason = fastpath.ineligible_reason(self.params)
         if reason is not None:
             if backend == "numba":
@@ -260,7 +245,7 @@ class ChainSim:
         self.neighbours[idx] = self._chain_neighbours()[idx]
         if self.dynamics == "2d":
             tof_before = self.tof.copy()
-            self._read_tof(self.step_count * _MAX_SUBSTEPS)
+            self._read_tof(self.step_count * MAX_SUBSTEPS)
             self.tof = np.where(mask[:, None, None], self.tof, tof_before)
         self._sense(mask)
         self._radio(mask)
@@ -435,7 +420,7 @@ class ChainSim:
         tangent_heading = self.tunnels.segment_heading(seg)
         self.v_along = moved[..., 0] * np.cos(tangent_heading) + moved[..., 1] * np.sin(tangent_heading)
         self.s = s_new
-        self._read_tof(self.step_count * _MAX_SUBSTEPS + sub + 1)
+        self._read_tof(self.step_count * MAX_SUBSTEPS + sub + 1)
 
     def _slide_along_walls(self, xy: np.ndarray, target: np.ndarray, moving: np.ndarray) -> np.ndarray:
         """Collision response: a move that would leave the free space slides along the
@@ -466,7 +451,7 @@ class ChainSim:
         angles = self.yaw[..., None] + TOF_ANGLES_RAD
         dirs = np.stack([np.cos(angles), np.sin(angles)], axis=-1)
         dist = self.tunnels.ray_cast(self.xy, dirs, prm.tof_range_m)
-        noise = crng.normal(self.keys, counter, _S_TOF, dist.shape[1:])
+        noise = crng.normal(self.keys, counter, STREAM_TOF, dist.shape[1:])
         dist = np.clip(dist + noise * prm.tof_noise_m, 0.0, prm.tof_range_m)
         # a failed sensor deck reads its maximum range on every ray
         self.tof = np.where(self.tof_ok[..., None], dist, prm.tof_range_m)
@@ -549,7 +534,7 @@ class ChainSim:
     def _sense(self, mask: np.ndarray | None) -> None:
         """Optic-flow speeds (own ground speed along the body axis, noisy)."""
         prm = self.params
-        noise = crng.normal(self.keys, self.step_count, _S_FLOW, (self.n_slots,))
+        noise = crng.normal(self.keys, self.step_count, STREAM_FLOW, (self.n_slots,))
         flow = self.v_body[..., 0] + noise * prm.flow_noise_mps
         flow = np.where(self.flow_ok, flow, 0.0)
         flow[:, -1] = 0.0
@@ -589,8 +574,8 @@ class ChainSim:
         has_side = np.stack([member, member], -1)
         has_side[:, 0, FRONT] = False
         has_side[:, -1, BACK] = False
-        noise = crng.normal(self.keys, self.step_count, _S_MEAS_NOISE, (n, 2))
-        loss_u = crng.uniform(self.keys, self.step_count, _S_MEAS_LOSS, (n, 2))
+        noise = crng.normal(self.keys, self.step_count, STREAM_MEAS_NOISE, (n, 2))
+        loss_u = crng.uniform(self.keys, self.step_count, STREAM_MEAS_LOSS, (n, 2))
         safe_true = np.where(has_side, true_side, 0.0)
         raw = safe_true + noise * np.sqrt(self.noise_var_db2)[:, None, None]
         received = (

@@ -53,23 +53,24 @@ import numpy as np
 from numba import njit, prange
 
 from . import rng as crng
-from .core import (
-    _MAX_SUBSTEPS,
-    _S_FLOW,
-    _S_MEAS_LOSS,
-    _S_MEAS_NOISE,
-    _S_TOF,
+from .common import (
     ARM_TIMER_SLACK_S,
     ARMING,
     BACK,
+    END_CLEARANCE_M,
     FLYING,
     FRONT,
     GROUND,
+    MAX_SUBSTEPS,
     MIN_TOF_READING_M,
     MIN_WALL_LENGTH2_M2,
     NE,
     NW,
     SE,
+    STREAM_FLOW,
+    STREAM_MEAS_LOSS,
+    STREAM_MEAS_NOISE,
+    STREAM_TOF,
     SW,
     TOF_ANGLES_RAD,
     StepResult,
@@ -86,7 +87,7 @@ from .observation import (
 )
 from .radio import RadioParams
 from .rules import TIMER_SLACK_S
-from .scenario import END_CLEARANCE_M, HeadScript
+from .scenario import HeadScript
 from .tunnel import INSIDE_RAY_DIRECTION, INSIDE_RAY_LENGTH_M, RAY_PARALLEL_EPS
 
 #: batches at least this large step their environments on numba's thread pool, when
@@ -716,13 +717,13 @@ def _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, to
 
 @kernel
 def _tof_draws(keys, step_count, substeps, n_slots, out):
-    """The uniforms of this step's ToF noise (rng.normal, stream _S_TOF, counted per
+    """The uniforms of this step's ToF noise (rng.normal, stream STREAM_TOF, counted per
     sub-step): out[0] = 1 - u1 (exact), out[1] = u2, (B, sub-steps, 4 slots) each."""
     for b in range(keys.shape[0]):
         for sub in range(substeps):
-            counter = step_count[b] * _MAX_SUBSTEPS + sub + 1
-            base1 = stream_base(keys[b], counter, _NORMAL_BASE + 2 * _S_TOF)
-            base2 = stream_base(keys[b], counter, _NORMAL_BASE + 2 * _S_TOF + 1)
+            counter = step_count[b] * MAX_SUBSTEPS + sub + 1
+            base1 = stream_base(keys[b], counter, _NORMAL_BASE + 2 * STREAM_TOF)
+            base2 = stream_base(keys[b], counter, _NORMAL_BASE + 2 * STREAM_TOF + 1)
             for e in range(4 * n_slots):
                 out[0, b, sub, e] = 1.0 - uniform_at(base1, e)
                 out[1, b, sub, e] = uniform_at(base2, e)
@@ -785,10 +786,10 @@ def _block_draws(keys, step_count, bases, first, stop, n, one_minus_u1, phase):
     for k in range(stop - first):
         u = np.uint64(k)
         key, step = keys[first + k], step_count[first + k]
-        bases[0, u] = stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW)
-        bases[1, u] = stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW + 1)
-        bases[2, u] = stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE)
-        bases[3, u] = stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE + 1)
+        bases[0, u] = stream_base(key, step, _NORMAL_BASE + 2 * STREAM_FLOW)
+        bases[1, u] = stream_base(key, step, _NORMAL_BASE + 2 * STREAM_FLOW + 1)
+        bases[2, u] = stream_base(key, step, _NORMAL_BASE + 2 * STREAM_MEAS_NOISE)
+        bases[3, u] = stream_base(key, step, _NORMAL_BASE + 2 * STREAM_MEAS_NOISE + 1)
     for row in range(3 * n - 3):
         flow = row < n - 1
         element = row if flow else row - (n - 2)
@@ -1084,7 +1085,7 @@ def _radio_range(first, stop, slots, state, settled_s, sway_ms2, prm, ten_alpha,
                 link_true[b, j] = np.nan
         bottleneck[b] = worst
         noise_sd = math.sqrt(noise_var[b])
-        loss_base = stream_base(keys[b], step_count[b], _S_MEAS_LOSS)
+        loss_base = stream_base(keys[b], step_count[b], STREAM_MEAS_LOSS)
         kalman_a, dt, r_db2, p0_db2 = prm[P_KALMAN_A], prm[P_DT], prm[P_KALMAN_R], prm[P_KALMAN_P0]
         q_db2, slow_q_db2, lost_db = prm[P_KALMAN_Q], prm[P_KALMAN_SLOW_Q], prm[P_LOST]
         # the helpers below take scalars only: an array handed to a numba function costs

@@ -48,7 +48,8 @@ from typing import Any
 
 import numpy as np
 
-from .scenario import ScenarioError
+from ..errors import ScenarioError
+from .common import GONE, GROUND
 
 #: kind -> (required fields, optional fields), besides "kind"
 FAULT_FIELDS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
@@ -181,9 +182,6 @@ class FaultInjector:
     """
 
     def __init__(self, sim: Any, faults: tuple[FaultSpec, ...]):
-        from .core import GONE, GROUND  # core builds the injector: import here, not at load
-
-        self.gone, self.ground = GONE, GROUND
         self.faults = faults
         dt = sim.params.control_dt_s
         #: per fault, the steps it is active on: [first, stop)
@@ -206,12 +204,12 @@ class FaultInjector:
             active = (step >= first) & (step < stop)
             if fault.kind == "relay_loss":
                 column = fault.relay - 1
-                sim.status[:, column] = np.where(active, self.gone, sim.status[:, column])
+                sim.status[:, column] = np.where(active, GONE, sim.status[:, column])
                 # a landed drone's filters are not estimates of any link any more
                 sim.init[:, fault.relay] &= ~active[:, None]
             elif fault.kind == "pool_exhausted":
-                waiting = active[:, None] & (sim.status == self.ground)
-                sim.status[:] = np.where(waiting, self.gone, sim.status)
+                waiting = active[:, None] & (sim.status == GROUND)
+                sim.status[:] = np.where(waiting, GONE, sim.status)
             elif fault.kind == "link_blackout":
                 blackout[:, fault.relay] |= active
             elif fault.kind == "optic_flow_failure":

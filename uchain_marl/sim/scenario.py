@@ -21,7 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import UChainError
+from ..errors import ScenarioError
+from .common import END_CLEARANCE_M
+from .faults import parse_faults
 from .radio import RadioParams, radio_preset
 from .tunnel import Tunnel, TunnelError, random_tunnel
 
@@ -38,17 +40,11 @@ HEAD_KEYS = {"mode", "position_m", "speed_mps", "travel_s", "start_m", "period_s
 HEAD_MODES = ("static", "explore", "back_and_forth")
 START_MODES = ("random", "base")
 DYNAMICS_MODES = ("2d", "centerline")
-#: keep the head and random starts this far from the tunnel's ends, metres
-END_CLEARANCE_M = 0.5
 #: maximum relay pool size a scenario may ask for
 MAX_RELAYS = 32
 #: procedural recipes: [low, high] ranges, and the most segments a recipe may ask for
 PROCEDURAL_RANGES = ("segment_m", "width_m", "room_width_m")
 MAX_PROCEDURAL_SEGMENTS = 64
-
-
-class ScenarioError(UChainError):
-    """A scenario file or dict that cannot be used; the message names the field."""
 
 
 @dataclass(frozen=True)
@@ -281,8 +277,6 @@ def parse_scenario(data: Any, source: str = "<dict>") -> Scenario:
     if dynamics not in DYNAMICS_MODES:
         raise ScenarioError(f"{source}: dynamics: must be one of {DYNAMICS_MODES}, "
                             f"got {dynamics!r}")
-    from .faults import parse_faults  # faults.py builds on this module's ScenarioError
-
     faults = parse_faults(data.get("faults", []), relays, duration, source)
     return Scenario(
         name=name, tunnel=tunnel, head=head, relays=relays, start=start, duration_s=duration,

@@ -227,7 +227,7 @@ def schedule_wrapper(base_env: UChainVecEnv, schedule: ActionSchedule):
     return ScheduleWrapper()
 
 
-def evaluate_policy(policy, config: TrainConfig, oracle=None) -> dict:
+def evaluate_policy(policy, config: TrainConfig) -> dict:
     """Mean harness metrics per scenario over held-out seeds, and a score (lower is better)."""
     from ..eval.metrics import compute_metrics
     from ..rollout import rollout
@@ -237,7 +237,7 @@ def evaluate_policy(policy, config: TrainConfig, oracle=None) -> dict:
     seeds = [config.eval.seed_offset + k for k in range(config.eval.episodes)]
     for scenario in config.eval.scenarios:
         traces = rollout(scenario, policy, seeds, dynamics=config.eval.dynamics).traces if seeds else []
-        rows = [compute_metrics(trace, oracle=oracle) for trace in traces]
+        rows = [compute_metrics(trace, oracle=config.eval.oracle) for trace in traces]
         summary = {}
         for key in ("bottleneck_rssi_mean", "bottleneck_gap_db", "excess_relays", "relays_launched",
                     "position_std_m", "connected_fraction", "convergence_time_s"):
@@ -252,22 +252,6 @@ def evaluate_policy(policy, config: TrainConfig, oracle=None) -> dict:
             score += EXCESS_RELAY_PENALTY_DB * summary["excess_relays"]
         scores.append(score)
     return {"scenarios": per_scenario, "score": float(np.mean(scores)) if scores else None}
-
-
-def _oracle_or_none():
-    """The harness's oracle when it is installed and usable (else gaps are not measured)."""
-    try:
-        from ..eval.oracle import trace_oracle_metrics
-    except ImportError:
-        return None
-
-    def oracle(trace):
-        try:
-            return trace_oracle_metrics(trace)
-        except ImportError:  # the harness is installed only in part: no oracle keys
-            return {}
-
-    return oracle
 
 
 def _latest_checkpoint(folder: Path) -> Path | None:
@@ -302,7 +286,6 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
     write_json_atomic(out / "config.json", config.to_json())
     if config.torch_threads > 0:
         torch.set_num_threads(config.torch_threads)
-    oracle = _oracle_or_none() if config.eval.oracle else None
     ppo = config.ppo
 
     base_env = make_vec_env(config)
@@ -351,7 +334,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
 
     def run_evaluation() -> dict:
         policy = current_policy("ppo")
-        result = evaluate_policy(policy, config, oracle)
+        result = evaluate_policy(policy, config)
         result["timesteps"] = int(model.num_timesteps)
         history.append(result)
         for scenario, summary in result["scenarios"].items():

@@ -1,0 +1,48 @@
+"""What the numpy core (sim/core.py) and the numba fast path (sim/fastpath.py) share.
+
+Drone status codes, link sides, ToF directions, the ids of the counter-based
+random streams, the clearances and tolerances of a step, and the step's result.
+Both steppers import them from here, so neither depends on the other and the
+two stay bit-identical by construction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: drone status codes (``ChainSim.status``)
+GROUND, ARMING, FLYING, GONE = 0, 1, 2, 3
+#: link sides of a chain member: the link towards the head (front) or the base (back)
+FRONT, BACK = 0, 1
+#: ToF sensor directions relative to the body x axis: NW, NE, SW, SE
+TOF_ANGLES_RAD = np.deg2rad([45.0, -45.0, 135.0, -135.0])
+NW, NE, SW, SE = 0, 1, 2, 3
+
+# counter-based random streams (see rng.py); one id per use keeps them independent
+STREAM_MEAS_NOISE, STREAM_MEAS_LOSS, STREAM_FLOW, STREAM_TOF = 1, 2, 3, 4
+#: ToF draws are counted per physics sub-step: step * MAX_SUBSTEPS + sub-step
+MAX_SUBSTEPS = 1024
+#: keep the head and random starts this far from the tunnel's ends, metres
+END_CLEARANCE_M = 0.5
+#: an arming timer within this of zero has run out (it sums control periods), seconds
+ARM_TIMER_SLACK_S = 1e-9
+#: floor of a wall's squared length in the wall slide (padding edges are never degenerate), m^2
+MIN_WALL_LENGTH2_M2 = 1e-12
+#: floor of the larger ToF reading when a wall's two readings are compared, metres
+MIN_TOF_READING_M = 1e-6
+
+
+@dataclass
+class StepResult:
+    """What one step produced (arrays over the batch)."""
+
+    #: true noiseless RSSI of each member's back link, (B, R + 1); NaN if not a member
+    link_true_db: np.ndarray
+    #: worst true link of the chain, (B,)
+    bottleneck_db: np.ndarray
+    #: every link below the lost threshold, (B,)
+    connected: np.ndarray
+    #: relays that joined the chain this step, (B, R)
+    joined: np.ndarray
