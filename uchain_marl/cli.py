@@ -71,11 +71,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     trace.save(out / "trace.npz")
     _trace_csv(trace, out / "trace.csv")
     write_json_atomic(out / "metrics.json", metrics, indent=2)
-    from .sim.core import ChainSim
-
-    tunnel = ChainSim(scenario, 1)
-    tunnel.reset(trace.meta["seed"])
-    episode_figure(trace, out / "figure.png", tunnel.tunnels.tunnels[0])
+    episode_figure(trace, out / "figure.png", scenario.tunnel_for_seed(trace.meta["seed"]))
     final = trace["link_true_db"][-1]
     final = final[~np.isnan(final)]
     conv = metrics["convergence_time_s"]

@@ -82,6 +82,6 @@ def rollout(
             on_step(sim, result)
     traces: list[Trace] = []
     if recorder is not None:
-        traces = recorder.traces([episode_meta(scn, pol.name, int(seed), sim, k)
+        traces = recorder.traces([episode_meta(scn, pol.name, int(seed), sim.tunnel_of(k), sim.dynamics)
                                   for k, seed in enumerate(seeds)])
     return Rollout(traces, sim)

@@ -18,6 +18,8 @@ import numpy as np
 from .io import open_atomic
 from .sim.common import ARMING, BACK, FLYING, StepResult
 from .sim.core import ChainSim
+from .sim.scenario import Scenario
+from .sim.tunnel import Tunnel
 
 TRACE_VERSION = 1
 #: per-step arrays and their shapes (T steps, N slots, L = N - 1 links)
@@ -93,21 +95,24 @@ class Trace:
         return Trace(arrays, meta)
 
 
-def episode_meta(scenario, policy_name: str, seed: int | None, sim: ChainSim, env: int = 0,
-                 duration_s: float | None = None) -> dict:
-    """The metadata every trace carries (what the harness needs to score it)."""
-    tunnels = sim.tunnels.tunnels
+def episode_meta(scenario: Scenario, policy_name: str, seed: int | None, tunnel: Tunnel,
+                 dynamics: str | None = None, duration_s: float | None = None) -> dict:
+    """The metadata every trace carries (what the harness needs to score it).
+
+    ``tunnel``: the map the episode flew; ``dynamics`` and ``duration_s`` default
+    to the scenario's.
+    """
     return {
         "scenario": scenario.name,
         "policy": policy_name,
         "seed": seed,
-        "dynamics": sim.dynamics,
+        "dynamics": scenario.dynamics if dynamics is None else dynamics,
         "duration_s": scenario.duration_s if duration_s is None else duration_s,
         "relays": scenario.relays,
         "start": scenario.start,
         "head": {"mode": scenario.head.mode, "travel_s": scenario.head.travel_s},
         "radio": scenario.radio.to_json(),
-        "tunnel": tunnels[min(env, len(tunnels) - 1)].to_json(),
+        "tunnel": tunnel.to_json(),
     }
 
 

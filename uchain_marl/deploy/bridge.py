@@ -38,7 +38,6 @@ import numpy as np
 from ..io import write_json_atomic
 from ..policies.registry import make_policy
 from ..sim.common import ARMING, FLYING, GONE, GROUND
-from ..sim.core import ChainSim
 from ..sim.scenario import Scenario, load_scenario
 from ..trace import TRACE_ARRAYS, Trace, episode_meta
 from .cflink import DEFAULT_CONNECT_TIMEOUT_S, close_link, connect_with_timeout
@@ -448,10 +447,9 @@ class _Bridge:
     def trace(self) -> Trace:
         scn = self.scenario
         seed = scn.seed if self.config.seed is None else int(self.config.seed)
-        sim = ChainSim(scn, 1)
-        sim.reset(seed)
         meta = {
-            **episode_meta(scn, self.policy.name, seed, sim, duration_s=self.duration_s),
+            **episode_meta(scn, self.policy.name, seed, scn.tunnel_for_seed(seed),
+                           duration_s=self.duration_s),
             "source": "uchain fly", "uris": self.config.uris, "head_control": self.config.head,
             "link_true_source": ("software Crazyflie truth (uchain.bTrue, simulator only)"
                                  if self.has_truth else "the drones' filtered estimates "

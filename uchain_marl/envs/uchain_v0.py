@@ -274,7 +274,8 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
         """The episode so far, in the harness's trace format."""
         if self._recorder is None:
             raise UChainError("no trace: reset() the environment with record_trace=True first")
-        meta = episode_meta(self.scenario, "external", self.seed_used, self.sim)
+        meta = episode_meta(self.scenario, "external", self.seed_used, self.sim.tunnel_of(0),
+                            self.sim.dynamics)
         return self._recorder.trace(meta)
 
     # rendering --------------------------------------------------------------

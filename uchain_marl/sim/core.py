@@ -262,11 +262,14 @@ class ChainSim:
             if self.tunnels is None:
                 self._tunnel_list: list[Tunnel] = [None] * self.batch_size  # type: ignore[list-item]
             for k in idx:
-                self._tunnel_list[k] = self.scenario.make_tunnel(
-                    np.random.default_rng([int(seeds[k]), 7])
-                )
+                self._tunnel_list[k] = self.scenario.tunnel_for_seed(int(seeds[k]))
             self.tunnels = TunnelBatch(self._tunnel_list)
         self.radio = RadioModel(self.params, self.tunnels)
+
+    def tunnel_of(self, env: int) -> Tunnel:
+        """The tunnel environment ``env`` flies (fixed maps share one geometry row)."""
+        tunnels = self.tunnels.tunnels
+        return tunnels[min(env, len(tunnels) - 1)]
 
     def _connected_random_start(self, seed: int, env: int) -> np.ndarray:
         """Random ordered relay positions whose chain is connected.

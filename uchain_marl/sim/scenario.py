@@ -45,6 +45,9 @@ MAX_RELAYS = 32
 #: procedural recipes: [low, high] ranges, and the most segments a recipe may ask for
 PROCEDURAL_RANGES = ("segment_m", "width_m", "room_width_m")
 MAX_PROCEDURAL_SEGMENTS = 64
+#: second word of a procedural tunnel's random seed, ``[episode seed, TUNNEL_STREAM]``: the
+#: tunnel's draws stay apart from every other use of the episode seed
+TUNNEL_STREAM = 7
 
 
 @dataclass(frozen=True)
@@ -83,7 +86,7 @@ class HeadScript:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A validated scenario. ``tunnel`` is None for procedural maps (see ``make_tunnel``)."""
+    """A validated scenario. ``tunnel`` is None for procedural maps (see ``tunnel_for_seed``)."""
 
     name: str
     tunnel: Tunnel | None
@@ -100,10 +103,12 @@ class Scenario:
     source: str = "<dict>"
     raw: dict = field(default_factory=dict, repr=False, compare=False)
 
-    def make_tunnel(self, rng: np.random.Generator) -> Tunnel:
-        """The fixed tunnel, or a procedural one drawn from rng."""
+    def tunnel_for_seed(self, seed: int) -> Tunnel:
+        """The tunnel an episode with this seed flies: the fixed one, or the procedural
+        one drawn for the seed (the same map every time, whatever else the seed drives)."""
         if self.tunnel is not None:
             return self.tunnel
+        rng = np.random.default_rng([seed, TUNNEL_STREAM])
         recipe = dict(self.procedural or {})
         min_length = float(recipe.pop("min_length_m", self.head.reach_m + 2 * END_CLEARANCE_M))
         for _ in range(200):
