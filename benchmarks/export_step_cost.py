@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from uchain_marl.deploy.export import export_policy, random_mlp
+from uchain_marl.deploy.export import export_policy
 from uchain_marl.deploy.onboard import INPUT_INDEX, record_episode
 from uchain_marl.sim.core import ChainSim
 from uchain_marl.sim.scenario import load_scenario
@@ -76,7 +76,7 @@ def main() -> int:
     active = float(np.mean(episode.inputs[..., INPUT_INDEX["active"]]))
     policies = {"uchain-k": "uchain-k", "uchain-t0": "uchain-t0", "uchain-t5": "uchain-t5",
                 "uchain-firmware": "uchain-firmware",
-                "mlp 64x64 (random)": random_mlp(np.random.default_rng(0), hidden=(64, 64))}
+                "ppo (shipped MLP)": "ppo"}
     print(f"scenario {scenario.name}, seed {args.seed}: {relays} relays x {episode.inputs.shape[0]} "
           f"steps = {n_steps} step calls, {100 * active:.0f} % of them flying")
     print(f"gcc {' '.join(CFLAGS)}, host x86_64; size of {' + '.join(STEP_SOURCES)}")

@@ -31,10 +31,6 @@ COMMAND_MODULES = (
 )
 
 
-class UsageError(UChainError):
-    """A bad command-line value (exit 2)."""
-
-
 # ------------------------------------------------------------------ simulate
 def _trace_csv(trace, path: Path) -> None:
     """A wide CSV of the trace for spreadsheets (the .npz is the full record)."""
@@ -136,12 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMAND_MODULES:
-        try:
-            module = sys.modules[__name__] if name == __name__ else importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name == name:  # that part of the toolkit is not installed
-                continue
-            raise
+        module = sys.modules[__name__] if name == __name__ else importlib.import_module(name)
         module.add_parser(sub)
     return parser
 

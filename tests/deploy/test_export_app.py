@@ -11,9 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.random_policy import random_mlp
 from uchain_marl.deploy import simchain
 from uchain_marl.deploy.bridge import LINK_BLOCK, STATE_BLOCK, TRUTH_VARIABLES
-from uchain_marl.deploy.export import export_policy, random_mlp
+from uchain_marl.deploy.export import export_policy
 from uchain_marl.deploy.onboard import INPUT_INDEX, INPUT_SIZE, NO_NEIGHBOUR_ID, OnboardStep
 from uchain_marl.sim.observation import OBS_INDEX
 from uchain_marl.sim.radio import RADIO_PRESETS

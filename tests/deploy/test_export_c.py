@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.random_policy import random_mlp
 from uchain_marl.deploy.export import (
     ONBOARD_PARAMS,
     TUNABLE_PARAMS,
     c_float,
     export_policy,
-    random_mlp,
 )
 from uchain_marl.deploy.onboard import INPUT_SIZE, OnboardStep, link_timeout_steps, record_episode
 from uchain_marl.policies.learned import MLPPolicy

@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.random_policy import random_mlp
 from uchain_marl.deploy import export as export_module
-from uchain_marl.deploy.export import add_export_parser, random_mlp
+from uchain_marl.deploy.export import add_export_parser
 
 
 def _run(argv: list[str]) -> int:

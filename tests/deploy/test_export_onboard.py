@@ -134,7 +134,7 @@ def test_bad_input_shape_is_a_clear_error() -> None:
 
 
 def test_reference_step_reproduces_the_core_with_a_learned_policy() -> None:
-    from uchain_marl.deploy.export import random_mlp
+    from tests.random_policy import random_mlp
 
     mlp = random_mlp(np.random.default_rng(7), hidden=(16,))
     scenario = _scenario("paper", *CASES["launching"])

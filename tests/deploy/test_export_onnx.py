@@ -9,7 +9,8 @@ import onnx
 import onnxruntime as ort
 import pytest
 
-from uchain_marl.deploy.export import ExportError, export_policy, random_mlp
+from tests.random_policy import random_mlp
+from uchain_marl.deploy.export import ExportError, export_policy
 from uchain_marl.deploy.onboard import record_episode
 from uchain_marl.schedule import ActionSchedule
 from uchain_marl.sim.core import ChainSim

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uchain_marl.deploy.export import random_mlp
+from tests.random_policy import random_mlp
 from uchain_marl.policies.registry import make_policy
 from uchain_marl.schedule import ActionSchedule, BaseLean, ScheduleError
 from uchain_marl.schedule.lean import BAND_DB_DEFAULT

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from uchain_marl.deploy.export import random_mlp
+from tests.random_policy import random_mlp
 from uchain_marl.policies.learned import load_policy
 from uchain_marl.policies.registry import PolicyError, make_policy
 from uchain_marl.runner import run_episode

@@ -367,7 +367,7 @@ def test_cli_bad_arguments_exit_2(capsys, argv, needle):
 
 
 def test_faults_take_a_policy_file_as_every_other_command_does(tmp_path, capsys):
-    from uchain_marl.deploy.export import random_mlp
+    from tests.random_policy import random_mlp
 
     path = random_mlp(np.random.default_rng(0), hidden=(8,)).save(tmp_path / "net" / "policy")
     argv = ["faults", "--out", str(tmp_path / "out"), "--seeds", "1", "--policies", f"{path},uchain-k"]

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from uchain_marl.deploy.export import random_mlp
+from tests.random_policy import random_mlp
 from uchain_marl.policies.learned import ACTION_RULE, load_policy, shipped_policy_path
 from uchain_marl.schedule import ActionSchedule, Anneal, BaseLean, DriftIntegral, Momentum, ScheduleError
 from uchain_marl.schedule.emit import OnnxGraph

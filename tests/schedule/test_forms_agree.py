@@ -15,7 +15,8 @@ import numpy as np
 import onnxruntime as ort
 import pytest
 
-from uchain_marl.deploy.export import export_policy, random_mlp
+from tests.random_policy import random_mlp
+from uchain_marl.deploy.export import export_policy
 from uchain_marl.schedule import STAGES, ActionSchedule, Anneal, BaseLean, DriftIntegral, Momentum, Stage
 from uchain_marl.schedule.emit import next_state
 from uchain_marl.sim.observation import OBS_INDEX, OBS_SIZE, RSSI_CENTER_DB, RSSI_SCALE_DB

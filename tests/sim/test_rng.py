@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from uchain_marl.sim import fastpath
 from uchain_marl.sim import rng as crng
 
 
@@ -74,7 +75,6 @@ def _cos_2pi_exact(u: float) -> float:
 
 
 def test_cos_2pi_of_the_fast_path_is_bit_identical_to_numpys():
-    fastpath = __import__("pytest").importorskip("uchain_marl.sim.fastpath")
     u = crng.uniform(crng.seed_key(np.arange(32)), np.zeros(32, dtype=np.uint64), 4, (256,)).ravel()
     # and the quarter turns' edges, where the kernel picks the other polynomial
     eighths = np.arange(8) / 8.0
@@ -128,7 +128,6 @@ def test_ln_and_log10_of_special_inputs_are_numpys():
 
 
 def test_ln_and_log10_of_the_fast_path_are_bit_identical_to_numpys():
-    fastpath = __import__("pytest").importorskip("uchain_marl.sim.fastpath")
     x = np.concatenate([_log_inputs(), [0.0, -0.0, -2.5, -np.inf, np.inf, np.nan, 1e-310, 5e-324]])
     with np.errstate(divide="ignore", invalid="ignore"):
         for kernel, reference in ((fastpath.ln_into, crng.ln), (fastpath.log10_into, crng.log10)):

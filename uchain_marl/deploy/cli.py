@@ -76,10 +76,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="leave the oracle's metric keys null (the oracle can take minutes)")
     p.set_defaults(func=cmd_fly)
 
-    try:
-        from .export import add_export_parser
-    except ImportError:  # the export half of the deploy tools is not installed
-        return
+    from .export import add_export_parser
+
     add_export_parser(sub)
 
 

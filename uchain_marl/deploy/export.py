@@ -103,18 +103,6 @@ def normalisation_inv_std(mlp: MLPPolicy) -> np.ndarray:
     return (1.0 / np.sqrt(mlp.obs_var + np.float32(mlp.obs_epsilon))).astype(np.float32)
 
 
-def random_mlp(rng: np.random.Generator, hidden: tuple[int, ...] = (64, 64),
-               name: str = "random-mlp") -> MLPPolicy:
-    """A randomly initialised learned policy (tanh hidden layers, linear output): tests, benchmarks."""
-    widths = (OBS_SIZE, *hidden, 1)
-    layers = [
-        (rng.normal(0.0, 1.0 / np.sqrt(n_in), (n_out, n_in)), rng.normal(0.0, 0.1, n_out),
-         "tanh" if k < len(hidden) else "linear")
-        for k, (n_in, n_out) in enumerate(zip(widths[:-1], widths[1:], strict=True))
-    ]
-    return MLPPolicy(layers, rng.normal(0.0, 0.5, OBS_SIZE), rng.uniform(0.2, 2.0, OBS_SIZE), name=name)
-
-
 def _check_exportable(policy: Policy) -> None:
     if isinstance(policy, ScheduledUChainPolicy):  # a UChainPolicy the C law does not cover
         raise ExportError(

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import UChainError
+from ..eval.oracle import oracle_bottleneck_series_db
 from ..policies.base import Policy
 from ..policies.registry import make_policy, policy_names
 from ..rollout import rollout
@@ -199,14 +200,13 @@ def fault_table_markdown(rows: list[dict], missing: dict[str, str]) -> str:
 
 def sweep_rows(scenario: str | Scenario, policies: Sequence[str], seeds: Sequence[int],
                parameter: str, grid: Sequence[float]) -> list[dict]:
-    """Connected fraction and bottleneck (gap to the oracle when it exists) vs one parameter.
+    """Connected fraction, bottleneck and its gap to the oracle vs one parameter.
 
     ``parameter`` is ``packet_loss`` or ``noise_var_db2``; each grid value
     flies every seed, all in one batch per policy.
     """
     if parameter not in ("packet_loss", "noise_var_db2"):
         raise ValueError(f"parameter: must be 'packet_loss' or 'noise_var_db2', got {parameter!r}")
-    oracle_series = _oracle_series()
     scn = load_scenario(scenario)
     values = np.repeat(np.asarray(grid, dtype=float), len(seeds))
     all_seeds = np.tile(np.asarray(seeds, dtype=np.int64), len(grid))
@@ -216,10 +216,8 @@ def sweep_rows(scenario: str | Scenario, policies: Sequence[str], seeds: Sequenc
         for g, level in enumerate(grid):
             traces = batch.traces[g * len(seeds):(g + 1) * len(seeds)]
             bottleneck = [float(np.mean(np.nanmax(tr["link_true_db"], axis=1))) for tr in traces]
-            gap = None
-            if oracle_series is not None:
-                gap = float(np.mean([np.mean(np.nanmax(tr["link_true_db"], axis=1) - oracle_series(tr))
-                                     for tr in traces]))
+            gap = float(np.mean([np.mean(np.nanmax(tr["link_true_db"], axis=1)
+                                         - oracle_bottleneck_series_db(tr)) for tr in traces]))
             rows.append({
                 "policy": policy, parameter: float(level), "runs": len(traces),
                 "connected_fraction": float(np.mean([np.mean(tr["connected"]) for tr in traces])),
@@ -230,11 +228,3 @@ def sweep_rows(scenario: str | Scenario, policies: Sequence[str], seeds: Sequenc
             })
     return rows
 
-
-def _oracle_series():
-    """The harness's per-step oracle bottleneck, when the harness provides it."""
-    try:
-        from ..eval.oracle import oracle_bottleneck_series_db
-    except ImportError:
-        return None
-    return oracle_bottleneck_series_db

@@ -59,16 +59,6 @@ OBS_LOW = -30.0
 OBS_HIGH = 30.0
 
 
-def obs_field(obs: np.ndarray, name: str) -> np.ndarray:
-    """One field of an observation array (..., OBS_SIZE)."""
-    return obs[..., OBS_INDEX[name]]
-
-
-def rssi_from_obs(obs: np.ndarray, name: str) -> np.ndarray:
-    """An RSSI field back in dB."""
-    return obs[..., OBS_INDEX[name]] * RSSI_SCALE_DB + RSSI_CENTER_DB
-
-
 def layout_description() -> dict:
     """JSON description of the layout (saved with policy files and exports)."""
     return {
