@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
@@ -43,10 +41,6 @@ def _place(sim: ChainSim, s_m: list[float]) -> None:
     sim.xy, sim.yaw = sim.tunnels.point_at(sim.s)
     sim.init[:] = False
     sim.unheard_s[:] = 0.0
-
-
-def _los_rssi(params, distance_m: float) -> float:
-    return 10 * params.alpha_los * math.log10(distance_m / params.d0_m)
 
 
 # ----------------------------------------------------------------- dynamics modes

@@ -230,7 +230,6 @@ class _Bridge:
         self.last_status_s = -np.inf
         self.status_lines = 0
         self.keyboard: _Keyboard | None = None
-        self.head_speed_mps = 0.0
 
     # ------------------------------------------------------------------ link set-up
     def connect(self) -> None:

@@ -311,9 +311,6 @@ class TunnelBatch:
         s0 = _gather(self.cum_s[:, :-1], idx)
         return start + tangent * (s - s0)[..., None], _gather(self.seg_heading, idx)
 
-    def half_width_at(self, s: np.ndarray) -> np.ndarray:
-        return _gather(self.half_width, self._segment_of(s))
-
     def project(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Nearest centerline point of xy (B, K, 2).
 
