@@ -44,7 +44,9 @@ import numpy as np
 
 from ..errors import UChainError
 from ..io import write_json_atomic
-from .metrics import ALL_METRIC_KEYS, METRICS_VERSION
+from ..sim.common import FLYING
+from .metrics import ALL_METRIC_KEYS, METRICS_VERSION, compute_metrics, convergence_time_s
+from .oracle import oracle_bottleneck_series_db
 from .report import write_summaries
 
 #: the reference of the paired differences when it is among the policies
@@ -254,10 +256,6 @@ def run_chunk(task: dict) -> list[dict]:
 
 def run_record(trace, run_id: str, policy: str, config_hash: str) -> dict:
     """The record of one run: metrics, launches, final positions and the figures' series."""
-    from ..sim.common import FLYING
-    from .metrics import compute_metrics, convergence_time_s
-    from .oracle import oracle_bottleneck_series_db
-
     oracle_db = oracle_bottleneck_series_db(trace)
     metrics = compute_metrics(trace, oracle_series_db=oracle_db)
     metrics["policy"] = policy  # the name the user asked for (paths stay paths)
