@@ -115,9 +115,17 @@ def test_find_cycle_reports_a_cycle() -> None:
 
 def test_relative_imports_resolve_to_submodules() -> None:
     graph = import_graph()
-    # ``from .sim.scenario import ...`` in uchain_marl/runner.py names the submodule.
+    # ``from .sim.scenario import ...`` in uchain_marl/runner.py names the submodule
     assert f"{PACKAGE}.sim.scenario" in graph[f"{PACKAGE}.runner"]
     assert f"{PACKAGE}.sim" not in graph[f"{PACKAGE}.runner"]
+    # ``from . import rng as crng`` in sim/core.py is the submodule rng, not sim/__init__
+    assert f"{PACKAGE}.sim.rng" in graph[f"{PACKAGE}.sim.core"]
+    assert f"{PACKAGE}.sim" not in graph[f"{PACKAGE}.sim.core"]
+
+
+def test_function_local_imports_are_edges() -> None:
+    # cmd_simulate imports the metrics inside the function
+    assert f"{PACKAGE}.eval.metrics" in import_graph()[f"{PACKAGE}.cli"]
 
 
 def test_import_graph_has_no_cycle() -> None:
