@@ -31,10 +31,6 @@ COMMAND_MODULES = (
 )
 
 
-class UsageError(UChainError):
-    """A bad command-line value (exit 2)."""
-
-
 # ------------------------------------------------------------------ simulate
 def _trace_csv(trace, path: Path) -> None:
     """A wide CSV of the trace for spreadsheets (the .npz is the full record)."""
@@ -63,8 +59,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.tunnel or args.scenario)
     trace = run_episode(scenario, args.policy, seed=args.seed, dynamics=args.dynamics)
-    oracle = _oracle_or_none()
-    metrics = compute_metrics(trace, oracle=oracle)
+    metrics = compute_metrics(trace)
     launches = trace.launch_times_s()
     out = Path(args.out) if args.out else Path("out") / f"{scenario.name}-{args.policy}-{trace.meta['seed']}"
     out.mkdir(parents=True, exist_ok=True)
@@ -72,11 +67,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     trace.save(out / "trace.npz")
     _trace_csv(trace, out / "trace.csv")
     write_json_atomic(out / "metrics.json", metrics, indent=2)
-    from .sim.core import ChainSim
-
-    tunnel = ChainSim(scenario, 1)
-    tunnel.reset(trace.meta["seed"])
-    episode_figure(trace, out / "figure.png", tunnel.tunnels.tunnels[0])
+    episode_figure(trace, out / "figure.png", scenario.tunnel_for_seed(trace.meta["seed"]))
     final = trace["link_true_db"][-1]
     final = final[~np.isnan(final)]
     conv = metrics["convergence_time_s"]
@@ -95,15 +86,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
               f"oracle relays {metrics['oracle_relays']}")
     print(f"  wrote {out}/metrics.json, trace.npz, trace.csv, figure.png")
     return 0
-
-
-def _oracle_or_none():
-    """The harness's oracle when it is available (it fills the oracle keys)."""
-    try:
-        from .eval.oracle import trace_oracle_metrics
-    except ImportError:
-        return None
-    return trace_oracle_metrics
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
@@ -150,12 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMAND_MODULES:
-        try:
-            module = sys.modules[__name__] if name == __name__ else importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name == name:  # that part of the toolkit is not installed
-                continue
-            raise
+        module = sys.modules[__name__] if name == __name__ else importlib.import_module(name)
         module.add_parser(sub)
     return parser
 

@@ -20,7 +20,8 @@ import numpy as np
 
 from .policies.base import Policy
 from .policies.registry import make_policy
-from .sim.core import ChainSim, StepResult
+from .sim.common import StepResult
+from .sim.core import ChainSim
 from .sim.scenario import Scenario, load_scenario
 from .trace import BatchRecorder, Trace, episode_meta
 
@@ -81,6 +82,6 @@ def rollout(
             on_step(sim, result)
     traces: list[Trace] = []
     if recorder is not None:
-        traces = recorder.traces([episode_meta(scn, pol.name, int(seed), sim, k)
+        traces = recorder.traces([episode_meta(scn, pol.name, int(seed), sim.tunnel_of(k), sim.dynamics)
                                   for k, seed in enumerate(seeds)])
     return Rollout(traces, sim)

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
 from uchain_marl.policies.registry import make_policy
-from uchain_marl.sim.core import ARMING, BACK, FLYING, FRONT, GROUND, ChainSim
+from uchain_marl.sim.common import ARMING, BACK, FLYING, FRONT, GROUND
+from uchain_marl.sim.core import ChainSim
 from uchain_marl.sim.observation import OBS_INDEX
 from uchain_marl.sim.scenario import load_scenario, parse_scenario
 
@@ -42,10 +41,6 @@ def _place(sim: ChainSim, s_m: list[float]) -> None:
     sim.xy, sim.yaw = sim.tunnels.point_at(sim.s)
     sim.init[:] = False
     sim.unheard_s[:] = 0.0
-
-
-def _los_rssi(params, distance_m: float) -> float:
-    return 10 * params.alpha_los * math.log10(distance_m / params.d0_m)
 
 
 # ----------------------------------------------------------------- dynamics modes

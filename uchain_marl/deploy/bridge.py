@@ -47,7 +47,7 @@ import numpy as np
 
 from ..io import write_json_atomic
 from ..policies.registry import make_policy
-from ..sim.core import ARMING, FLYING, GONE, GROUND, ChainSim
+from ..sim.common import ARMING, FLYING, GONE, GROUND
 from ..sim.scenario import Scenario, load_scenario
 from ..trace import TRACE_ARRAYS, Trace, episode_meta
 from .cflink import ABORT_GRACE_S, DEFAULT_CONNECT_TIMEOUT_S, close_link, connect_with_timeout, one_line
@@ -254,7 +254,6 @@ class _Bridge:
         self.last_status_s = -np.inf
         self.status_lines = 0
         self.keyboard: _Keyboard | None = None
-        self.head_speed_mps = 0.0
         #: set by the watchdog once it has sent the drones down
         self.stall_reason: str | None = None
 
@@ -476,10 +475,9 @@ class _Bridge:
     def trace(self) -> Trace:
         scn = self.scenario
         seed = scn.seed if self.config.seed is None else int(self.config.seed)
-        sim = ChainSim(scn, 1)
-        sim.reset(seed)
         meta = {
-            **episode_meta(scn, self.policy.name, seed, sim, duration_s=self.duration_s),
+            **episode_meta(scn, self.policy.name, seed, scn.tunnel_for_seed(seed),
+                           duration_s=self.duration_s),
             "source": "uchain fly", "uris": self.config.uris, "head_control": self.config.head,
             "link_true_source": ("software Crazyflie truth (uchain.bTrue, simulator only)"
                                  if self.has_truth else "the drones' filtered estimates "
@@ -681,14 +679,7 @@ def fly(config: FlightConfig) -> FlightResult:
 
 
 def _metrics(trace: Trace, with_oracle: bool) -> dict:
-    """The harness's metrics, with the oracle's keys where asked and installed."""
+    """The harness's metrics, with the oracle's keys where asked."""
     from ..eval.metrics import compute_metrics
 
-    if with_oracle:
-        try:
-            from ..eval.oracle import trace_oracle_metrics
-        except ImportError:  # no oracle installed: its keys stay null
-            pass
-        else:
-            return compute_metrics(trace, oracle=trace_oracle_metrics)
-    return compute_metrics(trace, oracle=None)
+    return compute_metrics(trace, oracle=with_oracle)

@@ -21,7 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import UChainError
+from ..errors import ScenarioError
+from .common import END_CLEARANCE_M
+from .faults import parse_faults
 from .radio import RadioParams, radio_preset
 from .tunnel import Tunnel, TunnelError, random_tunnel, serpentine_tunnel
 
@@ -43,17 +45,14 @@ HEAD_KEYS = {"mode", "position_m", "speed_mps", "travel_s", "start_m", "period_s
 HEAD_MODES = ("static", "explore", "back_and_forth")
 START_MODES = ("random", "base")
 DYNAMICS_MODES = ("2d", "centerline")
-#: keep the head and random starts this far from the tunnel's ends, metres
-END_CLEARANCE_M = 0.5
 #: maximum relay pool size a scenario may ask for
 MAX_RELAYS = 32
 #: procedural recipes: [low, high] ranges, and the most segments a recipe may ask for
 PROCEDURAL_RANGES = ("segment_m", "width_m", "room_width_m", "leg_m", "rock_m", "room_m")
 MAX_PROCEDURAL_SEGMENTS = 64
-
-
-class ScenarioError(UChainError):
-    """A scenario file or dict that cannot be used; the message names the field."""
+#: second word of a procedural tunnel's random seed, ``[episode seed, TUNNEL_STREAM]``: the
+#: tunnel's draws stay apart from every other use of the episode seed
+TUNNEL_STREAM = 7
 
 
 @dataclass(frozen=True)
@@ -92,7 +91,7 @@ class HeadScript:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A validated scenario. ``tunnel`` is None for procedural maps (see ``make_tunnel``)."""
+    """A validated scenario. ``tunnel`` is None for procedural maps (see ``tunnel_for_seed``)."""
 
     name: str
     tunnel: Tunnel | None
@@ -109,10 +108,12 @@ class Scenario:
     source: str = "<dict>"
     raw: dict = field(default_factory=dict, repr=False, compare=False)
 
-    def make_tunnel(self, rng: np.random.Generator) -> Tunnel:
-        """The fixed tunnel, or a procedural one drawn from rng."""
+    def tunnel_for_seed(self, seed: int) -> Tunnel:
+        """The tunnel an episode with this seed flies: the fixed one, or the procedural
+        one drawn for the seed (the same map every time, whatever else the seed drives)."""
         if self.tunnel is not None:
             return self.tunnel
+        rng = np.random.default_rng([seed, TUNNEL_STREAM])
         recipe = dict(self.procedural or {})
         min_length = float(recipe.pop("min_length_m", self.head.reach_m + 2 * END_CLEARANCE_M))
         generator, _ = PROCEDURAL_LAYOUTS[recipe.pop("layout", "corridor")]
@@ -296,8 +297,6 @@ def parse_scenario(data: Any, source: str = "<dict>") -> Scenario:
     if dynamics not in DYNAMICS_MODES:
         raise ScenarioError(f"{source}: dynamics: must be one of {DYNAMICS_MODES}, "
                             f"got {dynamics!r}")
-    from .faults import parse_faults  # faults.py builds on this module's ScenarioError
-
     faults = parse_faults(data.get("faults", []), relays, duration, source)
     return Scenario(
         name=name, tunnel=tunnel, head=head, relays=relays, start=start, duration_s=duration,

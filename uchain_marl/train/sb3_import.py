@@ -15,16 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import UChainError
+from ..errors import UChainError, UnsafeLoadWarning
 from ..sim.observation import OBS_SIZE
 
 #: VecNormalize's defaults, used when no statistics file comes with the zip
 DEFAULT_CLIP_OBS = 10.0
 DEFAULT_EPSILON = 1e-8
-
-
-class UnsafeLoadWarning(UserWarning):
-    """A file was unpickled on the user's explicit request."""
 
 
 def import_sb3_zip(zip_path: str | Path, out: str | Path, vecnormalize_path: str | Path | None = None,
