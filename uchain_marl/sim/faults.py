@@ -48,6 +48,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import limits
 from .scenario import ScenarioError
 
 #: kind -> (required fields, optional fields), besides "kind"
@@ -93,13 +94,9 @@ def _suggest(value: str, valid: tuple[str, ...] | list[str]) -> str:
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
-def _number(spec: dict, key: str, where: str) -> float:
-    value = spec[key]
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ScenarioError(f"{where}.{key}: must be a number, got {value!r}")
-    if not math.isfinite(value):
-        raise ScenarioError(f"{where}.{key}: must be finite, got {value!r}")
-    return float(value)
+def _number(spec: dict, key: str, where: str, minimum: float | None = None,
+            maximum: float | None = None, above: bool = False) -> float:
+    return limits.number(spec[key], f"{where}.{key}", ScenarioError, minimum, maximum, above)
 
 
 def parse_fault(spec: Any, index: int, relays: int, duration_s: float, source: str) -> FaultSpec:
@@ -112,7 +109,7 @@ def parse_fault(spec: Any, index: int, relays: int, duration_s: float, source: s
     kind = spec["kind"]
     if not isinstance(kind, str) or kind not in FAULT_FIELDS:
         hint = _suggest(kind, FAULT_KINDS) if isinstance(kind, str) else ""
-        raise ScenarioError(f"{where}.kind: unknown fault kind {kind!r}{hint}; "
+        raise ScenarioError(f"{where}.kind: unknown fault kind {limits.shown(kind)}{hint}; "
                             f"one of {', '.join(FAULT_KINDS)}")
     required, optional = FAULT_FIELDS[kind]
     valid = ("kind", *required, *optional)
@@ -128,33 +125,26 @@ def parse_fault(spec: Any, index: int, relays: int, duration_s: float, source: s
         raise ScenarioError(f"{where}.at_s: must be in [0, duration_s = {duration_s:g}), got {at_s:g}")
     values["at_s"] = at_s
     if "duration_s" in spec:
-        length = _number(spec, "duration_s", where)
-        if length <= 0:
-            raise ScenarioError(f"{where}.duration_s: must be > 0, got {length:g}")
-        values["duration_s"] = length
+        values["duration_s"] = _number(spec, "duration_s", where, 0.0, limits.MAX_DURATION_S,
+                                       above=True)
     if "relay" in spec:
         relay = spec["relay"]
         if isinstance(relay, bool) or not isinstance(relay, int) or not 1 <= relay <= relays:
             span = f"in [1, {relays}] (relays in launch order)" if relays else "absent: no relays"
-            raise ScenarioError(f"{where}.relay: must be an integer {span}, got {relay!r}")
+            raise ScenarioError(f"{where}.relay: must be an integer {span}, got {limits.shown(relay)}")
         values["relay"] = relay
     if "probability" in spec:
-        probability = _number(spec, "probability", where)
-        if not 0.0 <= probability <= 1.0:
-            raise ScenarioError(f"{where}.probability: must be in [0, 1], got {probability:g}")
-        values["probability"] = probability
+        values["probability"] = _number(spec, "probability", where, 0.0, 1.0)
     if "speed_mps" in spec:
-        speed = _number(spec, "speed_mps", where)
-        if speed <= 0:
-            raise ScenarioError(f"{where}.speed_mps: must be > 0, got {speed:g}")
-        values["speed_mps"] = speed
+        values["speed_mps"] = _number(spec, "speed_mps", where, 0.0, limits.MAX_SPEED_MPS, above=True)
     return FaultSpec(**values)
 
 
 def parse_faults(specs: Any, relays: int, duration_s: float, source: str) -> tuple[FaultSpec, ...]:
     """Validate a scenario's ``faults`` list."""
-    if not isinstance(specs, list):
-        raise ScenarioError(f"{source}: faults: must be a list, got {type(specs).__name__}")
+    if not isinstance(specs, list) or len(specs) > limits.MAX_FAULTS:
+        raise ScenarioError(f"{source}: faults: must be a list of at most {limits.MAX_FAULTS} faults, "
+                            f"got {limits.shown(specs) if isinstance(specs, list) else type(specs).__name__}")
     return tuple(parse_fault(spec, i, relays, duration_s, source) for i, spec in enumerate(specs))
 
 

@@ -21,16 +21,23 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from .. import limits
 from .rng import log10
 from .tunnel import TunnelBatch
 
 SHADOWING_MODES = ("walls", "continuous")
+#: the most a parameter may be, by the unit its name ends with (limits.py, docs/limits.md)
+UNIT_MAXIMA = {"_mps": limits.MAX_SPEED_MPS, "_s": limits.MAX_DURATION_S, "_m": limits.MAX_COORDINATE_M}
+
+
+def _unit_maximum(name: str) -> float | None:
+    """The largest value a parameter named ``name`` may take (None: no bound beyond finite)."""
+    return next((most for suffix, most in UNIT_MAXIMA.items() if name.endswith(suffix)), None)
 
 
 @dataclass(frozen=True)
@@ -158,25 +165,22 @@ class RadioParams:
     name: str = field(default="custom", compare=False)
 
     def __post_init__(self) -> None:
-        problems = []
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            if f.name in ("name", "shadowing"):
+            where = f"radio.{f.name}"
+            if f.name == "shadowing":
                 continue
-            if f.name == "physics_substeps":
-                if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                    problems.append(f"radio.{f.name}: must be an integer >= 1, got {value!r}")
-                continue
-            if not isinstance(value, int | float) or isinstance(value, bool):
-                problems.append(f"radio.{f.name}: must be a number, got {value!r}")
-            elif not math.isfinite(value):
-                problems.append(f"radio.{f.name}: must be finite, got {value!r}")
-            elif value < 0:
-                problems.append(f"radio.{f.name}: must be >= 0, got {value!r}")
-        if problems:
-            raise ValueError(problems[0])
-        if self.shadowing not in SHADOWING_MODES:
-            raise ValueError(f"radio.shadowing: must be one of {SHADOWING_MODES}, got {self.shadowing!r}")
+            if f.name == "name":
+                limits.check_name(value, where, ValueError)
+            elif f.name == "physics_substeps":
+                limits.integer(value, where, ValueError, 1, limits.MAX_PHYSICS_SUBSTEPS)
+            elif f.name == "control_dt_s":
+                limits.number(value, where, ValueError, limits.MIN_CONTROL_DT_S, limits.MAX_CONTROL_DT_S)
+            else:
+                limits.number(value, where, ValueError, 0.0, _unit_maximum(f.name))
+        if not isinstance(self.shadowing, str) or self.shadowing not in SHADOWING_MODES:
+            raise ValueError(f"radio.shadowing: must be one of {SHADOWING_MODES}, "
+                             f"got {limits.shown(self.shadowing)}")
         positive = ("control_dt_s", "d0_m", "alpha_los", "kalman_r_db2", "max_speed_mps",
                     "lipschitz_k_db_per_m", "max_accel_mps2", "shadowing_corr_m", "settle_time_scale_s",
                     "sway_time_s")

@@ -5,15 +5,18 @@ head script, a relay pool, a start mode, a duration, a radio preset (or
 overrides) and a seed. Presets are JSON files in ``uchain_marl/scenarios``.
 
 Every problem raises :class:`ScenarioError` naming the file and the field, with
-the closest valid key suggested for unknown keys.
+the closest valid key suggested for unknown keys. Values are held to the
+documented limits of :mod:`uchain_marl.limits` (docs/limits.md): numbers are JSON
+numbers (not bools or strings), finite and in range; names match
+``limits.NAME_PATTERN``; a file is read by :func:`uchain_marl.limits.read_json`.
 """
 
 from __future__ import annotations
 
 import copy
 import difflib
+import inspect
 import json
-import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -21,7 +24,9 @@ from typing import Any
 
 import numpy as np
 
+from .. import limits
 from ..errors import UChainError
+from ..limits import MAX_RELAYS
 from .radio import RadioParams, radio_preset
 from .tunnel import Tunnel, TunnelError, random_tunnel
 
@@ -40,8 +45,6 @@ START_MODES = ("random", "base")
 DYNAMICS_MODES = ("2d", "centerline")
 #: keep the head and random starts this far from the tunnel's ends, metres
 END_CLEARANCE_M = 0.5
-#: maximum relay pool size a scenario may ask for
-MAX_RELAYS = 32
 #: procedural recipes: [low, high] ranges, and the most segments a recipe may ask for
 PROCEDURAL_RANGES = ("segment_m", "width_m", "room_width_m")
 MAX_PROCEDURAL_SEGMENTS = 64
@@ -150,63 +153,97 @@ def _unknown(keys: set, valid: set, where: str, source: str) -> None:
 
 
 def _number(value: Any, field_name: str, source: str, minimum: float | None = None,
-            strict: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ScenarioError(f"{source}: {field_name}: must be a number, got {value!r}")
-    if not math.isfinite(value):
-        raise ScenarioError(f"{source}: {field_name}: must be finite, got {value!r}")
-    if minimum is not None and (value <= minimum if strict else value < minimum):
-        op = ">" if strict else ">="
-        raise ScenarioError(f"{source}: {field_name}: must be {op} {minimum}, got {value!r}")
-    return float(value)
+            strict: bool = False, maximum: float | None = None) -> float:
+    return limits.number(value, f"{source}: {field_name}", ScenarioError, minimum, maximum, strict)
 
 
-def _range(value: Any, field_name: str, source: str, integer: bool = False) -> tuple[float, float]:
-    """A [low, high] pair with 0 < low <= high (integers >= 1 when ``integer``)."""
+def _range(value: Any, field_name: str, source: str, maximum: float,
+           integer: bool = False) -> tuple[float, float]:
+    """A [low, high] pair with 0 < low <= high <= maximum (integers >= 1 when ``integer``)."""
     if not isinstance(value, list) or len(value) != 2:
-        raise ScenarioError(f"{source}: {field_name}: must be a [low, high] pair, got {value!r}")
-    if integer and not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
-        raise ScenarioError(f"{source}: {field_name}: must be two integers, got {value!r}")
-    low, high = (_number(v, field_name, source, 0.0, strict=True) for v in value)
+        raise ScenarioError(f"{source}: {field_name}: must be a [low, high] pair, "
+                            f"got {limits.shown(value)}")
+    if integer:
+        low, high = (limits.integer(v, f"{source}: {field_name}", ScenarioError, 1, int(maximum))
+                     for v in value)
+    else:
+        low, high = (_number(v, field_name, source, 0.0, strict=True, maximum=maximum) for v in value)
     if low > high:
         raise ScenarioError(f"{source}: {field_name}: low {low:g} is above high {high:g}")
     return low, high
 
 
-def _check_procedural(recipe: dict, source: str) -> None:
-    """Validate a procedural recipe's values (they are only drawn when a tunnel is built)."""
+#: random_tunnel's default ranges, which bound a procedural tunnel's length
+_PROCEDURAL_DEFAULTS = {key: list(inspect.signature(random_tunnel).parameters[key].default)
+                        for key in ("n_segments", "segment_m")}
+
+
+def _check_procedural(recipe: dict, source: str) -> float:
+    """Validate a procedural recipe's values (they are only drawn when a tunnel is built);
+    returns the longest tunnel it can draw, metres."""
     where = "tunnel.procedural."
-    if "n_segments" in recipe:
-        _, most = _range(recipe["n_segments"], where + "n_segments", source, integer=True)
-        if most > MAX_PROCEDURAL_SEGMENTS:
-            raise ScenarioError(f"{source}: {where}n_segments: at most {MAX_PROCEDURAL_SEGMENTS}, "
-                                f"got {most:g}")
-    for key in PROCEDURAL_RANGES:
+    _, most = _range(recipe.get("n_segments", _PROCEDURAL_DEFAULTS["n_segments"]), where + "n_segments",
+                     source, MAX_PROCEDURAL_SEGMENTS, integer=True)
+    _, longest_m = _range(recipe.get("segment_m", _PROCEDURAL_DEFAULTS["segment_m"]), where + "segment_m",
+                          source, limits.MAX_COORDINATE_M / MAX_PROCEDURAL_SEGMENTS)
+    for key in ("width_m", "room_width_m"):
         if key in recipe:
-            _range(recipe[key], where + key, source)
+            _range(recipe[key], where + key, source, limits.MAX_WIDTH_M)
     if "max_turn_deg" in recipe:
-        turn = _number(recipe["max_turn_deg"], where + "max_turn_deg", source, 0.0)
-        if turn > 180.0:
-            raise ScenarioError(f"{source}: {where}max_turn_deg: must be <= 180, got {turn:g}")
+        _number(recipe["max_turn_deg"], where + "max_turn_deg", source, 0.0, maximum=180.0)
     if "room_probability" in recipe:
-        chance = _number(recipe["room_probability"], where + "room_probability", source, 0.0)
-        if chance > 1.0:
-            raise ScenarioError(f"{source}: {where}room_probability: must be <= 1, got {chance:g}")
+        _number(recipe["room_probability"], where + "room_probability", source, 0.0, maximum=1.0)
+    reach_m = most * longest_m
     if "min_length_m" in recipe:
-        _number(recipe["min_length_m"], where + "min_length_m", source, 0.0, strict=True)
+        _number(recipe["min_length_m"], where + "min_length_m", source, 0.0, strict=True,
+                maximum=reach_m)
+    return reach_m
+
+
+def _centerline(spec: Any, source: str) -> list:
+    """The centerline as a list of [x, y] pairs of JSON numbers within MAX_COORDINATE_M."""
+    where = "tunnel.centerline"
+    if not isinstance(spec, list) or not 2 <= len(spec) <= limits.MAX_CENTERLINE_POINTS:
+        raise ScenarioError(f"{source}: {where}: must be a list of 2 to {limits.MAX_CENTERLINE_POINTS} "
+                            f"[x, y] pairs, got {limits.shown(spec)}")
+    for k, point in enumerate(spec):
+        if not isinstance(point, list) or len(point) != 2:
+            raise ScenarioError(f"{source}: {where}[{k}]: must be an [x, y] pair, "
+                                f"got {limits.shown(point)}")
+        for axis, value in zip("xy", point, strict=True):
+            _number(value, f"{where}[{k}].{axis}", source, -limits.MAX_COORDINATE_M,
+                    maximum=limits.MAX_COORDINATE_M)
+    return spec
+
+
+def _widths(spec: Any, source: str) -> float | list:
+    """One width or a list of widths, each in (0, MAX_WIDTH_M]."""
+    values = spec if isinstance(spec, list) else [spec]
+    for k, value in enumerate(values):
+        field_name = f"tunnel.width_m[{k}]" if isinstance(spec, list) else "tunnel.width_m"
+        _number(value, field_name, source, 0.0, strict=True, maximum=limits.MAX_WIDTH_M)
+    return spec
+
+
+def _default_name(source: str) -> str:
+    """The name of a scenario that gives none: its file's stem, made a safe name."""
+    if source == "<dict>":
+        return "scenario"
+    return limits.path_component(Path(source).stem)[:limits.MAX_NAME_CHARS].rstrip(".-_") or "scenario"
 
 
 def parse_scenario(data: Any, source: str = "<dict>") -> Scenario:
     """Validate a scenario dict (see module docstring)."""
     if not isinstance(data, dict):
         raise ScenarioError(f"{source}: a scenario must be a JSON object")
+    limits.check_depth(data, source, ScenarioError)
     _unknown(set(data), SCENARIO_KEYS, "", source)
     for key in ("tunnel", "head", "relays"):
         if key not in data:
             raise ScenarioError(f"{source}: {key}: missing required key")
-    name = data.get("name", Path(source).stem if source != "<dict>" else "scenario")
-    if not isinstance(name, str):
-        raise ScenarioError(f"{source}: name: must be a string")
+    name = limits.check_name(data["name"], f"{source}: name", ScenarioError) if "name" in data \
+        else _default_name(source)
+    description = limits.text(data.get("description", ""), f"{source}: description", ScenarioError)
 
     tunnel_spec = data["tunnel"]
     if not isinstance(tunnel_spec, dict):
@@ -219,75 +256,77 @@ def parse_scenario(data: Any, source: str = "<dict>") -> Scenario:
         if not isinstance(procedural, dict):
             raise ScenarioError(f"{source}: tunnel.procedural: must be an object")
         _unknown(set(procedural), PROCEDURAL_KEYS, "tunnel.procedural.", source)
-        _check_procedural(procedural, source)
+        longest_m = _check_procedural(procedural, source)
     else:
         for key in ("centerline", "width_m"):
             if key not in tunnel_spec:
                 raise ScenarioError(f"{source}: tunnel.{key}: missing required key")
         try:
-            tunnel = Tunnel.from_centerline(tunnel_spec["centerline"], tunnel_spec["width_m"], name)
+            tunnel = Tunnel.from_centerline(_centerline(tunnel_spec["centerline"], source),
+                                            _widths(tunnel_spec["width_m"], source), name)
         except TunnelError as exc:
             raise ScenarioError(f"{source}: {exc}") from None
-        except (TypeError, ValueError) as exc:
-            raise ScenarioError(f"{source}: tunnel: {exc}") from None
+        longest_m = tunnel.length_m
 
     head_spec = data["head"]
     if not isinstance(head_spec, dict):
         raise ScenarioError(f"{source}: head: must be an object")
     _unknown(set(head_spec), HEAD_KEYS, "head.", source)
     mode = head_spec.get("mode", "static")
-    if mode not in HEAD_MODES:
-        raise ScenarioError(f"{source}: head.mode: must be one of {HEAD_MODES}, got {mode!r}")
+    if not isinstance(mode, str) or mode not in HEAD_MODES:
+        raise ScenarioError(f"{source}: head.mode: must be one of {HEAD_MODES}, got {limits.shown(mode)}")
     head_kwargs: dict[str, Any] = {"mode": mode}
     if mode == "static":
         if "position_m" not in head_spec:
             raise ScenarioError(f"{source}: head.position_m: missing (required for static)")
         head_kwargs["position_m"] = _number(head_spec["position_m"], "head.position_m", source,
-                                            0.0, strict=True)
+                                            0.0, strict=True, maximum=limits.MAX_COORDINATE_M)
     else:
-        for key in ("speed_mps", "travel_s"):
+        head_maxima = {"speed_mps": limits.MAX_SPEED_MPS, "travel_s": limits.MAX_DURATION_S}
+        for key, maximum in head_maxima.items():
             if key not in head_spec:
                 raise ScenarioError(f"{source}: head.{key}: missing (required for {mode})")
-            head_kwargs[key] = _number(head_spec[key], f"head.{key}", source, 0.0, strict=True)
+            head_kwargs[key] = _number(head_spec[key], f"head.{key}", source, 0.0, strict=True,
+                                       maximum=maximum)
         if "start_m" in head_spec:
             head_kwargs["start_m"] = _number(head_spec["start_m"], "head.start_m", source, 0.0,
-                                             strict=True)
+                                             strict=True, maximum=limits.MAX_COORDINATE_M)
     head = HeadScript(**head_kwargs)
-    if tunnel is not None and head.reach_m > tunnel.length_m:
+    if head.reach_m > longest_m:
+        end = "the tunnel's end" if tunnel is not None else "the longest tunnel the recipe draws"
         raise ScenarioError(
-            f"{source}: head: the head would reach {head.reach_m:.2f} m, past the tunnel's end "
-            f"at {tunnel.length_m:.2f} m"
+            f"{source}: head: the head would reach {head.reach_m:.2f} m, past {end} "
+            f"at {longest_m:.2f} m"
         )
 
-    relays = data["relays"]
-    if isinstance(relays, bool) or not isinstance(relays, int) or not 0 <= relays <= MAX_RELAYS:
-        raise ScenarioError(f"{source}: relays: must be an integer in [0, {MAX_RELAYS}], "
-                            f"got {relays!r}")
+    relays = limits.integer(data["relays"], f"{source}: relays", ScenarioError, 0, MAX_RELAYS)
     start = data.get("start", "base")
-    if start not in START_MODES:
-        raise ScenarioError(f"{source}: start: must be one of {START_MODES}, got {start!r}")
+    if not isinstance(start, str) or start not in START_MODES:
+        raise ScenarioError(f"{source}: start: must be one of {START_MODES}, got {limits.shown(start)}")
     if start == "random" and head.initial_position_m() < 2 * END_CLEARANCE_M:
         raise ScenarioError(f"{source}: start: random starts need the head beyond "
                             f"{2 * END_CLEARANCE_M} m")
-    duration = _number(data.get("duration_s", 120.0), "duration_s", source, 0.0, strict=True)
+    duration = _number(data.get("duration_s", 120.0), "duration_s", source, 0.0, strict=True,
+                       maximum=limits.MAX_DURATION_S)
     try:
         radio = radio_preset(data.get("radio", "paper"))
     except ValueError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
-    seed = data.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ScenarioError(f"{source}: seed: must be a non-negative integer, got {seed!r}")
+    if duration / radio.control_dt_s > limits.MAX_EPISODE_STEPS:
+        raise ScenarioError(f"{source}: duration_s: {duration:g} s at a control period of "
+                            f"{radio.control_dt_s:g} s is more than {limits.MAX_EPISODE_STEPS} steps")
+    seed = limits.seed(data.get("seed", 0), f"{source}: seed", ScenarioError)
     dynamics = data.get("dynamics", "2d")
-    if dynamics not in DYNAMICS_MODES:
+    if not isinstance(dynamics, str) or dynamics not in DYNAMICS_MODES:
         raise ScenarioError(f"{source}: dynamics: must be one of {DYNAMICS_MODES}, "
-                            f"got {dynamics!r}")
+                            f"got {limits.shown(dynamics)}")
     from .faults import parse_faults  # faults.py builds on this module's ScenarioError
 
     faults = parse_faults(data.get("faults", []), relays, duration, source)
     return Scenario(
         name=name, tunnel=tunnel, head=head, relays=relays, start=start, duration_s=duration,
         radio=radio, seed=seed, dynamics=dynamics, procedural=procedural, faults=faults,
-        description=str(data.get("description", "")), source=source, raw=copy.deepcopy(data),
+        description=description, source=source, raw=copy.deepcopy(data),
     )
 
 
@@ -308,17 +347,14 @@ def load_scenario(spec: str | Path | dict | Scenario) -> Scenario:
         path = resources.files("uchain_marl") / "scenarios" / f"{text_spec}.json"
         return parse_scenario(json.loads(path.read_text()), f"{text_spec}")
     path = Path(text_spec)
-    if not path.exists():
+    try:
+        found = path.exists()
+    except (OSError, ValueError) as exc:  # a name too long, a NUL byte
+        raise ScenarioError(f"{limits.shown(text_spec)}: not a usable path ({exc})") from None
+    if not found:
         names = preset_names()
         close = difflib.get_close_matches(text_spec, names, n=1)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise ScenarioError(f"{text_spec}: no such scenario preset or file{hint}; "
                             f"presets: {', '.join(names)}")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid JSON: {exc.msg} at line {exc.lineno} "
-                            f"column {exc.colno}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{path}: cannot read: {exc}") from None
-    return parse_scenario(data, str(path))
+    return parse_scenario(limits.read_json(path, ScenarioError), str(path))

@@ -168,26 +168,14 @@ class Tunnel:
         dots = np.einsum("ij,ij->i", tangents[:-1], tangents[1:])
         if np.any(dots < -1.0 + 1e-9):
             raise TunnelError("tunnel.centerline: doubles back on itself (a 180 degree turn)")
-        n = len(seg)
-        for i in range(n):
-            for j in range(i + 2, n):
-                if _segments_intersect(
-                    self.points_m[i], self.points_m[i + 1], self.points_m[j], self.points_m[j + 1]
-                ):
-                    raise TunnelError(
-                        f"tunnel.centerline: self-intersecting (segment {i} crosses segment {j})"
-                    )
-        edges = self.polygon_edges()
-        m = len(edges)
-        for i in range(m):
-            for j in range(i + 2, m):
-                if i == 0 and j == m - 1:
-                    continue
-                if _segments_intersect(edges[i, 0], edges[i, 1], edges[j, 0], edges[j, 1]):
-                    raise TunnelError(
-                        "tunnel: the walls cross each other (a turn too sharp for the width, "
-                        "or two parts of the tunnel overlap)"
-                    )
+        segments = np.stack([self.points_m[:-1], self.points_m[1:]], axis=1)
+        crossing = _first_crossing(segments, closed=False)
+        if crossing is not None:
+            raise TunnelError(f"tunnel.centerline: self-intersecting (segment {crossing[0]} crosses "
+                              f"segment {crossing[1]})")
+        if _first_crossing(self.polygon_edges(), closed=True) is not None:
+            raise TunnelError("tunnel: the walls cross each other (a turn too sharp for the width, "
+                              "or two parts of the tunnel overlap)")
         # every vertex and segment midpoint of the centerline must be in the free space
         probes = np.concatenate([self.points_m, (self.points_m[:-1] + self.points_m[1:]) / 2])
         if not TunnelBatch([self]).inside(probes[None]).all():
@@ -200,30 +188,71 @@ class Tunnel:
         return {"centerline": self.points_m.tolist(), "width_m": width}
 
 
-def _segments_intersect(p1: np.ndarray, p2: np.ndarray, q1: np.ndarray, q2: np.ndarray) -> bool:
-    """Proper or touching intersection of two closed segments.
+def _segments_intersect(p1: np.ndarray, p2: np.ndarray, q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """Proper or touching intersection of closed segments p1-p2 and q1-q2 (arrays (..., 2),
+    broadcast against each other; a bool array of the broadcast shape).
 
     Touching counts (an end on the other segment, or collinear overlap): two
     non-adjacent walls that merely touch already make the free space degenerate.
     """
 
-    def orient(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
-        return float((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
+    def orient(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+        return (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) \
+            - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0])
 
-    def on_segment(a: np.ndarray, b: np.ndarray, c: np.ndarray, area: float) -> bool:
+    def on_segment(a: np.ndarray, b: np.ndarray, c: np.ndarray, area: np.ndarray) -> np.ndarray:
         """c lies on the closed segment a-b, given orient(a, b, c) = area."""
-        scale = float(np.hypot(*(b - a))) * max(float(np.hypot(*(c - a))), MIN_SEGMENT_M)
-        if abs(area) > COLLINEAR_SIN * scale:
-            return False
-        return (min(a[0], b[0]) - MIN_SEGMENT_M <= c[0] <= max(a[0], b[0]) + MIN_SEGMENT_M
-                and min(a[1], b[1]) - MIN_SEGMENT_M <= c[1] <= max(a[1], b[1]) + MIN_SEGMENT_M)
+        ab = b - a
+        ac = c - a
+        scale = np.hypot(ab[..., 0], ab[..., 1]) * np.maximum(np.hypot(ac[..., 0], ac[..., 1]),
+                                                              MIN_SEGMENT_M)
+        within = np.ones(np.shape(area), dtype=bool)
+        for axis in (0, 1):
+            low = np.minimum(a[..., axis], b[..., axis]) - MIN_SEGMENT_M
+            high = np.maximum(a[..., axis], b[..., axis]) + MIN_SEGMENT_M
+            within &= (low <= c[..., axis]) & (c[..., axis] <= high)
+        return (np.abs(area) <= COLLINEAR_SIN * scale) & within
 
     d1, d2 = orient(q1, q2, p1), orient(q1, q2, p2)
     d3, d4 = orient(p1, p2, q1), orient(p1, p2, q2)
-    if (d1 * d2 < 0) and (d3 * d4 < 0):
-        return True
-    return (on_segment(q1, q2, p1, d1) or on_segment(q1, q2, p2, d2)
-            or on_segment(p1, p2, q1, d3) or on_segment(p1, p2, q2, d4))
+    proper = (d1 * d2 < 0) & (d3 * d4 < 0)
+    return proper | on_segment(q1, q2, p1, d1) | on_segment(q1, q2, p2, d2) \
+        | on_segment(p1, p2, q1, d3) | on_segment(p1, p2, q2, d4)
+
+
+def _first_crossing(segments: np.ndarray, closed: bool) -> tuple[int, int] | None:
+    """The first pair (i, j), i < j, of non-adjacent segments (S, 2, 2) of a polyline that
+    intersect, or None. ``closed``: the polyline is a polygon, so the last segment and the
+    first are adjacent too.
+
+    A sweep along the axis over which the segments spread most: sorted by their low
+    end on that axis, each segment is only tested against those whose low end falls
+    within its own extent there, and whose boxes overlap on the other axis; a
+    tunnel's walls then give a few candidates per segment instead of all of them.
+    """
+    count = len(segments)
+    low, high = segments.min(axis=1), segments.max(axis=1)
+    axis = int(np.argmax(high.max(axis=0) - low.min(axis=0)))
+    order = np.argsort(low[:, axis], kind="stable")
+    sorted_low = low[order, axis]
+    # segment order[k] meets order[k + 1 .. reach[k] - 1] on the sweep axis
+    reach = np.searchsorted(sorted_low, high[order, axis] + MIN_SEGMENT_M, side="right")
+    spans = reach - np.arange(count) - 1
+    first = np.repeat(np.arange(count), spans)
+    second = first + 1 + np.arange(len(first)) - np.repeat(np.cumsum(spans) - spans, spans)
+    i, j = np.minimum(order[first], order[second]), np.maximum(order[first], order[second])
+    other = 1 - axis
+    keep = (j >= i + 2) & (low[j, other] <= high[i, other] + MIN_SEGMENT_M) \
+        & (low[i, other] <= high[j, other] + MIN_SEGMENT_M)
+    if closed:
+        keep &= ~((i == 0) & (j == count - 1))
+    i, j = i[keep], j[keep]
+    hit = _segments_intersect(segments[i, 0], segments[i, 1], segments[j, 0], segments[j, 1])
+    if not hit.any():
+        return None
+    pairs = np.stack([i[hit], j[hit]], axis=1)
+    i_first, j_first = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))[0]]
+    return int(i_first), int(j_first)
 
 
 # ====================================================================== batch
