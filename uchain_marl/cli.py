@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .cliargs import nonneg_int
+from . import limits
+from .cliargs import OneLineParser, output_folder, seed
 from .errors import UChainError
 
 #: subcommand modules, in help order; each exposes add_parser() and run()
@@ -87,7 +88,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     oracle = _oracle_or_none()
     metrics = compute_metrics(trace, oracle=oracle)
     launches = trace.launch_times_s()
-    out = Path(args.out) if args.out else Path("out") / f"{scenario.name}-{args.policy}-{trace.meta['seed']}"
+    out = args.out or Path("out") / limits.path_component(
+        f"{scenario.name}-{metrics['policy']}-{trace.meta['seed']}")
     out.mkdir(parents=True, exist_ok=True)
     trace.meta["launch_times_s"] = launches
     trace.save(out / "trace.npz")
@@ -150,10 +152,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--scenario", help="preset name or scenario JSON file")
     src.add_argument("--tunnel", help="scenario JSON file (same as --scenario FILE)")
     p.add_argument("--policy", default="uchain-k", help="policy name or learned-policy path")
-    p.add_argument("--seed", type=nonneg_int, default=None, help="episode seed (default: the scenario's)")
+    p.add_argument("--seed", type=seed, default=None, help="episode seed (default: the scenario's)")
     p.add_argument("--dynamics", choices=("2d", "centerline"), default=None,
                    help="2-D with ToF centering (default) or the fast centerline mode")
-    p.add_argument("--out", help="output folder (default out/SCENARIO-POLICY-SEED)")
+    p.add_argument("--out", type=output_folder, help="output folder (default out/SCENARIO-POLICY-SEED)")
     p.set_defaults(func=cmd_simulate)
     p = sub.add_parser("scenarios", help="list the scenario presets")
     p.set_defaults(func=cmd_scenarios)
@@ -166,7 +168,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="uchain", description="Simulate, train, evaluate and deploy U-Chain relay chains."
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -189,8 +191,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("uchain: interrupted", file=sys.stderr)
         return 130
-    except (UChainError, FileNotFoundError, PermissionError) as exc:
+    except UChainError as exc:
         print(f"uchain: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a file or folder the user named cannot be read or written
+        where = exc.filename if exc.filename is not None else "file system"
+        print(f"uchain: error: {where}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     except ValueError as exc:
         # a bad parameter reported by the library (e.g. RadioParams validation)

@@ -63,6 +63,13 @@ MAX_SEED = 2**63 - 1
 #: names: a letter or digit, then letters, digits, "_", "." or "-"; 64 characters at most
 MAX_NAME_CHARS = 64
 NAME_PATTERN = re.compile(rf"[A-Za-z0-9][A-Za-z0-9_.-]{{0,{MAX_NAME_CHARS - 1}}}")
+#: learned policies: the most layers, the widest layer, the most members of a weights file
+MAX_POLICY_LAYERS = 16
+MAX_POLICY_WIDTH = 1024
+MAX_POLICY_MEMBERS = 64
+#: the largest normalisation epsilon and clip of a learned policy
+MAX_NORMALISATION_EPSILON = 1.0
+MAX_NORMALISATION_CLIP = 1e6
 #: the longest free-text field (a scenario's description), characters
 MAX_TEXT_CHARS = 2000
 #: the longest folder name :func:`path_component` makes, characters (file systems allow 255 bytes)
@@ -177,8 +184,8 @@ def check_depth(data: Any, where: str, error: type[ValueError]) -> None:
 
 def read_json(path: str | Path, error: type[UChainError], problem: str = "") -> Any:
     """The JSON value in the regular file ``path`` (at most MAX_JSON_FILE_BYTES, nesting at
-    most MAX_JSON_DEPTH); any problem is one ``error`` naming the file, ``PATH: PROBLEM
-    what``."""
+    most MAX_JSON_DEPTH); any problem is one ``error`` naming the file (``PATH: PROBLEM
+    what`` when the contents are the problem)."""
     path = Path(path)
     where = f"{path}: {problem}"
     try:
@@ -186,14 +193,14 @@ def read_json(path: str | Path, error: type[UChainError], problem: str = "") -> 
         fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
         with os.fdopen(fd, "rb") as fh:
             if not stat.S_ISREG(os.fstat(fd).st_mode):
-                raise error(f"{where}not a regular file")
+                raise error(f"{path}: not a regular file")
             raw = fh.read(MAX_JSON_FILE_BYTES + 1)
     except FileNotFoundError:
-        raise error(f"{where}no such file") from None
-    except OSError as exc:
-        raise error(f"{where}cannot read: {exc.strerror or exc}") from None
+        raise error(f"{path}: no such file") from None
+    except (OSError, ValueError) as exc:  # unreadable, a name too long, a NUL byte
+        raise error(f"{shown(str(path))}: cannot read: {getattr(exc, 'strerror', None) or exc}") from None
     if len(raw) > MAX_JSON_FILE_BYTES:
-        raise error(f"{where}larger than {MAX_JSON_FILE_BYTES // 2**20} MiB, the most a JSON "
+        raise error(f"{path}: larger than {MAX_JSON_FILE_BYTES // 2**20} MiB, the most a JSON "
                     f"input may be")
     try:
         data = json.loads(raw.decode("utf-8"))

@@ -18,7 +18,7 @@ from uchain_marl.cli import build_parser
 from uchain_marl.deploy.softcf import SoftCrazyflieServer
 from uchain_marl.policies.learned import FORMAT_NAME, FORMAT_VERSION, load_policy
 from uchain_marl.policies.registry import PolicyError, make_policy
-from uchain_marl.sim.observation import layout_description
+from uchain_marl.sim.observation import OBS_SIZE, layout_description
 
 
 class Payload:
@@ -34,7 +34,7 @@ class Payload:
 def description(weights="policy.npz"):
     return {"format": FORMAT_NAME, "format_version": FORMAT_VERSION, "name": "evil",
             "weights": weights, "observation_layout": layout_description(),
-            "normalisation": {"mean": [0.0], "var": [1.0]},
+            "normalisation": {"mean": [0.0] * OBS_SIZE, "var": [1.0] * OBS_SIZE},
             "layers": [{"weight": "w0", "bias": "b0", "activation": "linear"}]}
 
 

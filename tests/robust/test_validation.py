@@ -346,7 +346,7 @@ def test_cli_bad_values_exit_2_with_one_line(capsys, tmp_path, argv, needle):
         with_("faults", [{"kind": "relay_lost", "relay": 1, "at_s": 1}])))
     code, err = cli_error(capsys, [a.replace("{tmp}", str(tmp_path)) for a in argv])
     assert code == 2
-    assert len(err) == 1 and err[0].startswith("uchain: error:") and needle in err[0]
+    assert len(err) == 1 and err[0].startswith("uchain") and "error:" in err[0] and needle in err[0]
     assert "Traceback" not in err[0]
 
 
@@ -361,9 +361,8 @@ def test_cli_bad_values_exit_2_with_one_line(capsys, tmp_path, argv, needle):
 def test_cli_bad_arguments_exit_2(capsys, argv, needle):
     code, err = cli_error(capsys, argv)
     assert code == 2
-    # argparse prints its usage line, then the one error line
-    assert err[-1].startswith("uchain") and "error:" in err[-1] and needle in err[-1]
-    assert not any("Traceback" in line for line in err)
+    assert len(err) == 1 and err[0].startswith("uchain") and "error:" in err[0] and needle in err[0]
+    assert "Traceback" not in err[0]
 
 
 def test_faults_take_a_policy_file_as_every_other_command_does(tmp_path, capsys):

@@ -14,7 +14,8 @@ import sys
 import threading
 from pathlib import Path
 
-from ..cliargs import nonneg_int, positive_float
+from .. import limits
+from ..cliargs import duration_s, nonneg_int, output_folder, positive_float, seed
 from ..errors import UChainError
 
 #: how long the bridge waits for each drone's handshake by default, s
@@ -46,7 +47,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         f"from the network)")
     p.add_argument("--base-port", type=_port, default=DEFAULT_BASE_PORT,
                    help=f"port of the head; slot k gets base-port + k (default {DEFAULT_BASE_PORT})")
-    p.add_argument("--seed", type=nonneg_int, default=None, help="seed (default: the scenario's)")
+    p.add_argument("--seed", type=seed, default=None, help="seed (default: the scenario's)")
     p.add_argument("--time-scale", type=positive_float, default=1.0,
                    help="simulated seconds per real second (default 1)")
     p.set_defaults(func=cmd_sim_crazyflie)
@@ -61,16 +62,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--head", choices=("script", "keyboard"), default="script",
                    help="head from the scenario's script or the keyboard (w/s faster/slower, "
                         "space stop, q land)")
-    p.add_argument("--out", default=None, help="folder for trace.npz and metrics.json "
+    p.add_argument("--out", type=output_folder, default=None, help="folder for trace.npz and metrics.json "
                                                 "(default out/fly-SCENARIO-POLICY)")
-    p.add_argument("--connect-timeout", type=positive_float, default=FLY_CONNECT_TIMEOUT_S,
+    p.add_argument("--connect-timeout", type=duration_s, default=FLY_CONNECT_TIMEOUT_S,
                    help=f"seconds to wait for each drone's handshake (default {FLY_CONNECT_TIMEOUT_S:g})")
     p.add_argument("--log-period-ms", type=nonneg_int, default=None,
                    help="period of the link log blocks, ms (default: the control period; "
                         "10 for a time-scaled software chain)")
-    p.add_argument("--duration", type=positive_float, default=None,
+    p.add_argument("--duration", type=duration_s, default=None,
                    help="flight length, s of control time (default: the scenario's)")
-    p.add_argument("--seed", type=nonneg_int, default=None,
+    p.add_argument("--seed", type=seed, default=None,
                    help="seed named in the trace (a procedural scenario's tunnel)")
     p.add_argument("--no-oracle", dest="oracle", action="store_false",
                    help="leave the oracle's metric keys null (the oracle can take minutes)")
@@ -131,8 +132,9 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
     # without a cache folder cflib warns once per TOC that it cannot save one
     logging.getLogger("cflib.crazyflie.toccache").setLevel(logging.ERROR)
-    default_out = Path("out") / f"fly-{Path(str(args.scenario)).stem}-{Path(args.policy).stem}"
-    out = Path(args.out) if args.out else default_out
+    default_out = Path("out") / limits.path_component(
+        f"fly-{Path(str(args.scenario)).stem}-{Path(args.policy).stem}")
+    out = args.out or default_out
     config = FlightConfig(uris=args.uris, policy=args.policy, scenario=args.scenario,
                           head=args.head, out=out, connect_timeout_s=args.connect_timeout,
                           log_period_ms=args.log_period_ms, duration_s=args.duration,

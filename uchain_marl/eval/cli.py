@@ -7,7 +7,7 @@ import signal
 import time
 from pathlib import Path
 
-from ..cliargs import nonneg_int, positive_int
+from ..cliargs import check_seed_span, output_folder, positive_int, seed
 
 
 def _interrupt_on_sigterm() -> None:
@@ -30,6 +30,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from .harness import EvalConfig, run_evaluation
 
     _interrupt_on_sigterm()
+    check_seed_span(args.first_seed, args.replicates, "--first-seed")
     config = EvalConfig(args.scenarios, args.policies, args.replicates, args.first_seed, args.dynamics)
     out = Path(args.out) if args.out else Path("out") / "eval"
     started = time.perf_counter()
@@ -83,10 +84,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenarios", type=_names, required=True, help="comma-separated names or files")
     p.add_argument("--policies", type=_names, required=True, help="comma-separated policy names")
     p.add_argument("--replicates", type=positive_int, default=30, help="seeds per pair (default 30)")
-    p.add_argument("--first-seed", type=nonneg_int, default=0, help="seed of replicate 0 (default 0)")
+    p.add_argument("--first-seed", type=seed, default=0, help="seed of replicate 0 (default 0)")
     p.add_argument("--workers", type=positive_int, default=None,
                    help="parallel processes (default: all cores)")
-    p.add_argument("--out", help="output folder (default out/eval); a re-run resumes it")
+    p.add_argument("--out", type=output_folder, help="output folder (default out/eval); a re-run resumes it")
     p.add_argument("--reference", default=None,
                    help="policy of the paired differences (default uchain-k when listed)")
     p.add_argument("--dynamics", choices=("2d", "centerline"), default=None,
@@ -98,7 +99,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("reproduce", help="the paper's Fig. 4 experiment and a report on its claims")
     p.add_argument("--replicates", type=positive_int, default=30, help="runs per map and policy")
     p.add_argument("--workers", type=positive_int, default=None, help="parallel processes")
-    p.add_argument("--out", help="output folder (default out/reproduce); a re-run resumes it")
+    p.add_argument("--out", type=output_folder,
+                   help="output folder (default out/reproduce); a re-run resumes it")
     p.add_argument("--report", help="where to write the report (default OUT/reproduction.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_reproduce)
@@ -109,7 +111,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seeds", type=positive_int, default=8, help="recorded runs per scenario")
     p.add_argument("--policy", default="uchain-k", help="policy flown while recording")
     p.add_argument("--workers", type=positive_int, default=None, help="parallel processes")
-    p.add_argument("--out", help="output folder (default out/tune-kalman)")
+    p.add_argument("--out", type=output_folder, help="output folder (default out/tune-kalman)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_tune_kalman)
 

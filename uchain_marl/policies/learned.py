@@ -63,6 +63,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import limits
 from ..sim.observation import OBS_INDEX, OBS_SIZE, RSSI_CENTER_DB, RSSI_SCALE_DB, layout_description
 from .base import Policy
 from .registry import PolicyError, register_policy
@@ -74,6 +75,16 @@ ACTION_RULE = "clip(mean, -1, 1) * active"
 SCHEDULED_ACTION_RULE = "clip(schedule(clip(mean, -1, 1) * top_speed) / top_speed, -1, 1) * active"
 #: the shipped policy, in uchain_marl/policies/data/
 SHIPPED_NAME = "ppo"
+#: the keys of one layer and of the normalisation in a description
+LAYER_KEYS = {"weight", "bias", "activation"}
+NORMALISATION_KEYS = {"mean", "var", "epsilon", "clip"}
+#: the normalisation's epsilon and clip when a description gives none (VecNormalize's)
+DEFAULT_EPSILON = 1e-8
+DEFAULT_CLIP = 10.0
+#: bytes per value the weights may use (float32, float64)
+WEIGHT_ITEMSIZES = (4, 8)
+#: the most bytes an npy header takes (format 2.0 headers may be longer than 1.0's 64 KiB)
+MAX_MEMBER_HEADER_BYTES = 2**16
 
 
 class MLPPolicy(Policy):
@@ -86,8 +97,8 @@ class MLPPolicy(Policy):
         layers: list[tuple[np.ndarray, np.ndarray, str]],
         obs_mean: np.ndarray,
         obs_var: np.ndarray,
-        obs_epsilon: float = 1e-8,
-        obs_clip: float = 10.0,
+        obs_epsilon: float = DEFAULT_EPSILON,
+        obs_clip: float = DEFAULT_CLIP,
         name: str = "mlp",
         training: dict | None = None,
         schedule: dict | None = None,
@@ -113,6 +124,13 @@ class MLPPolicy(Policy):
         if not (np.all(np.isfinite(self.obs_mean)) and np.all(np.isfinite(self.obs_var))
                 and np.all(self.obs_var >= 0)):
             raise PolicyError(f"{self.name}: normalisation: mean/var must be finite, var >= 0")
+        if not (np.isfinite(self.obs_epsilon) and self.obs_epsilon >= 0
+                and np.all(self.obs_var + np.float32(self.obs_epsilon) > 0)):
+            raise PolicyError(f"{self.name}: normalisation.epsilon: must be finite, >= 0, with "
+                              f"var + epsilon > 0, got {self.obs_epsilon!r}")
+        if not (np.isfinite(self.obs_clip) and self.obs_clip > 0):
+            raise PolicyError(f"{self.name}: normalisation.clip: must be finite and > 0, "
+                              f"got {self.obs_clip!r}")
         if not self.layers:
             raise PolicyError(f"{self.name}: layers: needs at least one layer")
         width = OBS_SIZE
@@ -378,63 +396,174 @@ def _with_inputs_appended(layers: list, mean: np.ndarray, var: np.ndarray, count
     return layers, mean, var
 
 
-def load_policy(path: str | Path, name: str | None = None) -> MLPPolicy:
-    """Load a learned policy (``.json``, ``.npz`` or a folder); never unpickles."""
-    json_path = _description_path(Path(path))
+def _member_header(zf: zipfile.ZipFile, member: str, where: str) -> tuple[tuple[int, ...], np.dtype]:
+    """Shape and dtype of the .npy array ``member`` of an open npz, from its header alone."""
     try:
-        description = json.loads(json_path.read_text())
+        with zf.open(member) as fh:
+            version = np.lib.format.read_magic(fh)
+            read_header = {(1, 0): np.lib.format.read_array_header_1_0,
+                           (2, 0): np.lib.format.read_array_header_2_0}.get(version)
+            if read_header is None:
+                raise ValueError(f"npy format version {version}")
+            shape, fortran_order, dtype = read_header(fh)
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
+        raise PolicyError(f"{where}: not a readable array ({limits.shown(str(exc))})") from None
+    if dtype.kind != "f" or dtype.itemsize not in WEIGHT_ITEMSIZES or dtype.hasobject:
+        raise PolicyError(f"{where}: expected float32 or float64 values, the file has {dtype}")
+    return shape, dtype
+
+
+def _read_member(zf: zipfile.ZipFile, member: str, where: str) -> np.ndarray:
+    """The array ``member`` (its header already checked), read without unpickling."""
+    try:
+        with zf.open(member) as fh:
+            return np.lib.format.read_array(fh, allow_pickle=False)
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise PolicyError(f"{where}: corrupt array ({limits.shown(str(exc))})") from None
+
+
+def _read_weights(weights_path: Path, layer_specs: list[dict], input_width: int) -> list[tuple]:
+    """(weight, bias, activation) of every layer, each array's shape and dtype checked against
+    the layer chain from its npy header before it is read; members the layers do not name
+    are never read, and a weights file whose directory announces a member larger than the
+    widest layer allows is refused unread."""
+    member_bytes = MAX_MEMBER_HEADER_BYTES + limits.MAX_POLICY_WIDTH ** 2 * max(WEIGHT_ITEMSIZES)
+    try:
+        with zipfile.ZipFile(weights_path) as zf:
+            infos = zf.infolist()
+            if len(infos) > limits.MAX_POLICY_MEMBERS:
+                raise PolicyError(f"{weights_path}: {len(infos)} arrays, more than "
+                                  f"{limits.MAX_POLICY_MEMBERS}")
+            for info in infos:
+                if info.file_size > member_bytes:
+                    raise PolicyError(f"{weights_path}: {limits.shown(info.filename)}: "
+                                      f"{info.file_size} bytes, larger than any layer may be "
+                                      f"({member_bytes} bytes)")
+            members = {info.filename for info in infos}
+            layers = []
+            width = input_width
+            for k, spec in enumerate(layer_specs):
+                arrays = []
+                for key in ("weight", "bias"):
+                    member = f"{spec[key]}.npy"
+                    where = f"{weights_path}: layers[{k}].{key} {spec[key]!r}"
+                    if member not in members:
+                        raise PolicyError(f"{weights_path}: layers[{k}].{key}: array {spec[key]!r} "
+                                          f"is not in the weights file")
+                    shape, _ = _member_header(zf, member, where)
+                    out = shape[0] if key == "weight" and len(shape) == 2 else None
+                    expected = (out, width) if key == "weight" else (arrays[0].shape[0],)
+                    if shape != expected or not 1 <= shape[0] <= limits.MAX_POLICY_WIDTH:
+                        wanted = f"(out, {width})" if key == "weight" else str(expected)
+                        raise PolicyError(f"{where}: expected shape {wanted} with out in "
+                                          f"[1, {limits.MAX_POLICY_WIDTH}], the file has {shape}")
+                    arrays.append(_read_member(zf, member, where))
+                layers.append((*arrays, spec["activation"]))
+                width = arrays[0].shape[0]
+            return layers
     except FileNotFoundError:
-        raise PolicyError(f"{json_path}: no such policy description file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise PolicyError(f"{json_path}: cannot read: {exc}") from None
-    except json.JSONDecodeError as exc:
-        raise PolicyError(f"{json_path}: corrupt policy description (not JSON: {exc.msg} at line "
-                          f"{exc.lineno})") from None
+        raise PolicyError(f"{weights_path}: no such weights file") from None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise PolicyError(f"{weights_path}: corrupt weights file ({limits.shown(str(exc))})") from None
+
+
+def _layer_specs(specs: Any, where: str) -> list[dict]:
+    """The description's ``layers``: 1 to MAX_POLICY_LAYERS objects naming a weight and a bias
+    array and an activation."""
+    if not isinstance(specs, list) or not 1 <= len(specs) <= limits.MAX_POLICY_LAYERS:
+        raise PolicyError(f"{where}: layers: must be a list of 1 to {limits.MAX_POLICY_LAYERS} layers, "
+                          f"got {limits.shown(specs)}")
+    for k, spec in enumerate(specs):
+        if not isinstance(spec, dict) or set(spec) != LAYER_KEYS:
+            raise PolicyError(f"{where}: layers[{k}]: must be an object with exactly "
+                              f"{', '.join(sorted(LAYER_KEYS))}, got {limits.shown(spec)}")
+        for key in ("weight", "bias"):
+            limits.check_name(spec[key], f"{where}: layers[{k}].{key}", PolicyError)
+        if spec["activation"] not in ACTIVATIONS:
+            raise PolicyError(f"{where}: layers[{k}].activation: must be one of {ACTIVATIONS}, "
+                              f"got {limits.shown(spec['activation'])}")
+    return specs
+
+
+def _normalisation(norm: Any, size: int, where: str) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """(mean, var, epsilon, clip) of the description's ``normalisation``: ``size`` finite numbers
+    each, var >= 0, epsilon in [0, MAX_NORMALISATION_EPSILON] with var + epsilon > 0, and clip
+    in (0, MAX_NORMALISATION_CLIP]."""
+    where = f"{where}: normalisation"
+    if not isinstance(norm, dict) or not {"mean", "var"} <= set(norm) <= NORMALISATION_KEYS:
+        raise PolicyError(f"{where}: must be an object with mean and var (and optionally epsilon "
+                          f"and clip), got {limits.shown(norm)}")
+    columns = {}
+    for key in ("mean", "var"):
+        values = norm[key]
+        if not isinstance(values, list) or len(values) != size:
+            raise PolicyError(f"{where}.{key}: must be a list of {size} numbers, got {limits.shown(values)}")
+        minimum = 0.0 if key == "var" else None
+        columns[key] = np.array([limits.number(v, f"{where}.{key}[{i}]", PolicyError, minimum)
+                                 for i, v in enumerate(values)], dtype=np.float32)
+    epsilon = limits.number(norm.get("epsilon", DEFAULT_EPSILON), f"{where}.epsilon", PolicyError, 0.0,
+                            limits.MAX_NORMALISATION_EPSILON)
+    clip = limits.number(norm.get("clip", DEFAULT_CLIP), f"{where}.clip", PolicyError, 0.0,
+                         limits.MAX_NORMALISATION_CLIP, above=True)
+    if np.any(columns["var"] + np.float32(epsilon) <= 0):
+        raise PolicyError(f"{where}.epsilon: var + epsilon must be > 0 everywhere (epsilon {epsilon:g})")
+    return columns["mean"], columns["var"], epsilon, clip
+
+
+def load_policy(path: str | Path, name: str | None = None) -> MLPPolicy:
+    """Load a learned policy (``.json``, ``.npz`` or a folder); never unpickles.
+
+    Every field of the description is checked (types, ranges, the name's characters) and
+    every array's shape and dtype against the layer chain before it is read."""
+    json_path = _description_path(Path(path))
+    description = limits.read_json(json_path, PolicyError, "corrupt policy description: ")
+    where = str(json_path)
     if not isinstance(description, dict):
         raise PolicyError(f"{json_path}: corrupt policy description (not a JSON object)")
     if description.get("format") != FORMAT_NAME:
         raise PolicyError(f"{json_path}: format: expected {FORMAT_NAME!r}, "
-                          f"got {description.get('format')!r}")
+                          f"got {limits.shown(description.get('format'))}")
     if description.get("format_version") != FORMAT_VERSION:
         raise PolicyError(f"{json_path}: format_version: this build reads {FORMAT_VERSION}, "
-                          f"the file is {description.get('format_version')!r}")
+                          f"the file is {limits.shown(description.get('format_version'))}")
+    policy_name = limits.check_name(
+        name if name is not None else description.get("name", _default_name(json_path)),
+        f"{json_path}: name", PolicyError)
     diff = _layout_difference(description.get("observation_layout"))
     appended = 0 if diff is None else _appended_since(description.get("observation_layout"))
     if diff is not None and not appended:
         raise PolicyError(f"{json_path}: observation layout does not match: {diff}")
-    schedule = check_schedule(description.get("schedule"), str(json_path))
+    schedule = check_schedule(description.get("schedule"), where)
     rule = ACTION_RULE if schedule is None else SCHEDULED_ACTION_RULE
     if description.get("action", ACTION_RULE) != rule:
         raise PolicyError(f"{json_path}: action: this build applies {rule!r}, "
-                          f"the file says {description.get('action')!r}")
-    weights_path = json_path.parent / str(description.get("weights", json_path.with_suffix(".npz").name))
+                          f"the file says {limits.shown(description.get('action'))}")
+    for key in ("normalisation", "layers"):
+        if key not in description:
+            raise PolicyError(f"{json_path}: {key}: missing required key")
+    weights = description.get("weights", json_path.with_suffix(".npz").name)
+    if not isinstance(weights, str) or not weights or "\0" in weights:
+        raise PolicyError(f"{json_path}: weights: must be a file name, got {limits.shown(weights)}")
+    training = description.get("training", {})
+    if not isinstance(training, dict):
+        raise PolicyError(f"{json_path}: training: must be an object, got {limits.shown(training)}")
+    input_width = OBS_SIZE - appended
+    mean, var, epsilon, clip = _normalisation(description["normalisation"], input_width, where)
+    layers = _read_weights(json_path.parent / weights, _layer_specs(description["layers"], where),
+                           input_width)
+    if appended:
+        layers, mean, var = _with_inputs_appended(layers, mean, var, appended)
     try:
-        with np.load(weights_path, allow_pickle=False) as data:
-            arrays = {key: data[key] for key in data.files}
-    except FileNotFoundError:
-        raise PolicyError(f"{weights_path}: no such weights file") from None
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise PolicyError(f"{weights_path}: corrupt weights file ({exc})") from None
-    try:
-        norm = description["normalisation"]
-        layers = []
-        for k, layer in enumerate(description["layers"]):
-            for key in ("weight", "bias"):
-                if layer[key] not in arrays:
-                    raise PolicyError(f"{weights_path}: layers[{k}].{key}: array {layer[key]!r} "
-                                      f"is not in the weights file")
-            layers.append((arrays[layer["weight"]], arrays[layer["bias"]], layer["activation"]))
-        mean, var = np.asarray(norm["mean"], dtype=np.float32), np.asarray(norm["var"], dtype=np.float32)
-        if appended:
-            layers, mean, var = _with_inputs_appended(layers, mean, var, appended)
-        return MLPPolicy(
-            layers, mean, var,
-            float(norm.get("epsilon", 1e-8)), float(norm.get("clip", 10.0)),
-            name=name or str(description.get("name", json_path.stem)),
-            training=description.get("training"), schedule=schedule,
-        )
-    except (KeyError, TypeError, ValueError) as exc:
-        raise PolicyError(f"{json_path}: corrupt policy description ({type(exc).__name__}: {exc})") from None
+        return MLPPolicy(layers, mean, var, epsilon, clip, name=policy_name, training=training,
+                         schedule=schedule)
+    except PolicyError as exc:
+        raise PolicyError(f"{json_path}: {exc}") from None
+
+
+def _default_name(json_path: Path) -> str:
+    """The name of a description that gives none: its file's (or folder's) stem, made safe."""
+    stem = json_path.parent.name if json_path.name == "policy.json" else json_path.stem
+    return limits.path_component(stem)[:limits.MAX_NAME_CHARS].rstrip("._-") or SHIPPED_NAME
 
 
 def shipped_policy_path() -> Path:

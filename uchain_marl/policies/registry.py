@@ -57,7 +57,11 @@ def make_policy(spec: str | Policy) -> Policy:
         return table[spec][0]()
     from pathlib import Path
 
-    if Path(spec).exists():
+    try:
+        found = Path(spec).exists()
+    except (OSError, ValueError) as exc:  # a name too long, a NUL byte
+        raise PolicyError(f"{spec[:60]!r}: not a policy name nor a usable path ({exc})") from None
+    if found:
         try:
             from .learned import load_policy
         except ImportError as exc:

@@ -5,9 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
-from ..cliargs import positive_int
+from ..cliargs import output_folder, positive_int
 from ..errors import UChainError
 from .harness import ROBUST_POLICIES, available_policies, fault_table_markdown, fault_table_rows
 
@@ -17,7 +16,7 @@ DEFAULT_SEEDS = 10
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("faults", help="fly the faults-* scenarios and write the fault table")
-    p.add_argument("--out", required=True, help="output folder (faults.md, faults.json)")
+    p.add_argument("--out", type=output_folder, required=True, help="output folder (faults.md, faults.json)")
     p.add_argument("--seeds", type=positive_int, default=DEFAULT_SEEDS,
                    help=f"episodes per fault and policy, seeds 0..N-1 (default {DEFAULT_SEEDS})")
     p.add_argument("--policies", default=",".join(ROBUST_POLICIES),
@@ -33,9 +32,7 @@ def run(args: argparse.Namespace) -> int:
     if not present:
         raise UChainError(f"--policies: none of {', '.join(wanted)} is available "
                           "(see `uchain policies`)")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UChainError(f"--out: {out} exists and is not a folder")
+    out = args.out
     rows = fault_table_rows(present, list(range(args.seeds)))
     table = fault_table_markdown(rows, missing)
     out.mkdir(parents=True, exist_ok=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
-from ..cliargs import nonneg_int, positive_count
+from ..cliargs import output_folder, positive_count, seed
 from .config import load_config
 
 
@@ -34,8 +34,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", help="JSON file of TrainConfig settings (default: the built-in ones)")
     p.add_argument("--timesteps", type=positive_count, default=None,
                    help="total relay timesteps (overrides the config; 2e7 is accepted)")
-    p.add_argument("--seed", type=nonneg_int, default=None, help="training seed (overrides the config)")
-    p.add_argument("--out", default="out/train", help="output folder (default out/train)")
+    p.add_argument("--seed", type=seed, default=None, help="training seed (overrides the config)")
+    p.add_argument("--out", type=output_folder, default="out/train", help="output folder (default out/train)")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
