@@ -44,6 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .. import limits
 from ..errors import UChainError
 from ..sim.observation import RSSI_SCALE_DB, settled_fraction
 from ..sim.radio import RadioParams
@@ -94,11 +95,7 @@ def reward_weights(spec: RewardWeights | dict | None) -> RewardWeights:
     if not isinstance(spec, RewardWeights):
         raise UChainError(f"reward: expected RewardWeights or a dict, got {type(spec).__name__}")
     for f in dataclasses.fields(spec):
-        value = getattr(spec, f.name)
-        if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value):
-            raise UChainError(f"reward.{f.name}: must be a finite number, got {value!r}")
-        if value < 0:
-            raise UChainError(f"reward.{f.name}: must be >= 0")
+        limits.number(getattr(spec, f.name), f"reward.{f.name}", UChainError, 0.0)
     return spec
 
 

@@ -23,12 +23,11 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import json
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .. import limits
 from ..envs.reward import RewardWeights, reward_weights
 from ..errors import UChainError
 
@@ -36,6 +35,17 @@ from ..errors import UChainError
 class ConfigError(UChainError):
     """A training config that cannot be used; the message names the key."""
 
+
+#: bounds of a config's counts (docs/limits.md)
+MAX_TIMESTEPS = 10**12
+MAX_BATCH = 2**20
+MAX_GROUPS = 64
+MAX_GROUP_ENVS = 4096
+MAX_EVAL_EPISODES = 10_000
+MAX_TORCH_THREADS = 1024
+#: the range of a log standard deviation of the Gaussian actions
+LOG_STD_RANGE = (-20.0, 2.0)
+DYNAMICS = ("2d", "centerline")
 
 #: the procedural recipe of the ``random`` preset
 _PROCEDURAL = {"n_segments": [3, 6], "segment_m": [4.0, 10.0], "width_m": [1.0, 2.0],
@@ -209,56 +219,130 @@ def _build(cls: type, data: Any, where: str) -> Any:
         raise ConfigError(f"{where or 'config'}: {exc}") from None
 
 
-def _check(config: TrainConfig) -> TrainConfig:
-    def positive_int(value: Any, name: str) -> None:
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ConfigError(f"{name}: must be an integer >= 1, got {value!r}")
+def _integer(value: Any, name: str, minimum: int, maximum: int) -> int:
+    return limits.integer(value, name, ConfigError, minimum, maximum)
 
-    def number(value: Any, name: str, ok: Callable[[float], bool], rule: str) -> None:
-        if isinstance(value, bool) or not isinstance(value, int | float) or not ok(value):
-            raise ConfigError(f"{name}: must be a number {rule}, got {value!r}")
 
-    positive_int(config.total_timesteps, "total_timesteps")
-    positive_int(config.checkpoint_every, "checkpoint_every")
-    if isinstance(config.seed, bool) or not isinstance(config.seed, int) or config.seed < 0:
-        raise ConfigError(f"seed: must be a non-negative integer, got {config.seed!r}")
+def _number(value: Any, name: str, minimum: float | None = None, maximum: float | None = None,
+            above: bool = False) -> float:
+    return limits.number(value, name, ConfigError, minimum, maximum, above)
+
+
+def _flag(value: Any, name: str) -> bool:
+    if not isinstance(value, bool):
+        raise ConfigError(f"{name}: must be true or false, got {limits.shown(value)}")
+    return value
+
+
+def _choice(value: Any, name: str, choices: tuple[str, ...]) -> str:
+    if not isinstance(value, str) or value not in choices:
+        raise ConfigError(f"{name}: must be one of {', '.join(choices)}, got {limits.shown(value)}")
+    return value
+
+
+def _span(value: Any, name: str, maximum: float | None) -> None:
+    """None, or a [low, high] pair of numbers with 0 <= low <= high (<= maximum)."""
+    if value is None:
+        return
+    if not isinstance(value, list) or len(value) != 2:
+        raise ConfigError(f"{name}: must be a [low, high] pair or null, got {limits.shown(value)}")
+    low, high = (_number(v, name, 0.0, maximum) for v in value)
+    if low > high:
+        raise ConfigError(f"{name}: low {low:g} is above high {high:g}")
+
+
+def _scenario(spec: Any, overrides: Any, name: str) -> None:
+    """A training or evaluation scenario that loads (with its overrides)."""
+    from ..sim.scenario import ScenarioError, load_scenario
+
+    if not isinstance(spec, str | dict):
+        raise ConfigError(f"{name}: must be a preset name, a file or an object, got {limits.shown(spec)}")
+    if not isinstance(overrides, dict):
+        raise ConfigError(f"{name}: overrides: must be an object, got {limits.shown(overrides)}")
+    try:
+        scenario = load_scenario(spec)
+        if overrides:
+            scenario.with_overrides(**overrides)
+    except ScenarioError as exc:
+        raise ConfigError(f"{name}: {exc}") from None
+
+
+def _check_ppo(ppo: PPOConfig) -> None:
     for name in ("n_steps", "batch_size", "n_epochs"):
-        positive_int(getattr(config.ppo, name), f"ppo.{name}")
-    if not config.ppo.net_arch or not all(isinstance(w, int) and w > 0 for w in config.ppo.net_arch):
-        raise ConfigError(f"ppo.net_arch: must be a list of positive widths, got {config.ppo.net_arch!r}")
-    for i, group in enumerate(config.groups):
-        positive_int(group.n_envs, f"groups[{i}].n_envs")
-    if config.dynamics not in ("2d", "centerline"):
-        raise ConfigError(f"dynamics: must be '2d' or 'centerline', got {config.dynamics!r}")
-    if config.eval.episodes < 0 or config.eval.every_timesteps < 0:
-        raise ConfigError("eval.episodes and eval.every_timesteps: must be >= 0")
-    ppo = config.ppo
-    for name, ok, rule in (
-        ("learning_rate", lambda v: v > 0, "> 0"),
-        ("gamma", lambda v: 0 < v <= 1, "in (0, 1]"),
-        ("gae_lambda", lambda v: 0 <= v <= 1, "in [0, 1]"),
-        ("clip_range", lambda v: v > 0, "> 0"),
-        ("ent_coef", lambda v: v >= 0, ">= 0"),
-        ("vf_coef", lambda v: v >= 0, ">= 0"),
-        ("max_grad_norm", lambda v: v > 0, "> 0"),
+        _integer(getattr(ppo, name), f"ppo.{name}", 1, MAX_BATCH)
+    arch = ppo.net_arch
+    if not isinstance(arch, list) or not 1 <= len(arch) <= limits.MAX_POLICY_LAYERS - 1:
+        raise ConfigError(f"ppo.net_arch: must be a list of 1 to {limits.MAX_POLICY_LAYERS - 1} "
+                          f"positive widths, got {limits.shown(arch)}")
+    for k, width in enumerate(arch):
+        _integer(width, f"ppo.net_arch[{k}]", 1, limits.MAX_POLICY_WIDTH)
+    for name, minimum, maximum, above in (
+        ("learning_rate", 0.0, 1.0, True),
+        ("gamma", 0.0, 1.0, True),
+        ("gae_lambda", 0.0, 1.0, False),
+        ("clip_range", 0.0, None, True),
+        ("ent_coef", 0.0, None, False),
+        ("vf_coef", 0.0, None, False),
+        ("max_grad_norm", 0.0, None, True),
     ):
-        number(getattr(ppo, name), f"ppo.{name}", ok, rule)
-    teacher = config.teacher
+        _number(getattr(ppo, name), f"ppo.{name}", minimum, maximum, above)
+    _number(ppo.log_std_init, "ppo.log_std_init", *LOG_STD_RANGE)
+    _flag(ppo.norm_reward, "ppo.norm_reward")
+
+
+def _check_eval(config: EvalConfig) -> None:
+    if not isinstance(config.scenarios, list) or len(config.scenarios) > MAX_GROUPS:
+        raise ConfigError(f"eval.scenarios: must be a list of at most {MAX_GROUPS} scenarios, "
+                          f"got {limits.shown(config.scenarios)}")
+    for k, spec in enumerate(config.scenarios):
+        if not isinstance(spec, str):
+            raise ConfigError(f"eval.scenarios[{k}]: must be a preset name or a file, "
+                              f"got {limits.shown(spec)}")
+        _scenario(spec, {}, f"eval.scenarios[{k}]")
+    _integer(config.episodes, "eval.episodes", 0, MAX_EVAL_EPISODES)
+    _integer(config.every_timesteps, "eval.every_timesteps", 0, MAX_TIMESTEPS)
+    limits.seed(config.seed_offset, "eval.seed_offset", ConfigError)
+    _choice(config.dynamics, "eval.dynamics", DYNAMICS)
+    _flag(config.oracle, "eval.oracle")
+
+
+def _check_teacher(teacher: TeacherConfig) -> None:
     if not isinstance(teacher.policy, str):
-        raise ConfigError(f"teacher.policy: must be a policy name or path, got {teacher.policy!r}")
-    if teacher.policy:
-        for name in ("rounds", "steps_per_round", "epochs", "batch_size"):
-            positive_int(getattr(teacher, name), f"teacher.{name}")
-        warmup = teacher.critic_warmup_timesteps
-        if isinstance(warmup, bool) or not isinstance(warmup, int) or warmup < 0:
-            raise ConfigError(f"teacher.critic_warmup_timesteps: must be an integer >= 0, got {warmup!r}")
-        number(teacher.learning_rate, "teacher.learning_rate", lambda v: v > 0, "> 0")
-        number(teacher.log_std, "teacher.log_std", lambda v: -20 < v < 2, "in (-20, 2)")
-        from ..policies.registry import PolicyError, make_policy
-        try:
-            make_policy(teacher.policy)
-        except PolicyError as exc:
-            raise ConfigError(f"teacher.policy: {exc}") from None
+        raise ConfigError(f"teacher.policy: must be a policy name or path, "
+                          f"got {limits.shown(teacher.policy)}")
+    if not teacher.policy:
+        return
+    for name in ("rounds", "steps_per_round", "epochs", "batch_size"):
+        _integer(getattr(teacher, name), f"teacher.{name}", 1, MAX_BATCH)
+    _integer(teacher.critic_warmup_timesteps, "teacher.critic_warmup_timesteps", 0, MAX_TIMESTEPS)
+    _number(teacher.learning_rate, "teacher.learning_rate", 0.0, 1.0, above=True)
+    _number(teacher.log_std, "teacher.log_std", *LOG_STD_RANGE)
+    from ..policies.registry import PolicyError, make_policy
+    try:
+        make_policy(teacher.policy)
+    except PolicyError as exc:
+        raise ConfigError(f"teacher.policy: {exc}") from None
+
+
+def _check(config: TrainConfig) -> TrainConfig:
+    """Every value of the config: JSON types (a bool or a string is not a number), ranges and
+    the limits of :mod:`uchain_marl.limits`, and the scenarios and policies it names."""
+    _integer(config.total_timesteps, "total_timesteps", 1, MAX_TIMESTEPS)
+    _integer(config.checkpoint_every, "checkpoint_every", 1, MAX_TIMESTEPS)
+    limits.seed(config.seed, "seed", ConfigError)
+    _choice(config.dynamics, "dynamics", DYNAMICS)
+    _integer(config.torch_threads, "torch_threads", 0, MAX_TORCH_THREADS)
+    if len(config.groups) > MAX_GROUPS:
+        raise ConfigError(f"groups: at most {MAX_GROUPS} groups, got {len(config.groups)}")
+    for i, group in enumerate(config.groups):
+        _integer(group.n_envs, f"groups[{i}].n_envs", 1, MAX_GROUP_ENVS)
+        _span(group.noise_var_db2, f"groups[{i}].noise_var_db2", None)
+        _span(group.packet_loss, f"groups[{i}].packet_loss", 1.0)
+        _scenario(group.scenario, group.overrides, f"groups[{i}].scenario")
+    _check_ppo(config.ppo)
+    _check_eval(config.eval)
+    teacher = config.teacher
+    _check_teacher(teacher)
     from ..policies.learned import check_schedule
     from ..policies.registry import PolicyError
     try:
@@ -286,12 +370,7 @@ def load_config(path: str | Path | None) -> TrainConfig:
     if path is None:
         return _check(TrainConfig())
     path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such config file") from None
-    except json.JSONDecodeError as exc:
-        raise ConfigError(f"{path}: not valid JSON: {exc.msg} at line {exc.lineno}") from None
+    data = limits.read_json(path, ConfigError)
     try:
         return config_from_dict(data)
     except ConfigError as exc:
