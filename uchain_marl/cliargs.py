@@ -104,11 +104,13 @@ def output_folder(text: str) -> Path:
 
 def _name_max(path: Path) -> int:
     """The longest file name, in bytes, on the file system of path's nearest existing folder."""
-    folder = next((p for p in (path, *path.parents) if p.is_dir()), Path("."))
-    try:
-        return os.pathconf(folder, "PC_NAME_MAX")
-    except (OSError, ValueError, AttributeError):
-        return DEFAULT_NAME_MAX_BYTES
+    for folder in (*path.parents, Path(".")):
+        try:
+            if folder.is_dir():
+                return os.pathconf(folder, "PC_NAME_MAX")
+        except (OSError, ValueError, AttributeError):
+            continue
+    return DEFAULT_NAME_MAX_BYTES
 
 
 class OneLineParser(argparse.ArgumentParser):

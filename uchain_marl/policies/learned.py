@@ -288,10 +288,10 @@ def check_schedule(schedule: Any, where: str) -> dict | None:
         value = schedule.get(key, default)
         if value is None:
             return None
-        if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value) \
-                or not ok(value):
+        checked = limits.number(value, f"{where}: schedule.{key}", PolicyError)
+        if not ok(checked):
             raise PolicyError(f"{where}: schedule.{key}: must be a number {rule}, got {value!r}")
-        return float(value)
+        return checked
 
     momentum = number("momentum", 0.0, lambda v: 0.0 <= v < 1.0, "in [0, 1)")
     anneal_s = number("anneal_s", None, lambda v: v > 0, "> 0 or null")
@@ -461,6 +461,8 @@ def _read_weights(weights_path: Path, layer_specs: list[dict], input_width: int)
                 layers.append((*arrays, spec["activation"]))
                 width = arrays[0].shape[0]
             return layers
+    except PolicyError:
+        raise
     except FileNotFoundError:
         raise PolicyError(f"{weights_path}: no such weights file") from None
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
