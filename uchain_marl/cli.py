@@ -146,6 +146,27 @@ def cmd_policies(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_validate(args: argparse.Namespace) -> int:
+    """Load every file named, as the commands that use it would, and say what it holds."""
+    from .policies.registry import make_policy
+    from .sim.scenario import load_scenario
+    from .train.config import load_config
+
+    if not (args.scenario or args.policy or args.config):
+        raise UsageError("validate: name at least one --scenario, --policy or --config")
+    for spec in args.scenario:
+        scn = load_scenario(spec)
+        print(f"{spec}: scenario {scn.name}: {scn.relays} relays, {scn.duration_s:g} s, "
+              f"{len(scn.faults)} faults")
+    for spec in args.policy:
+        pol = make_policy(spec)
+        print(f"{spec}: policy {pol.name}")
+    for spec in args.config:
+        config = load_config(spec)
+        print(f"{spec}: training config: {len(config.groups)} groups, {config.total_timesteps} timesteps")
+    return 0
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate", help="fly one episode and write metrics, a trace and a figure")
     src = p.add_mutually_exclusive_group(required=True)
@@ -157,6 +178,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="2-D with ToF centering (default) or the fast centerline mode")
     p.add_argument("--out", type=output_folder, help="output folder (default out/SCENARIO-POLICY-SEED)")
     p.set_defaults(func=cmd_simulate)
+    p = sub.add_parser("validate", help="check scenario, policy and training-config files without "
+                                         "running them (exit 2 names the file and the field)")
+    p.add_argument("--scenario", action="append", default=[], help="a preset or scenario file (repeatable)")
+    p.add_argument("--policy", action="append", default=[], help="a policy name or file (repeatable)")
+    p.add_argument("--config", action="append", default=[], help="a training config file (repeatable)")
+    p.set_defaults(func=cmd_validate)
     p = sub.add_parser("scenarios", help="list the scenario presets")
     p.set_defaults(func=cmd_scenarios)
     p = sub.add_parser("policies", help="list the policies")
@@ -192,18 +219,23 @@ def main(argv: list[str] | None = None) -> int:
         print("uchain: interrupted", file=sys.stderr)
         return 130
     except UChainError as exc:
-        print(f"uchain: error: {exc}", file=sys.stderr)
+        _error_line(str(exc))
         return 2
     except OSError as exc:  # a file or folder the user named cannot be read or written
         where = exc.filename if exc.filename is not None else "file system"
-        print(f"uchain: error: {where}: {exc.strerror or exc}", file=sys.stderr)
+        _error_line(f"{where}: {exc.strerror or exc}")
         return 2
     except ValueError as exc:
         # a bad parameter reported by the library (e.g. RadioParams validation)
         if os.environ.get("UCHAIN_DEBUG"):
             raise
-        print(f"uchain: error: {exc} (set UCHAIN_DEBUG=1 for a traceback)", file=sys.stderr)
+        _error_line(f"{exc} (set UCHAIN_DEBUG=1 for a traceback)")
         return 2
+
+
+def _error_line(message: str) -> None:
+    """Print ``uchain: error: MESSAGE`` as one line (line breaks in names shown escaped)."""
+    print(f"uchain: error: {limits.one_line(message)}", file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -91,6 +91,19 @@ def shown(value: Any) -> str:
     return text if len(text) <= SHOWN_CHARS else text[:SHOWN_CHARS] + "..."
 
 
+def one_line(message: str) -> str:
+    """``message`` on one line: carriage returns and line feeds (from names in it) escaped."""
+    return message.replace("\r", "\\r").replace("\n", "\\n")
+
+
+def key_text(key: Any) -> str:
+    """A JSON key as it appears in a field path: itself when it is short printable text,
+    else quoted and cut like :func:`shown` (a key holding a newline stays on one line)."""
+    if isinstance(key, str) and key.isprintable() and len(key) <= SHOWN_CHARS:
+        return key
+    return shown(key)
+
+
 def _rule(minimum: float | None, maximum: float | None, above: bool) -> str:
     if minimum is not None and maximum is not None:
         return f"in {'(' if above else '['}{minimum:g}, {maximum:g}]"

@@ -114,8 +114,8 @@ def parse_fault(spec: Any, index: int, relays: int, duration_s: float, source: s
     required, optional = FAULT_FIELDS[kind]
     valid = ("kind", *required, *optional)
     for key in sorted(set(spec) - set(valid), key=str):
-        raise ScenarioError(f"{where}.{key}: unknown key for {kind}{_suggest(str(key), valid)}; "
-                            f"{kind} takes {', '.join(valid)}")
+        raise ScenarioError(f"{where}.{limits.key_text(key)}: unknown key for {kind}"
+                            f"{_suggest(str(key), valid)}; {kind} takes {', '.join(valid)}")
     for key in required:
         if key not in spec:
             raise ScenarioError(f"{where}.{key}: missing (required for {kind})")

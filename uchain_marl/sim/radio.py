@@ -203,7 +203,7 @@ class RadioParams:
             if key not in names:
                 close = difflib.get_close_matches(key, sorted(names), n=1)
                 hint = f" (did you mean {close[0]!r}?)" if close else ""
-                raise ValueError(f"radio.{key}: unknown radio parameter{hint}")
+                raise ValueError(f"radio.{limits.key_text(key)}: unknown radio parameter{hint}")
         return dataclasses.replace(self, **overrides)
 
     def to_json(self) -> dict:

@@ -149,7 +149,7 @@ def _unknown(keys: set, valid: set, where: str, source: str) -> None:
     for key in sorted(keys - valid):
         close = difflib.get_close_matches(key, sorted(valid), n=1)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise ScenarioError(f"{source}: {where}{key}: unknown key{hint}")
+        raise ScenarioError(f"{source}: {where}{limits.key_text(key)}: unknown key{hint}")
 
 
 def _number(value: Any, field_name: str, source: str, minimum: float | None = None,

@@ -200,7 +200,7 @@ def _build(cls: type, data: Any, where: str) -> Any:
         if key not in fields:
             close = difflib.get_close_matches(key, sorted(fields), n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ConfigError(f"{where}{key}: unknown key{hint}")
+            raise ConfigError(f"{where}{limits.key_text(key)}: unknown key{hint}")
     kwargs = {}
     nested = {"groups": GroupConfig, "ppo": PPOConfig, "reward": RewardWeights, "eval": EvalConfig,
               "teacher": TeacherConfig}
