@@ -32,24 +32,28 @@ def _integer(text: str, allow_exponent: bool) -> int:
 
 
 def nonneg_int(text: str) -> int:
-    value = _integer(text, allow_exponent=False)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
-    return value
+    """An integer in [0, limits.MAX_FLAG_COUNT]."""
+    return _within(_integer(text, allow_exponent=False), 0, limits.MAX_FLAG_COUNT)
 
 
 def positive_int(text: str) -> int:
-    return _at_least_one(_integer(text, allow_exponent=False))
+    """An integer in [1, limits.MAX_FLAG_COUNT]."""
+    return _within(_integer(text, allow_exponent=False), 1, limits.MAX_FLAG_COUNT)
+
+
+def workers(text: str) -> int:
+    """A number of worker processes, 1 .. limits.MAX_WORKERS."""
+    return _within(_integer(text, allow_exponent=False), 1, limits.MAX_WORKERS)
 
 
 def positive_count(text: str) -> int:
-    """A positive integer that may be written like 2e7 (timesteps)."""
-    return _at_least_one(_integer(text, allow_exponent=True))
+    """A positive integer that may be written like 2e7 (timesteps), at most limits.MAX_TIMESTEPS."""
+    return _within(_integer(text, allow_exponent=True), 1, limits.MAX_TIMESTEPS)
 
 
-def _at_least_one(value: int) -> int:
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+def _within(value: int, low: int, high: int) -> int:
+    if not low <= value <= high:
+        raise argparse.ArgumentTypeError(f"expected an integer in [{low}, {high}], got {limits.shown(value)}")
     return value
 
 
@@ -65,10 +69,7 @@ def positive_float(text: str) -> float:
 
 def seed(text: str) -> int:
     """A seed, 0 .. limits.MAX_SEED."""
-    value = nonneg_int(text)
-    if value > limits.MAX_SEED:
-        raise argparse.ArgumentTypeError(f"expected a seed in [0, 2**63 - 1], got {limits.shown(value)}")
-    return value
+    return _within(_integer(text, allow_exponent=False), 0, limits.MAX_SEED)
 
 
 def duration_s(text: str) -> float:

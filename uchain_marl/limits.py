@@ -58,6 +58,12 @@ MAX_COORDINATE_M = 100_000.0
 MAX_WIDTH_M = 100.0
 #: the fastest speed a file may ask for (head, relays, faults), m/s
 MAX_SPEED_MPS = 10.0
+#: the largest count a flag takes (--replicates, --seeds, a log period in ms)
+MAX_FLAG_COUNT = 1_000_000
+#: the most worker processes a command may start
+MAX_WORKERS = 256
+#: the most relay timesteps of a training run (--timesteps, a config's total_timesteps)
+MAX_TIMESTEPS = 10**12
 #: seeds are 0 .. MAX_SEED (numpy's int64 seeds)
 MAX_SEED = 2**63 - 1
 #: names: a letter or digit, then letters, digits, "_", "." or "-"; 64 characters at most

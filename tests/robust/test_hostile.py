@@ -15,18 +15,12 @@ from uchain_marl import limits
 from uchain_marl.cli import main
 from uchain_marl.policies.learned import load_policy, shipped_policy_path
 from uchain_marl.policies.registry import PolicyError
+from uchain_marl.robust.fuzz import TINY_SCENARIO
 from uchain_marl.sim import tunnel as tunnel_module
 from uchain_marl.sim.scenario import ScenarioError, load_scenario, parse_scenario
 from uchain_marl.train.config import ConfigError, config_from_dict, load_config
 
-TINY = {
-    "name": "tiny",
-    "tunnel": {"centerline": [[0, 0], [12, 0]], "width_m": 1.2},
-    "head": {"mode": "static", "position_m": 6.0},
-    "relays": 2,
-    "duration_s": 2,
-    "dynamics": "centerline",
-}
+TINY = TINY_SCENARIO
 
 
 def cli(capsys, argv):
@@ -276,6 +270,10 @@ def test_out_with_a_part_too_long_for_the_file_system_is_one_line(tmp_path, caps
     ["sim-crazyflie", "--scenario", "paper-a", "--seed", str(2**64)],
     ["fly", "--uris", "udp://127.0.0.1:1", "--policy", "uchain-k", "--seed", str(2**63)],
     ["train", "--seed", str(2**63)],
+    ["train", "--timesteps", "1e300"],
+    ["eval", "--scenarios", "paper-a", "--policies", "uchain-k", "--replicates", str(10**18)],
+    ["eval", "--scenarios", "paper-a", "--policies", "uchain-k", "--workers", str(10**6)],
+    ["faults", "--out", "x", "--seeds", str(10**9)],
     ["fly", "--uris", "udp://127.0.0.1:1", "--policy", "uchain-k", "--duration", "1e300"],
     ["fly", "--uris", "udp://127.0.0.1:1", "--policy", "uchain-k", "--connect-timeout", "1e300"],
 ])

@@ -38,6 +38,7 @@ from string import Template
 
 import numpy as np
 
+from .. import limits
 from ..errors import UChainError
 from ..policies.base import Policy
 from ..policies.learned import LEAN_LOWERED, LEAN_RAISED, MLPPolicy
@@ -141,10 +142,7 @@ def resolve_radio(spec: str | RadioParams | None, policy: Policy) -> RadioParams
         trained_under = mlp.training.get("radio") if mlp is not None else None
         spec = trained_under if isinstance(trained_under, str) else DEFAULT_RADIO
     if spec.endswith(".json"):
-        try:
-            spec = json.loads(Path(spec).read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ExportError(f"{spec}: not a readable radio JSON file ({exc})") from None
+        spec = limits.read_json(spec, ExportError, "not a usable radio JSON file: ")
     try:
         return radio_preset(spec)
     except ValueError as exc:

@@ -7,7 +7,7 @@ import signal
 import time
 from pathlib import Path
 
-from ..cliargs import check_seed_span, output_folder, positive_int, seed
+from ..cliargs import check_seed_span, output_folder, positive_int, seed, workers
 
 
 def _interrupt_on_sigterm() -> None:
@@ -85,7 +85,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--policies", type=_names, required=True, help="comma-separated policy names")
     p.add_argument("--replicates", type=positive_int, default=30, help="seeds per pair (default 30)")
     p.add_argument("--first-seed", type=seed, default=0, help="seed of replicate 0 (default 0)")
-    p.add_argument("--workers", type=positive_int, default=None,
+    p.add_argument("--workers", type=workers, default=None,
                    help="parallel processes (default: all cores)")
     p.add_argument("--out", type=output_folder, help="output folder (default out/eval); a re-run resumes it")
     p.add_argument("--reference", default=None,
@@ -98,7 +98,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("reproduce", help="the paper's Fig. 4 experiment and a report on its claims")
     p.add_argument("--replicates", type=positive_int, default=30, help="runs per map and policy")
-    p.add_argument("--workers", type=positive_int, default=None, help="parallel processes")
+    p.add_argument("--workers", type=workers, default=None, help="parallel processes")
     p.add_argument("--out", type=output_folder,
                    help="output folder (default out/reproduce); a re-run resumes it")
     p.add_argument("--report", help="where to write the report (default OUT/reproduction.md)")
@@ -110,7 +110,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="scenarios to record (default the paper's four)")
     p.add_argument("--seeds", type=positive_int, default=8, help="recorded runs per scenario")
     p.add_argument("--policy", default="uchain-k", help="policy flown while recording")
-    p.add_argument("--workers", type=positive_int, default=None, help="parallel processes")
+    p.add_argument("--workers", type=workers, default=None, help="parallel processes")
     p.add_argument("--out", type=output_folder, help="output folder (default out/tune-kalman)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_tune_kalman)

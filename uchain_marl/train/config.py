@@ -37,7 +37,6 @@ class ConfigError(UChainError):
 
 
 #: bounds of a config's counts (docs/limits.md)
-MAX_TIMESTEPS = 10**12
 MAX_BATCH = 2**20
 MAX_GROUPS = 64
 MAX_GROUP_ENVS = 4096
@@ -300,7 +299,7 @@ def _check_eval(config: EvalConfig) -> None:
                               f"got {limits.shown(spec)}")
         _scenario(spec, {}, f"eval.scenarios[{k}]")
     _integer(config.episodes, "eval.episodes", 0, MAX_EVAL_EPISODES)
-    _integer(config.every_timesteps, "eval.every_timesteps", 0, MAX_TIMESTEPS)
+    _integer(config.every_timesteps, "eval.every_timesteps", 0, limits.MAX_TIMESTEPS)
     limits.seed(config.seed_offset, "eval.seed_offset", ConfigError)
     _choice(config.dynamics, "eval.dynamics", DYNAMICS)
     _flag(config.oracle, "eval.oracle")
@@ -314,7 +313,7 @@ def _check_teacher(teacher: TeacherConfig) -> None:
         return
     for name in ("rounds", "steps_per_round", "epochs", "batch_size"):
         _integer(getattr(teacher, name), f"teacher.{name}", 1, MAX_BATCH)
-    _integer(teacher.critic_warmup_timesteps, "teacher.critic_warmup_timesteps", 0, MAX_TIMESTEPS)
+    _integer(teacher.critic_warmup_timesteps, "teacher.critic_warmup_timesteps", 0, limits.MAX_TIMESTEPS)
     _number(teacher.learning_rate, "teacher.learning_rate", 0.0, 1.0, above=True)
     _number(teacher.log_std, "teacher.log_std", *LOG_STD_RANGE)
     from ..policies.registry import PolicyError, make_policy
@@ -327,8 +326,8 @@ def _check_teacher(teacher: TeacherConfig) -> None:
 def _check(config: TrainConfig) -> TrainConfig:
     """Every value of the config: JSON types (a bool or a string is not a number), ranges and
     the limits of :mod:`uchain_marl.limits`, and the scenarios and policies it names."""
-    _integer(config.total_timesteps, "total_timesteps", 1, MAX_TIMESTEPS)
-    _integer(config.checkpoint_every, "checkpoint_every", 1, MAX_TIMESTEPS)
+    _integer(config.total_timesteps, "total_timesteps", 1, limits.MAX_TIMESTEPS)
+    _integer(config.checkpoint_every, "checkpoint_every", 1, limits.MAX_TIMESTEPS)
     limits.seed(config.seed, "seed", ConfigError)
     _choice(config.dynamics, "dynamics", DYNAMICS)
     _integer(config.torch_threads, "torch_threads", 0, MAX_TORCH_THREADS)
