@@ -440,3 +440,15 @@ def test_train_configs_are_as_strict_as_scenarios(data, field):
 
 def test_the_shipped_training_config_still_loads():
     assert load_config("configs/ppo-train.json").total_timesteps > 0
+
+
+def test_batched_seeds_past_the_largest_are_a_value_error():
+    from uchain_marl.sim.core import ChainSim
+
+    sim = ChainSim(parse_scenario(TINY), 3, dynamics="centerline")
+    with pytest.raises(ValueError, match="seed: .* pass 2\\*\\*63 - 1"):
+        sim.reset(limits.MAX_SEED - 1)
+    with pytest.raises(ValueError, match="seed: seeds must be integers"):
+        sim.reset(2**63)
+    sim.reset(limits.MAX_SEED - 2)
+    assert sim.step_count.tolist() == [0, 0, 0]

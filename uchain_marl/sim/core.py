@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import limits
 from . import rng as crng
 from .kalman import kalman_step
 from .observation import (
@@ -206,8 +207,15 @@ class ChainSim:
         b = self.batch_size
         if seed is None:
             seed = self.scenario.seed
-        seeds = np.asarray(seed, dtype=np.int64)
+        try:
+            seeds = np.asarray(seed, dtype=np.int64)
+        except (OverflowError, TypeError, ValueError):
+            raise ValueError(f"seed: seeds must be integers in [0, 2**63 - 1], "
+                             f"got {limits.shown(seed)}") from None
         if seeds.ndim == 0:
+            if int(seeds) > limits.MAX_SEED - (b - 1):
+                raise ValueError(f"seed: {int(seeds)} and the next {b - 1} seeds (one per "
+                                 f"environment) pass 2**63 - 1")
             seeds = seeds + np.arange(b)
         if seeds.shape != (b,):
             raise ValueError(f"seed: expected one seed or {b}, got shape {seeds.shape}")
