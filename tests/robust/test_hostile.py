@@ -346,13 +346,13 @@ def npz_with(tmp_path, **arrays):
 
 
 @pytest.mark.parametrize("arrays, needle", [
-    ({"w0": np.zeros((64, 26), np.float32)}, r"layers\[0\].weight 'w0': expected shape \(out, 27\)"),
-    ({"b1": np.zeros(63, np.float32)}, r"layers\[1\].bias 'b1': expected shape \(64,\)"),
+    ({"w0": np.zeros((64, 26), np.float32)}, r"layers\[0\].weight 'w0': expected a weight of shape \(out, 27\)"),
+    ({"b1": np.zeros(63, np.float32)}, r"layers\[1\].bias 'b1': expected a bias of shape \(64,\)"),
     ({"w1": np.zeros((64, 64), np.int32)}, "expected float32 or float64"),
     ({"w1": np.zeros((64, 64), np.complex64)}, "expected float32 or float64"),
     ({"w2": np.zeros((2, 64), np.float32), "b2": np.zeros(2, np.float32)},
      "the last layer must have one output"),
-    ({"w0": np.zeros((64, 27, 1), np.float32)}, r"layers\[0\].weight 'w0': expected shape"),
+    ({"w0": np.zeros((64, 27, 1), np.float32)}, r"layers\[0\].weight 'w0': expected a weight of shape"),
     ({"w1": np.full((64, 64), np.nan, np.float32)}, "NaN"),
 ])
 def test_weights_are_checked_against_the_layer_chain(tmp_path, arrays, needle):

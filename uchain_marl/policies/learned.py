@@ -455,7 +455,7 @@ def _read_weights(weights_path: Path, layer_specs: list[dict], input_width: int)
                     expected = (out, width) if key == "weight" else (arrays[0].shape[0],)
                     if shape != expected or not 1 <= shape[0] <= limits.MAX_POLICY_WIDTH:
                         wanted = f"(out, {width})" if key == "weight" else str(expected)
-                        raise PolicyError(f"{where}: expected shape {wanted} with out in "
+                        raise PolicyError(f"{where}: expected a {key} of shape {wanted} with out in "
                                           f"[1, {limits.MAX_POLICY_WIDTH}], the file has {shape}")
                     arrays.append(_read_member(zf, member, where))
                 layers.append((*arrays, spec["activation"]))
