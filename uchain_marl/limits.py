@@ -164,6 +164,14 @@ def check_name(value: Any, where: str, error: type[ValueError]) -> str:
     return value
 
 
+def safe_name(label: str, fallback: str) -> str:
+    """A name matching NAME_PATTERN made from ``label`` (a file's stem): characters outside the
+    set become "_", the ends lose ".", "_" and "-", and it is cut to MAX_NAME_CHARS; ``fallback``
+    when nothing is left."""
+    name = re.sub(r"[^A-Za-z0-9_.-]", "_", label).strip("._-")[:MAX_NAME_CHARS].rstrip("._-")
+    return name or fallback
+
+
 def text(value: Any, where: str, error: type[ValueError]) -> str:
     """A free-text field: a string of at most MAX_TEXT_CHARS characters."""
     if not isinstance(value, str) or len(value) > MAX_TEXT_CHARS:

@@ -346,7 +346,8 @@ def npz_with(tmp_path, **arrays):
 
 
 @pytest.mark.parametrize("arrays, needle", [
-    ({"w0": np.zeros((64, 26), np.float32)}, r"layers\[0\].weight 'w0': expected a weight of shape \(out, 27\)"),
+    ({"w0": np.zeros((64, 26), np.float32)},
+     r"layers\[0\].weight 'w0': expected a weight of shape \(out, 27\)"),
     ({"b1": np.zeros(63, np.float32)}, r"layers\[1\].bias 'b1': expected a bias of shape \(64,\)"),
     ({"w1": np.zeros((64, 64), np.int32)}, "expected float32 or float64"),
     ({"w1": np.zeros((64, 64), np.complex64)}, "expected float32 or float64"),
@@ -452,3 +453,10 @@ def test_batched_seeds_past_the_largest_are_a_value_error():
         sim.reset(2**63)
     sim.reset(limits.MAX_SEED - 2)
     assert sim.step_count.tolist() == [0, 0, 0]
+
+
+def test_a_policy_without_a_name_takes_a_safe_one_from_its_file(tmp_path):
+    description = json.loads(shipped(tmp_path).read_text())
+    del description["name"]
+    path = write(tmp_path / "_my policy (v2)!.json", description)
+    assert load_policy(path).name == "my_policy__v2"

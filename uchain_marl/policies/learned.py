@@ -565,7 +565,7 @@ def load_policy(path: str | Path, name: str | None = None) -> MLPPolicy:
 def _default_name(json_path: Path) -> str:
     """The name of a description that gives none: its file's (or folder's) stem, made safe."""
     stem = json_path.parent.name if json_path.name == "policy.json" else json_path.stem
-    return limits.path_component(stem)[:limits.MAX_NAME_CHARS].rstrip("._-") or SHIPPED_NAME
+    return limits.safe_name(stem, "policy")
 
 
 def shipped_policy_path() -> Path:

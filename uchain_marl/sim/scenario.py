@@ -227,9 +227,7 @@ def _widths(spec: Any, source: str) -> float | list:
 
 def _default_name(source: str) -> str:
     """The name of a scenario that gives none: its file's stem, made a safe name."""
-    if source == "<dict>":
-        return "scenario"
-    return limits.path_component(Path(source).stem)[:limits.MAX_NAME_CHARS].rstrip(".-_") or "scenario"
+    return "scenario" if source == "<dict>" else limits.safe_name(Path(source).stem, "scenario")
 
 
 def parse_scenario(data: Any, source: str = "<dict>") -> Scenario:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import limits
 from ..errors import UChainError
 from ..sim.observation import OBS_SIZE
 
@@ -65,7 +66,8 @@ def import_sb3_zip(zip_path: str | Path, out: str | Path, vecnormalize_path: str
     else:
         obs_rms = _IdentityStats()
         clip_obs, epsilon = DEFAULT_CLIP_OBS, DEFAULT_EPSILON
-    policy = policy_from_model(model, obs_rms, clip_obs, epsilon, name or zip_path.stem,
+    policy = policy_from_model(model, obs_rms, clip_obs, epsilon,
+                               name or limits.safe_name(zip_path.stem, "policy"),
                                training={"imported_from": str(zip_path)})
     return policy.save(out)
 
