@@ -11,6 +11,7 @@ exit code other than 0 and 2, an exit 2 without exactly one error line, or takes
 
 import argparse
 import collections
+import os
 import sys
 import tempfile
 import time
@@ -46,6 +47,7 @@ def main() -> int:
     print("| class | cases | exit codes seen | slowest case (s) | slowest command line |")
     print("|---|---|---|---|---|")
     with tempfile.TemporaryDirectory(prefix="uchain-fuzz-") as folder:
+        os.chdir(folder)  # a relative path in a case lands in the temporary folder
         runner = CaseRunner(folder)
         for kind in args.classes.split(","):
             started = time.perf_counter()

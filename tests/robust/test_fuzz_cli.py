@@ -20,7 +20,13 @@ CASE_DEADLINE = timedelta(seconds=10)
 
 @pytest.fixture(scope="module")
 def runner(tmp_path_factory):
-    return CaseRunner(tmp_path_factory.mktemp("fuzz"))
+    """The case runner, with the working folder inside its temporary folder (a relative path
+    in a case lands there)."""
+    folder = tmp_path_factory.mktemp("fuzz")
+    before = os.getcwd()
+    os.chdir(folder)
+    yield CaseRunner(folder)
+    os.chdir(before)
 
 
 @pytest.mark.parametrize("kind", CLASSES)

@@ -188,7 +188,8 @@ def policy_files(draw: st.DrawFn) -> tuple[Any, dict[str, np.ndarray]]:
 
 # -------------------------------------------------------------------- flags
 def _flag_values(valid: list[str]) -> st.SearchStrategy:
-    return st.one_of(st.sampled_from(valid), st.sampled_from(HOSTILE_FLAG_VALUES), st.text(max_size=6))
+    drawn = [st.sampled_from(valid)] if valid else []
+    return st.one_of(*drawn, st.sampled_from(HOSTILE_FLAG_VALUES), st.text(max_size=6))
 
 
 #: flag -> valid values of the commands run to the end ("{tiny}" and "{out}" filled in per case)
@@ -219,7 +220,12 @@ def flag_lines(draw: st.DrawFn) -> list[str]:
     if command in RUN_FLAGS:
         flags = RUN_FLAGS[command]
         for flag in sorted(flags):
-            argv += [flag, draw(_flag_values(flags[flag]))]
+            if flag == "--out":  # always under the case's folder: a run writes nowhere else
+                value = draw(st.one_of(st.sampled_from(flags[flag]),
+                                       _flag_values([]).map(lambda text: "{out}/" + text)))
+            else:
+                value = draw(_flag_values(flags[flag]))
+            argv += [flag, value]
     else:
         chosen = draw(st.lists(st.sampled_from(SERVE_FLAGS[command]), min_size=1, unique=True))
         argv += [chosen[0], draw(st.sampled_from(HOSTILE_FLAG_VALUES))]
