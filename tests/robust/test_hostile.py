@@ -199,6 +199,16 @@ def test_the_sweep_finds_the_same_first_crossing_as_every_pair():
     assert brute > 100  # the random polylines do cross
 
 
+def test_the_swept_enclosure_check_agrees_with_the_parity_ray():
+    rng = np.random.default_rng(1)
+    for _ in range(40):
+        tunnel = tunnel_module.random_tunnel(rng)
+        points = np.concatenate([tunnel.points_m, tunnel.polygon(), rng.uniform(-5, 60, size=(200, 2))])
+        expected = tunnel_module.TunnelBatch([tunnel]).inside(points[None])[0]
+        assert expected.any() and not expected.all()
+        np.testing.assert_array_equal(tunnel_module._enclosed(points, tunnel.polygon_edges()), expected)
+
+
 def test_a_tunnel_of_the_most_centerline_points_loads():
     k = np.arange(limits.MAX_CENTERLINE_POINTS)
     centerline = np.stack([0.5 * k, 0.3 * np.sin(0.2 * k)], axis=1).tolist()

@@ -40,6 +40,9 @@ INSIDE_RAY_DIRECTION = (0.6, 0.8)
 INSIDE_RAY_LENGTH_M = 1e6
 #: A ray whose direction's cross product with a wall is below this is parallel to it.
 RAY_PARALLEL_EPS = 1e-12
+#: Slack of the enclosure check's sweep across the parity ray, metres: edges within it of a
+#: probe's line stay candidates (far above the rounding of the exact test).
+ENCLOSURE_MARGIN_M = 1e-6
 
 
 class TunnelError(UChainError):
@@ -178,7 +181,7 @@ class Tunnel:
                               "or two parts of the tunnel overlap)")
         # every vertex and segment midpoint of the centerline must be in the free space
         probes = np.concatenate([self.points_m, (self.points_m[:-1] + self.points_m[1:]) / 2])
-        if not TunnelBatch([self]).inside(probes[None]).all():
+        if not _enclosed(probes, self.polygon_edges()).all():
             raise TunnelError("tunnel: the walls do not enclose the centerline (widths changing "
                               "too much at a turn)")
 
@@ -427,16 +430,7 @@ class TunnelBatch:
         else:
             rows = np.repeat(np.arange(b), k * r)
             corners = self.edges.reshape(self.edges.shape[0], -1, 4).transpose(2, 1, 0)[:, :, rows]
-        e0x, e0y, e1x, e1y = corners
-        edx, edy = e1x - e0x, e1y - e0y
-        dx, dy = qx - ox, qy - oy
-        diffx, diffy = e0x - ox, e0y - oy
-        straddles = (dx * diffy - dy * diffx > 0) != (dx * (e1y - oy) - dy * (e1x - ox) > 0)
-        # straddling ends make the denominator non-zero
-        denom = np.where(straddles, dx * edy - dy * edx, 1.0)
-        t = (diffx * edy - diffy * edx) / denom
-        hit = straddles & (t > 0) & (t < 1)
-        return np.where(hit, t, np.inf).T.reshape(b, k, r, -1)
+        return _crossing_t(ox, oy, qx, qy, *corners).T.reshape(b, k, r, -1)
 
     def obstruction(self, p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Walls crossed and length inside rock of the segments p -> q.
@@ -455,6 +449,52 @@ class TunnelBatch:
         frac_rock = np.where(interval_inside, 0.0, widths).sum(-1)
         length = np.linalg.norm(q - p, axis=-1)
         return count, frac_rock * length
+
+
+def _crossing_t(ox: np.ndarray, oy: np.ndarray, qx: np.ndarray, qy: np.ndarray, e0x: np.ndarray,
+                e0y: np.ndarray, e1x: np.ndarray, e1y: np.ndarray) -> np.ndarray:
+    """Where segments o->q cross edges e0->e1 (coordinate arrays, broadcast together): the
+    parameter along o->q in (0, 1), else inf (the rule of TunnelBatch._crossing_params)."""
+    edx, edy = e1x - e0x, e1y - e0y
+    dx, dy = qx - ox, qy - oy
+    diffx, diffy = e0x - ox, e0y - oy
+    straddles = (dx * diffy - dy * diffx > 0) != (dx * (e1y - oy) - dy * (e1x - ox) > 0)
+    # straddling ends make the denominator non-zero
+    denom = np.where(straddles, dx * edy - dy * edx, 1.0)
+    t = (diffx * edy - diffy * edx) / denom
+    hit = straddles & (t > 0) & (t < 1)
+    return np.where(hit, t, np.inf)
+
+
+def _enclosed(points: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Whether each point (P, 2) lies inside the polygon of ``edges`` (E, 2, 2): the parity of
+    TunnelBatch.inside's ray, tested only against the edges that reach across the ray's line.
+
+    Edges are swept by their extent across the ray (sorted by their low end, each point
+    takes those whose low end lies within the longest extent below it); an edge the ray
+    can cross straddles its line, so the others never count. ENCLOSURE_MARGIN_M keeps an
+    edge whose end lies on the line among the candidates, for the exact rule to decide.
+    """
+    direction = np.asarray(INSIDE_RAY_DIRECTION)
+    across = np.array([-direction[1], direction[0]])
+    level = edges @ across  # (E, 2): each end's offset across the ray's direction
+    low, high = level.min(axis=1) - ENCLOSURE_MARGIN_M, level.max(axis=1) + ENCLOSURE_MARGIN_M
+    order = np.argsort(low, kind="stable")
+    sorted_low = low[order]
+    offset = points @ across
+    first = np.searchsorted(sorted_low, offset - (high - low).max(), side="left")
+    last = np.searchsorted(sorted_low, offset, side="right")
+    counts = last - first
+    point = np.repeat(np.arange(len(points)), counts)
+    rank = first[point] + np.arange(len(point)) - np.repeat(np.cumsum(counts) - counts, counts)
+    edge = order[rank]
+    keep = high[edge] >= offset[point]
+    point, edge = point[keep], edge[keep]
+    origin = points[point]
+    end = origin + direction * INSIDE_RAY_LENGTH_M
+    t = _crossing_t(origin[:, 0], origin[:, 1], end[:, 0], end[:, 1],
+                    edges[edge, 0, 0], edges[edge, 0, 1], edges[edge, 1, 0], edges[edge, 1, 1])
+    return np.bincount(point[np.isfinite(t)], minlength=len(points)) % 2 == 1
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
