@@ -55,6 +55,7 @@ def main() -> int:
                 outcomes = fuzz_class(runner, kind, args.examples, args.deadline_s, args.seed)
             except Exception as exc:  # hypothesis re-raises the shrunk failing case
                 print(f"| {kind} | FAILED | {type(exc).__name__}: {str(exc).splitlines()[0][:200]} | | |")
+                print(f"{kind}: {type(exc).__name__}: {exc}", file=sys.stderr)
                 failed = True
                 continue
             codes = collections.Counter(o.code for o in outcomes)

@@ -98,8 +98,12 @@ def shown(value: Any) -> str:
 
 
 def one_line(message: str) -> str:
-    """``message`` on one line: carriage returns and line feeds (from names in it) escaped."""
-    return message.replace("\r", "\\r").replace("\n", "\\n")
+    """``message`` on one line: every character that is not printable (line feeds, carriage
+    returns, the other line separators, control characters, from names in it) escaped as
+    Python would write it in a string literal."""
+    if message.isprintable():
+        return message
+    return "".join(ch if ch.isprintable() else ch.encode("unicode_escape").decode("ascii") for ch in message)
 
 
 def key_text(key: Any) -> str:

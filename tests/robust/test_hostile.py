@@ -470,3 +470,10 @@ def test_a_policy_without_a_name_takes_a_safe_one_from_its_file(tmp_path):
     del description["name"]
     path = write(tmp_path / "_my policy (v2)!.json", description)
     assert load_policy(path).name == "my_policy__v2"
+
+
+@pytest.mark.parametrize("separator", ["\n", "\r", "\x0b", "\x1c", "\x85", "\u2028"])
+def test_error_lines_stay_one_line_whatever_separator_a_name_holds(capsys, tmp_path, separator):
+    argv = ["simulate", "--scenario", f"a{separator}b", "--out", tmp_path / "o"]
+    line = assert_one_line_exit_2(capsys, argv, "no such scenario")
+    assert line.isprintable()

@@ -288,9 +288,12 @@ def check_schedule(schedule: Any, where: str) -> dict | None:
         value = schedule.get(key, default)
         if value is None:
             return None
-        checked = limits.number(value, f"{where}: schedule.{key}", PolicyError)
-        if not ok(checked):
-            raise PolicyError(f"{where}: schedule.{key}: must be a number {rule}, got {value!r}")
+        try:
+            checked = limits.number(value, f"{where}: schedule.{key}", PolicyError)
+        except PolicyError:  # not a finite JSON number: the same message as a value out of range
+            checked = None
+        if checked is None or not ok(checked):
+            raise PolicyError(f"{where}: schedule.{key}: must be a number {rule}, got {limits.shown(value)}")
         return checked
 
     momentum = number("momentum", 0.0, lambda v: 0.0 <= v < 1.0, "in [0, 1)")
