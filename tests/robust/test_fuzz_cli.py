@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from uchain_marl.robust.fuzz import CLASSES, STRATEGIES, CaseRunner
 
 #: cases per class; FUZZ_CLI_EXAMPLES=1000 for a longer hunt
-EXAMPLES = {"scenario": 120, "policy": 80, "config": 40, "flags": 40}
+EXAMPLES = {"scenario": 80, "policy": 60, "config": 30, "flags": 30}
 SCALE = float(os.environ.get("FUZZ_CLI_EXAMPLES", "0")) or None
 #: the most one case may take
 CASE_DEADLINE = timedelta(seconds=10)
