@@ -14,8 +14,8 @@ Four classes of cases, each run through :func:`uchain_marl.cli.main` in-process:
 ``flags``
     ``uchain simulate`` and ``uchain eval`` on a two-second scenario with each flag drawn
     from valid and hostile values, and ``uchain sim-crazyflie`` / ``uchain fly`` with at
-    least one hostile value (those commands serve or fly until stopped when every value
-    is valid).
+    least one value every flag refuses (those commands serve or fly until stopped when
+    every value is valid).
 
 Every case must end with exit code 0, or 2 and exactly one line on stderr holding
 "error:"; an exception out of main() (a traceback) fails it. ``tests/robust/test_fuzz_cli.py``
@@ -60,11 +60,13 @@ HOSTILE_SCALARS = (
     math.inf, -math.inf, "", "1.5", "true", "../../escape", "/abs", "a\nb", "a\0b", "*/ x /*",
     "x" * 5000, "\u00e9\u202e", [], {}, [[]], [True, False], {"preset": {"preset": "paper"}},
 )
-#: command-line values that no flag should take without a one-line refusal
-HOSTILE_FLAG_VALUES = (
-    "-1", str(2**63), "9" * 5000, "nan", "inf", "-inf", "1e999", "", " ", "0x10", "1e-400",
-    "-0", "\n", "../x", "a" * 300, "\u0661\u0662", "1.5",
+#: command-line values every number flag refuses
+REFUSED_FLAG_VALUES = (
+    "-1", "9" * 5000, "nan", "inf", "-inf", "1e999", "", " ", "0x10", "1e-400", "\n", "../x", "a" * 300,
 )
+#: command-line values at the edges: refused by some flags, taken by others ("-0" and Arabic
+#: digits read as integers, 2**63 as a float)
+HOSTILE_FLAG_VALUES = (*REFUSED_FLAG_VALUES, str(2**63), "-0", "\u0661\u0662", "1.5")
 
 json_scalars = st.one_of(
     st.sampled_from(HOSTILE_SCALARS), st.integers(), st.floats(), st.text(max_size=12),
@@ -201,7 +203,7 @@ RUN_FLAGS = {
              "--replicates": ["1"], "--first-seed": ["0", str(MAX_SEED)], "--workers": ["1"],
              "--dynamics": ["centerline"], "--out": ["{out}", "{file}"]},
 }
-#: flags of the commands that serve or fly until stopped: at least one gets a hostile value
+#: flags of the commands that serve or fly until stopped: the first drawn gets a refused value
 SERVE_FLAGS = {
     "sim-crazyflie": ("--seed", "--base-port", "--time-scale"),
     "fly": ("--seed", "--duration", "--connect-timeout", "--log-period-ms"),
@@ -228,7 +230,7 @@ def flag_lines(draw: st.DrawFn) -> list[str]:
             argv += [flag, value]
     else:
         chosen = draw(st.lists(st.sampled_from(SERVE_FLAGS[command]), min_size=1, unique=True))
-        argv += [chosen[0], draw(st.sampled_from(HOSTILE_FLAG_VALUES))]
+        argv += [chosen[0], draw(st.sampled_from(REFUSED_FLAG_VALUES))]
         for flag in chosen[1:]:
             argv += [flag, draw(st.one_of(st.sampled_from(["0", "1", "10"]),
                                           st.sampled_from(HOSTILE_FLAG_VALUES)))]
