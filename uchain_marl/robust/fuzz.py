@@ -29,6 +29,7 @@ import io
 import itertools
 import json
 import math
+import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,6 +46,8 @@ from ..sim.scenario import load_scenario, preset_names
 from ..train.config import TrainConfig
 
 CLASSES = ("scenario", "policy", "config", "flags")
+#: a case still running after this long is a hang (the fuzz's per-case deadline is shorter)
+CASE_TIMEOUT_S = 60.0
 #: the scenario the flag cases fly: two seconds, two relays, the fast dynamics
 TINY_SCENARIO = {
     "name": "fuzz-tiny",
@@ -91,15 +94,26 @@ class Outcome:
 
 
 def run_cli(kind: str, argv: list[str]) -> Outcome:
-    """Run ``uchain ARGV`` in-process and check its ending (AssertionError if it is wrong);
-    an exception out of main() propagates, as a traceback would end the command."""
+    """Run ``uchain ARGV`` in-process and check its ending (AssertionError if it is wrong, or
+    if it has not ended after CASE_TIMEOUT_S: a hang); an exception out of main() propagates,
+    as a traceback would end the command. Needs the main thread (SIGALRM)."""
     out, err = io.StringIO(), io.StringIO()
     started = time.perf_counter()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = main(argv)
-        except SystemExit as exc:  # argparse's usage errors
-            code = exc.code if isinstance(exc.code, int) else 2
+
+    def hung(signum: int, frame: Any) -> None:
+        raise AssertionError(f"no end within {CASE_TIMEOUT_S:g} s for {_shown(argv)}")
+
+    previous = signal.signal(signal.SIGALRM, hung)
+    signal.setitimer(signal.ITIMER_REAL, CASE_TIMEOUT_S)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main(argv)
+            except SystemExit as exc:  # argparse's usage errors
+                code = exc.code if isinstance(exc.code, int) else 2
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
     outcome = Outcome(kind, argv, code, err.getvalue().splitlines(), time.perf_counter() - started)
     if code not in (0, 2):
         raise AssertionError(f"exit code {code} for {_shown(argv)}: {outcome.stderr[-3:]}")
