@@ -13,9 +13,10 @@ import numpy as np
 import onnx
 import pytest
 
+from tests.random_policy import random_mlp
 from uchain_marl.deploy import codegen
 from uchain_marl.deploy.codegen import CodegenError, c_float, c_identifier, c_int, c_string, plain_text
-from uchain_marl.deploy.export import ExportError, add_export_parser, export_policy, random_mlp
+from uchain_marl.deploy.export import ExportError, add_export_parser, export_policy
 from uchain_marl.policies.uchain import UChainPolicy
 
 CC = shutil.which("gcc")

@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from uchain_marl.deploy.export import export_policy, random_mlp
+from tests.random_policy import random_mlp
+from uchain_marl.deploy.export import export_policy
 
 FIRMWARE = os.environ.get("CRAZYFLIE_BASE")
 pytestmark = pytest.mark.skipif(

@@ -71,7 +71,7 @@ def test_procedural_serpentines_are_seeded_and_keep_thin_rock_between_legs():
 
 def test_the_procedural_preset_draws_a_new_serpentine_per_seed():
     scenario = load_scenario("serpentine-random")
-    first, second = (scenario.make_tunnel(np.random.default_rng(s)) for s in (1, 2))
+    first, second = (scenario.tunnel_for_seed(s) for s in (1, 2))
     assert not np.array_equal(first.points_m, second.points_m)
     for tunnel in (first, second):
         assert tunnel.length_m >= scenario.head.reach_m

@@ -77,7 +77,11 @@ def make_policy(spec: str | Policy) -> Policy:
         return spec
     if spec in POLICIES:
         return POLICIES[spec].make()
-    if Path(spec).exists():
+    try:
+        found = Path(spec).exists()
+    except (OSError, ValueError) as exc:  # a name too long, a NUL byte
+        raise PolicyError(f"{spec[:60]!r}: not a policy name nor a usable path ({exc})") from None
+    if found:
         return _resolve(LOAD_FILE_FACTORY)(spec)
     close = difflib.get_close_matches(spec, list(POLICIES), n=1)
     hint = f" (did you mean {close[0]!r}?)" if close else ""
