@@ -19,6 +19,7 @@ from datetime import timedelta
 
 from hypothesis import HealthCheck, given, seed, settings
 
+from uchain_marl.cli import main as uchain_main
 from uchain_marl.robust.fuzz import CLASSES, STRATEGIES, CaseRunner, Outcome
 
 
@@ -48,7 +49,7 @@ def main() -> int:
     print("|---|---|---|---|---|")
     with tempfile.TemporaryDirectory(prefix="uchain-fuzz-") as folder:
         os.chdir(folder)  # a relative path in a case lands in the temporary folder
-        runner = CaseRunner(folder)
+        runner = CaseRunner(folder, uchain_main)
         for kind in args.classes.split(","):
             started = time.perf_counter()
             try:

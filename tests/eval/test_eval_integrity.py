@@ -266,7 +266,9 @@ def test_outputs_get_the_usual_file_mode(tiny_file, tmp_path, capsys):
 def test_an_output_that_is_a_file_is_refused(tiny_file, tmp_path, capsys):
     out = tmp_path / "taken"
     out.write_text("mine")
-    assert main(eval_args(tiny_file, out, "uchain-k")) == 2
+    with pytest.raises(SystemExit) as refused:  # a bad --out is an argument error
+        main(eval_args(tiny_file, out, "uchain-k"))
+    assert refused.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not a folder" in err[0] and out.read_text() == "mine"
 

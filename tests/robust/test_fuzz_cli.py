@@ -9,6 +9,7 @@ from datetime import timedelta
 import pytest
 from hypothesis import HealthCheck, given, settings
 
+from uchain_marl.cli import main
 from uchain_marl.robust.fuzz import CLASSES, STRATEGIES, CaseRunner
 
 #: cases per class; FUZZ_CLI_EXAMPLES=1000 for a longer hunt
@@ -25,7 +26,7 @@ def runner(tmp_path_factory):
     folder = tmp_path_factory.mktemp("fuzz")
     before = os.getcwd()
     os.chdir(folder)
-    yield CaseRunner(folder)
+    yield CaseRunner(folder, main)
     os.chdir(before)
 
 

@@ -83,8 +83,8 @@ def test_the_procedural_preset_draws_a_new_serpentine_per_seed():
     ({"layout": "spiral"}, "tunnel.procedural.layout", "one of"),
     ({"layout": "serpentine", "n_segments": [2, 3]}, "tunnel.procedural.n_segments", "not a key"),
     ({"layout": "serpentine", "rock_m": [0.5, 0.1]}, "tunnel.procedural.rock_m", "above high"),
-    ({"layout": "serpentine", "legs": [2, 100]}, "tunnel.procedural.legs", "at most"),
-    ({"layout": "serpentine", "legs": [2.5, 3]}, "tunnel.procedural.legs", "integers"),
+    ({"layout": "serpentine", "legs": [2, 100]}, "tunnel.procedural.legs", r"integer in \[1, 64\]"),
+    ({"layout": "serpentine", "legs": [2.5, 3]}, "tunnel.procedural.legs", "must be an integer"),
     ({"layout": "corridor", "leg_m": [2, 3]}, "tunnel.procedural.leg_m", "not a key"),
 ])
 def test_bad_procedural_layouts_name_the_field(procedural, field, detail):

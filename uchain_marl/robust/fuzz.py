@@ -1,6 +1,7 @@
 """Fuzzing the command line with hostile input (needs hypothesis, the ``test`` extra).
 
-Four classes of cases, each run through :func:`uchain_marl.cli.main` in-process:
+Four classes of cases, each run in-process through the command line's entry point
+(:func:`uchain_marl.cli.main`, handed in by the caller: a library module does not import the CLI):
 
 ``scenario``
     a preset (with or without faults) with one field replaced by a hostile value or
@@ -31,6 +32,7 @@ import json
 import math
 import signal
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,7 +40,6 @@ from typing import Any
 import numpy as np
 from hypothesis import strategies as st
 
-from ..cli import main
 from ..limits import MAX_SEED
 from ..policies.learned import shipped_policy_path
 from ..sim.faults import FAULT_FIELDS, FAULT_KINDS
@@ -93,7 +94,7 @@ class Outcome:
     seconds: float
 
 
-def run_cli(kind: str, argv: list[str]) -> Outcome:
+def run_cli(kind: str, argv: list[str], main: Callable[[list[str]], int]) -> Outcome:
     """Run ``uchain ARGV`` in-process and check its ending (AssertionError if it is wrong, or
     if it has not ended after CASE_TIMEOUT_S: a hang); an exception out of main() propagates,
     as a traceback would end the command. Needs the main thread (SIGALRM)."""
@@ -255,8 +256,10 @@ def flag_lines(draw: st.DrawFn) -> list[str]:
 class CaseRunner:
     """Writes each case's files under ``folder`` (a fresh sub-folder per case) and runs it."""
 
-    def __init__(self, folder: Path):
+    def __init__(self, folder: Path, main: Callable[[list[str]], int]):
         self.folder = Path(folder)
+        #: the command line's entry point, ``uchain_marl.cli.main``
+        self.main = main
         self.count = 0
         self.tiny = self.folder / "tiny.json"
         self.tiny.write_text(json.dumps(TINY_SCENARIO))
@@ -272,12 +275,12 @@ class CaseRunner:
     def scenario(self, data: Any) -> Outcome:
         path = self._case_folder() / "scenario.json"
         path.write_text(json.dumps(data))
-        return run_cli("scenario", ["validate", "--scenario", str(path)])
+        return run_cli("scenario", ["validate", "--scenario", str(path)], self.main)
 
     def config(self, data: Any) -> Outcome:
         path = self._case_folder() / "config.json"
         path.write_text(json.dumps(data))
-        return run_cli("config", ["validate", "--config", str(path)])
+        return run_cli("config", ["validate", "--config", str(path)], self.main)
 
     def policy(self, files: tuple[Any, dict[str, np.ndarray]]) -> Outcome:
         description, arrays = files
@@ -285,7 +288,7 @@ class CaseRunner:
         np.savez(folder / "ppo.npz", **arrays)
         path = folder / "ppo.json"
         path.write_text(json.dumps(description))
-        return run_cli("policy", ["validate", "--policy", str(path)])
+        return run_cli("policy", ["validate", "--policy", str(path)], self.main)
 
     def flags(self, argv: list[str]) -> Outcome:
         out = self._case_folder() / "out"
@@ -295,7 +298,7 @@ class CaseRunner:
             for key, value in fill.items():
                 arg = arg.replace(key, value)
             line.append(arg)
-        return run_cli("flags", line)
+        return run_cli("flags", line, self.main)
 
 
 #: the strategy and the runner method of each class

@@ -24,7 +24,6 @@ Each role has its numpy step, its C emitter (statements for the generated
 from __future__ import annotations
 
 import dataclasses
-import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -32,6 +31,7 @@ from typing import Any, ClassVar, Self
 
 import numpy as np
 
+from .. import limits
 from ..errors import UChainError
 from ..sim.radio import RadioParams
 from .emit import OnnxGraph
@@ -78,11 +78,14 @@ class Stage(ABC):
             if value is None and f.default is None:
                 continue
             rule: Rule = f.metadata["rule"]
-            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) \
-                    or not rule.holds(value):
-                text = rule.text + (" or null" if f.default is None else "")
-                raise ScheduleError(f"{f.name}: must be a number {text}, got {value!r}")
-            object.__setattr__(self, f.name, float(value))
+            text = rule.text + (" or null" if f.default is None else "")
+            try:  # a JSON number (not a bool), finite as a float (a huge integer is not)
+                checked = limits.number(value, f.name, ScheduleError)
+            except ScheduleError:
+                checked = None
+            if checked is None or not rule.holds(checked):
+                raise ScheduleError(f"{f.name}: must be a number {text}, got {limits.shown(value)}")
+            object.__setattr__(self, f.name, checked)
         switch = dataclasses.fields(self)[0].name
         if _is_off(getattr(self, switch), self.OFF_JSON.get(switch)):
             raise ScheduleError(f"{switch}: {getattr(self, switch)!r} switches the {self.TITLE} off; "
