@@ -132,3 +132,43 @@ def test_env_trace_matches_runner_for_the_same_seed_and_policy():
     trace = env.trace()
     for key in ("position_m", "link_true_db", "link_raw_db", "link_filtered_db", "status"):
         np.testing.assert_array_equal(trace[key], reference[key], err_msg=key)
+
+
+def test_infos_hold_numbers_of_one_type_per_key_inf_where_undefined():
+    """Every info value is a float, the same keys for every relay at every step."""
+    from uchain_marl.envs.state import INFO_KEYS
+
+    env = uchain_v0.parallel_env(scenario="paper-explore", max_cycles=220)  # relay_1 leaves at ~200
+    _, info = env.reset(seed=2)
+    seen_flying = False
+    for _ in range(219):
+        for agent in env.possible_agents:
+            assert tuple(info[agent]) == INFO_KEYS
+            assert all(type(v) is float for v in info[agent].values()), info[agent]
+            flying = info[agent]["flying"] == 1.0
+            seen_flying |= flying
+            links = (info[agent]["link_front_true_db"], info[agent]["link_back_true_db"])
+            assert all(np.isinf(links)) != flying
+        _, _, _, _, info = env.step({a: np.array([1.0]) for a in env.agents})
+    assert seen_flying  # the base launched a relay within the episode
+
+
+def test_state_holds_true_links_positions_and_statuses():
+    from uchain_marl.envs.state import state_fields
+
+    env = uchain_v0.parallel_env(scenario="paper-a", max_cycles=5)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step({a: np.array([0.0]) for a in env.agents})
+    state = env.state()
+    assert env.state_space.contains(state)
+    field = dict(zip(state_fields(len(env.possible_agents)), state.tolist(), strict=True))
+    length_m = env.sim.tunnels.length[0]
+    for agent in env.possible_agents:
+        assert field[f"{agent}_position"] == pytest.approx(info[agent]["position_m"] / length_m)
+        assert field[f"{agent}_back_link"] == pytest.approx((info[agent]["link_back_true_db"] - 60) / 10,
+                                                            abs=1e-5)
+        assert field[f"{agent}_back_link_valid"] == 1.0 and field[f"{agent}_flying"] == 1.0
+        assert field[f"{agent}_ground"] == 0.0
+    assert field["head_back_link"] == pytest.approx((info["relay_1"]["link_front_true_db"] - 60) / 10,
+                                                    abs=1e-5)
+    assert field["time"] == pytest.approx(env.sim.t[0] / env.scenario.duration_s)

@@ -30,6 +30,7 @@ from .reward import (
     reward_weights,
     team_reward,
 )
+from .state import global_state, relay_infos, state_space
 
 
 class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
@@ -78,8 +79,23 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
 
     ## Episode End
     Truncation after ``duration_s`` of simulated time (``max_cycles`` steps);
-    no termination. ``infos`` carry the true link RSSI, positions and the
-    bottleneck; ``env.trace()`` returns the episode's trace for the harness.
+    no termination. ``env.trace()`` returns the episode's trace for the harness.
+
+    ## Infos
+    Every relay's info holds the same keys (``uchain_marl.envs.state.INFO_KEYS``),
+    each a float: ``position_m`` (along the tunnel), ``x_m``, ``y_m``,
+    ``flying`` (1.0 or 0.0), ``link_front_true_db`` and ``link_back_true_db``
+    (true RSSI of its links, +inf while the relay is not flying: NaN would
+    be unequal to itself),
+    ``bottleneck_db`` (the worst true link of the chain) and
+    ``head_position_m``. Fixed keys and types let batching wrappers (TorchRL's
+    ``PettingZooWrapper``) stack them.
+
+    ## State
+    ``env.state()`` in ``env.state_space`` is the global state for centralised
+    critics (MAPPO): time, head and relay positions, every link's true RSSI
+    with its validity and every relay's status, laid out as
+    ``uchain_marl.envs.state.state_fields(R)``.
 
     ## Arguments
     ``scenario``: preset name, scenario file, dict or Scenario (default
@@ -143,6 +159,7 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
         self._act_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
         self.observation_spaces = {a: self._obs_space for a in self.possible_agents}
         self.action_spaces = {a: self._act_space for a in self.possible_agents}
+        self.state_space = state_space(scn.relays)
         self._episode = 0
         self._base_seed = scn.seed
         self._prev_action = np.zeros(scn.relays)
@@ -245,27 +262,16 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
         return {a: obs[i] for i, a in enumerate(self.possible_agents) if a in self.agents}
 
     def _infos(self, link_true: np.ndarray, bottleneck_db: float) -> dict[str, dict]:
-        sim = self.sim
-        # Python lists and one copy of the positions: per-element numpy indexing costs
-        # more than the rest of a step on the fast path
-        s, xy = sim.s[0].tolist(), sim.xy[0].copy()
-        front, flying = sim.neighbours[0, :, 0].tolist(), (sim.status[0] == FLYING).tolist()
-        links = link_true.tolist()
-        out = {}
-        for i, agent in enumerate(self.possible_agents):
-            if agent not in self.agents:
-                continue
-            slot = i + 1
-            out[agent] = {
-                "position_m": s[slot],
-                "xy_m": xy[slot],
-                "flying": flying[i],
-                "link_front_true_db": links[front[slot]] if flying[i] else None,
-                "link_back_true_db": links[slot] if flying[i] else None,
-                "bottleneck_db": bottleneck_db,
-                "head_position_m": s[0],
-            }
-        return out
+        # one Python list per key: per-element numpy indexing costs more than the rest of
+        # a step on the fast path
+        columns = {key: value[0].tolist() for key, value in
+                   relay_infos(self.sim, link_true[None, :], np.array([bottleneck_db])).items()}
+        return {agent: {key: column[i] for key, column in columns.items()}
+                for i, agent in enumerate(self.possible_agents) if agent in self.agents}
+
+    def state(self) -> np.ndarray:
+        """The global state of the chain (``state_space``; layout: ``envs.state.state_fields``)."""
+        return global_state(self.sim)[0]
 
     def trace(self) -> Trace:
         """The episode so far, in the harness's trace format."""
