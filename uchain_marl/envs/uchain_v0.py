@@ -18,18 +18,11 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils import parallel_to_aec, wrappers
 
 from ..errors import UChainError
-from ..sim.core import FLYING, ChainSim
 from ..sim.observation import OBS_HIGH, OBS_LOW, OBS_SIZE
-from ..sim.scenario import SCENARIO_KEYS, Scenario, load_scenario
+from ..sim.scenario import Scenario
 from ..trace import Trace, TraceRecorder, episode_meta
-from .reward import (
-    RewardWeights,
-    link_imbalance_db,
-    relay_rewards,
-    relay_settled,
-    reward_weights,
-    team_reward,
-)
+from .batch import ChainBatch, scenario_with_overrides
+from .reward import RewardWeights, reward_weights
 from .state import global_state, relay_infos, state_space
 
 
@@ -131,27 +124,17 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
         backend: str = "auto",
         **overrides: Any,
     ):
-        unknown = set(overrides) - SCENARIO_KEYS
-        if unknown:
-            import difflib
-
-            key = sorted(unknown)[0]
-            close = difflib.get_close_matches(key, sorted(SCENARIO_KEYS), n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise UChainError(f"uchain_v0: unknown argument {key!r}{hint}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise UChainError(f"render_mode: must be one of {self.metadata['render_modes']}, "
                               f"got {render_mode!r}")
-        scn = load_scenario(scenario)
-        if overrides:
-            scn = scn.with_overrides(**overrides)
+        scn = scenario_with_overrides(scenario, overrides, "uchain_v0")
         self.scenario = scn
         self.reward_weights = reward_weights(reward)
         self.render_mode = render_mode
-        self.sim = ChainSim(scn, 1, dynamics=dynamics, base_signal=base_signal, backend=backend)
-        self.max_cycles = int(max_cycles) if max_cycles is not None else scn.n_steps
-        if self.max_cycles < 1:
-            raise UChainError(f"max_cycles: must be >= 1, got {max_cycles}")
+        self.chains = ChainBatch(scn, 1, self.reward_weights, dynamics=dynamics, base_signal=base_signal,
+                                 backend=backend, max_cycles=max_cycles)
+        self.sim = self.chains.sim
+        self.max_cycles = self.chains.max_cycles
         self.record_trace = record_trace
         self.possible_agents = [f"relay_{i + 1}" for i in range(scn.relays)]
         self.agents: list[str] = []
@@ -162,7 +145,6 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
         self.state_space = state_space(scn.relays)
         self._episode = 0
         self._base_seed = scn.seed
-        self._prev_action = np.zeros(scn.relays)
         self._recorder: TraceRecorder | None = None
         self._figure = None
         self.steps = 0
@@ -185,10 +167,9 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
             self._episode = 0
         self._episode += 1
         self.seed_used = int(seed)
-        self.sim.reset(int(seed))
+        self.chains.reset(np.array([int(seed)]))
         self.agents = list(self.possible_agents)
         self.steps = 0
-        self._prev_action = np.zeros(self.scenario.relays)
         if self.record_trace:
             self._recorder = TraceRecorder(self.sim)
             self._recorder.record(None, 0.0, np.zeros(self.scenario.relays))
@@ -200,26 +181,18 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
         if not self.agents:
             raise UChainError("step() called on a finished episode: call reset() first")
         action = self._actions(actions)
-        result = self.sim.step(action[None, :])
+        out = self.chains.step(action[None, :])
+        result = out.result
         self.steps += 1
         if self._recorder is not None:
             self._recorder.record(result, float(self.sim.head_cmd[0]), self.sim.relay_cmd[0])
         bottleneck_db = float(result.bottleneck_db[0])
-        reward = self._team_reward(action, result.bottleneck_db, result.connected)
         obs = self._obs_dict(self.sim.observations()[0])
-        truncated = self.steps >= self.max_cycles
-        if self.reward_weights.per_relay:  # optional per-relay terms (reward.py)
-            flying = self.sim.status == FLYING
-            imbalance = link_imbalance_db(result.link_true_db, self.sim.neighbours, flying)
-            settled = (relay_settled(self.sim.settled_s, self.sim.params)
-                       if self.reward_weights.settled_motion > 0 else None)
-            per_relay = relay_rewards(self.reward_weights, np.array([reward]), imbalance,
-                                      action[None, :], flying, settled)[0]
-            rewards = {a: float(per_relay[i]) for i, a in enumerate(self.possible_agents) if a in self.agents}
-        else:
-            # without that term every relay earns the team reward (relay_rewards), so the
-            # per-step numpy round trip is skipped
-            rewards = dict.fromkeys(self.agents, reward)
+        truncated = bool(out.truncated[0])
+        # the agents are all relays until the episode ends (relays never leave mid-episode);
+        # out.rewards is (1, 1) unless a per-relay term is on
+        per_relay = np.broadcast_to(out.rewards[0], (len(self.agents),)).tolist()
+        rewards = dict(zip(self.agents, per_relay, strict=True))
         terminations = dict.fromkeys(self.agents, False)
         truncations = dict.fromkeys(self.agents, truncated)
         infos = self._infos(result.link_true_db[0], bottleneck_db)
@@ -249,14 +222,6 @@ class raw_env(ParallelEnv):  # noqa: N801 - PettingZoo's naming convention
                     )
                 action[i] = value[0]
         return action
-
-    def _team_reward(self, action: np.ndarray, bottleneck_db: np.ndarray, connected: np.ndarray) -> float:
-        """The team reward of the step; ``bottleneck_db`` and ``connected`` are the StepResult's (1,)."""
-        flying = self.sim.status[:1] == FLYING
-        reward, prev = team_reward(self.reward_weights, self.sim.params, flying, action[None, :],
-                                   self._prev_action[None, :], bottleneck_db, connected)
-        self._prev_action = prev[0]
-        return float(reward[0])
 
     def _obs_dict(self, obs: np.ndarray) -> dict[str, np.ndarray]:
         return {a: obs[i] for i, a in enumerate(self.possible_agents) if a in self.agents}

@@ -43,17 +43,10 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
 from ..errors import UChainError
-from ..sim.core import FLYING, ChainSim
 from ..sim.observation import OBS_HIGH, OBS_LOW, OBS_SIZE
 from ..sim.scenario import Scenario, load_scenario
-from .reward import (
-    RewardWeights,
-    link_imbalance_db,
-    relay_rewards,
-    relay_settled,
-    reward_weights,
-    team_reward,
-)
+from .batch import ChainBatch
+from .reward import RewardWeights, reward_weights
 
 #: random stream (with the episode seed) of the domain randomisation draws
 _DOMAIN_STREAM = 13
@@ -74,12 +67,10 @@ class ChainGroup:
     overrides: dict = field(default_factory=dict)
 
 
-class _Group:
-    """Runtime state of one ChainGroup."""
+class _Group(ChainBatch):
+    """Runtime state of one ChainGroup: its chains, plus the domain randomisation."""
 
-    def __init__(self, spec: ChainGroup, dynamics: str | None, offset_env: int):
-        if spec.n_envs < 1:
-            raise UChainError(f"n_envs: must be >= 1, got {spec.n_envs}")
+    def __init__(self, spec: ChainGroup, dynamics: str | None, weights: RewardWeights, offset_env: int):
         scn = load_scenario(spec.scenario)
         if spec.overrides:
             scn = scn.with_overrides(**spec.overrides)
@@ -91,26 +82,13 @@ class _Group:
                                   f"got {rng!r}")
         if spec.packet_loss is not None and spec.packet_loss[1] > 1:
             raise UChainError(f"packet_loss: probabilities must be <= 1, got {spec.packet_loss!r}")
+        super().__init__(scn, spec.n_envs, weights, dynamics=dynamics)
         self.spec = spec
-        self.scenario = scn
-        self.sim = ChainSim(scn, spec.n_envs, dynamics=dynamics)
-        self.n_envs = spec.n_envs
-        self.n_relays = scn.relays
-        self.max_cycles = scn.n_steps
         self.offset_env = offset_env
-        b, r = self.n_envs, self.n_relays
-        self.steps = np.zeros(b, dtype=np.int64)
-        self.episode = np.zeros(b, dtype=np.int64)
-        self.seeds = np.zeros(b, dtype=np.int64)
-        self.prev_action = np.zeros((b, r))
-        self.ret = np.zeros(b)
-        self.bottleneck_sum = np.zeros(b)
-        self.connected_sum = np.zeros(b)
-        self.t_start = np.zeros(b)
+        self.t_start = np.zeros(self.n_envs)
 
     def reset(self, seeds: np.ndarray, mask: np.ndarray | None = None) -> None:
         mask = np.ones(self.n_envs, dtype=bool) if mask is None else mask
-        self.seeds = np.where(mask, seeds, self.seeds)
         sim = self.sim
         for name, value_range in (("noise_var_db2", self.spec.noise_var_db2),
                                   ("packet_loss", self.spec.packet_loss)):
@@ -120,12 +98,7 @@ class _Group:
                 for k in np.flatnonzero(mask):
                     draws[k] = np.random.default_rng([int(seeds[k]), _DOMAIN_STREAM]).uniform(*value_range)
             setattr(sim, name, np.where(mask, draws, getattr(sim, name)))
-        sim.reset(seeds, mask)
-        self.steps[mask] = 0
-        self.prev_action[mask] = 0.0
-        self.ret[mask] = 0.0
-        self.bottleneck_sum[mask] = 0.0
-        self.connected_sum[mask] = 0.0
+        super().reset(seeds, mask)
         self.t_start[mask] = time.time()
 
 
@@ -156,7 +129,7 @@ class UChainVecEnv(VecEnv):
         self.groups: list[_Group] = []
         offset_env = 0
         for spec in groups:
-            group = _Group(spec, dynamics, offset_env)
+            group = _Group(spec, dynamics, self.reward_weights, offset_env)
             self.groups.append(group)
             offset_env += group.n_envs
         self.n_chains = offset_env
@@ -171,8 +144,7 @@ class UChainVecEnv(VecEnv):
 
     # ---------------------------------------------------------------- seeds
     def _episode_seeds(self, group: _Group) -> np.ndarray:
-        chain = group.offset_env + np.arange(group.n_envs)
-        return self.base_seed + chain + group.episode * self.n_chains
+        return group.episode_seeds(self.base_seed, group.offset_env, self.n_chains)
 
     def reset(self) -> np.ndarray:
         if self._seeds[0] is not None:
@@ -209,24 +181,9 @@ class UChainVecEnv(VecEnv):
     def _step_group(self, group: _Group, flat_action: np.ndarray, infos: list[dict], lo: int):
         sim = group.sim
         b, r = group.n_envs, group.n_relays
-        action = flat_action.reshape(b, r)
-        result = sim.step(action)
-        group.steps += 1
-        flying = sim.status == FLYING
-        reward, group.prev_action = team_reward(
-            self.reward_weights, sim.params, flying, action, group.prev_action,
-            result.bottleneck_db, result.connected,
-        )
-        group.ret += reward
-        imbalance = (link_imbalance_db(result.link_true_db, sim.neighbours, flying)
-                     if self.reward_weights.per_relay else None)
-        settled = (relay_settled(sim.settled_s, sim.params)
-                   if self.reward_weights.settled_motion > 0 else None)
-        per_relay = relay_rewards(self.reward_weights, reward, imbalance, action, flying, settled)
-        group.bottleneck_sum += result.bottleneck_db
-        group.connected_sum += result.connected
+        out = group.step(flat_action.reshape(b, r))
         obs = sim.observations().reshape(b * r, OBS_SIZE)
-        done_env = group.steps >= group.max_cycles
+        done_env = out.truncated
         if done_env.any():
             now = time.time()
             for k in np.flatnonzero(done_env):
@@ -247,7 +204,7 @@ class UChainVecEnv(VecEnv):
             group.episode += done_env
             group.reset(self._episode_seeds(group), done_env)
             obs = sim.observations().reshape(b * r, OBS_SIZE)
-        return obs, np.broadcast_to(per_relay, (b, r)).reshape(-1), np.repeat(done_env, r)
+        return obs, np.broadcast_to(out.rewards, (b, r)).reshape(-1), np.repeat(done_env, r)
 
     # ------------------------------------------------------- SB3 plumbing
     def close(self) -> None:
