@@ -36,6 +36,9 @@ INFO_KEYS = ("position_m", "x_m", "y_m", "flying", "link_front_true_db", "link_b
 UNDEFINED_LINK_DB = np.inf
 #: the relay statuses of the state's one-hot, in order
 STATUS_NAMES = (("ground", GROUND), ("arming", ARMING), ("flying", FLYING), ("gone", GONE))
+#: row ``code`` of this table is the one-hot of status ``code`` over STATUS_NAMES
+_STATUS_ONE_HOT = np.stack([np.arange(max(code for _, code in STATUS_NAMES) + 1) == code
+                            for _, code in STATUS_NAMES], axis=1).astype(np.float32)
 
 
 def relay_infos(sim: ChainSim, link_true_db: np.ndarray, bottleneck_db: np.ndarray) -> dict[str, np.ndarray]:
@@ -85,17 +88,12 @@ def global_state(sim: ChainSim, link_true_db: np.ndarray | None = None) -> np.nd
     else computed from the sim.
     """
     r = sim.n_relays
-    duration_s = sim.scenario.duration_s
-    length_m = sim.tunnels.length[:, None]
     links = sim.link_true_db() if link_true_db is None else link_true_db
     valid = ~np.isnan(links)
-    scaled = np.where(valid, (np.nan_to_num(links) - RSSI_CENTER_DB) / RSSI_SCALE_DB, 0.0)
-    status = np.stack([sim.status == code for _, code in STATUS_NAMES], axis=-1).reshape(len(links), -1)
-    state = np.concatenate([
-        (sim.t / duration_s)[:, None],
-        sim.s[:, :r + 1] / length_m,
-        scaled,
-        valid,
-        status,
-    ], axis=1)
-    return np.clip(state, OBS_LOW, OBS_HIGH).astype(np.float32)
+    scaled = np.where(valid, np.clip((links - RSSI_CENTER_DB) / RSSI_SCALE_DB, OBS_LOW, OBS_HIGH), 0.0)
+    parts = [np.minimum(sim.t / sim.scenario.duration_s, OBS_HIGH)[:, None],
+             sim.s[:, :r + 1] / sim.tunnels.length[:, None],
+             scaled,
+             valid,
+             np.take(_STATUS_ONE_HOT, sim.status, axis=0).reshape(sim.batch_size, -1)]
+    return np.concatenate(parts, axis=1, dtype=np.float32, casting="same_kind")

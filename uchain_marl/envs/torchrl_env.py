@@ -162,8 +162,11 @@ class UChainTorchRLEnv(EnvBase):
         not_done = torch.zeros_like(done)
         done_per_agent = done.unsqueeze(1).expand(n, r, 1)
         infos = relay_infos(sim, links, bottleneck_db)
-        info = TensorDict({key: tensor(infos[key].astype(np.float32)) for key in INFO_KEYS},
-                          batch_size=(n, r), device=dev)
+        # one float32 array for all keys, each key a view of it
+        stacked = tensor(np.stack([infos[key] for key in INFO_KEYS], axis=-1, dtype=np.float32,
+                                  casting="same_kind"))
+        info = TensorDict(dict(zip(INFO_KEYS, stacked.unbind(-1), strict=True)), batch_size=(n, r),
+                          device=dev)
         group = {"observation": tensor(sim.observations()), "info": info,
                  "done": done_per_agent, "terminated": torch.zeros_like(done_per_agent),
                  "truncated": done_per_agent}
