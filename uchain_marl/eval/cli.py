@@ -34,7 +34,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("out") / "eval"
     started = time.perf_counter()
     summary = run_evaluation(config, out, workers=args.workers, reference=args.reference,
-                             progress=not args.no_progress, figures=not args.no_figures)
+                             progress=not args.no_progress, figures=not args.no_figures,
+                             ray_address=args.ray)
     wall = time.perf_counter() - started
     for scenario, block in summary["scenarios"].items():
         for policy, stats in block["policies"].items():
@@ -85,7 +86,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--replicates", type=positive_int, default=30, help="seeds per pair (default 30)")
     p.add_argument("--first-seed", type=nonneg_int, default=0, help="seed of replicate 0 (default 0)")
     p.add_argument("--workers", type=positive_int, default=None,
-                   help="parallel processes (default: all cores)")
+                   help="parallel processes (default: all cores); with --ray, the CPUs of a local Ray")
+    p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="run the runs as Ray tasks: alone, on a Ray started here for the call; with "
+                   "an address (auto, HOST:PORT, ray://HOST:PORT), on that cluster (pip install -e '.[ray]')")
     p.add_argument("--out", help="output folder (default out/eval); a re-run resumes it")
     p.add_argument("--reference", default=None,
                    help="policy of the paired differences (default uchain-k when listed)")

@@ -260,8 +260,13 @@ def run_evaluation(
     progress: bool = True,
     figures: bool = True,
     on_record: Callable[[dict], None] | None = None,
+    ray_address: str | None = None,
 ) -> dict:
-    """Run (or finish) an evaluation in ``out``; returns the summary dict."""
+    """Run (or finish) an evaluation in ``out``; returns the summary dict.
+
+    ``ray_address``: run the runs as Ray tasks there (eval/ray_exec.py; ``"local"``
+    starts Ray on this machine with ``workers`` CPUs) instead of worker processes.
+    """
     out = Path(out)
     workers = default_workers() if workers is None else workers
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
@@ -285,7 +290,7 @@ def run_evaluation(
     ]
     bar = _progress(len(plan), len(records), progress)
     try:
-        for record in _execute(pending, workers):
+        for record in _execute(pending, workers, ray_address):
             records[record["run_id"]] = record
             if on_record is not None:
                 on_record(record)
@@ -305,9 +310,15 @@ def _progress(total: int, initial: int, enabled: bool):
                 disable=not enabled, dynamic_ncols=True, smoothing=0.1)
 
 
-def _execute(tasks: list[dict], workers: int):
-    """Yield records as runs finish (in-process with one worker)."""
+def _execute(tasks: list[dict], workers: int, ray_address: str | None = None):
+    """Yield records as runs finish (in-process with one worker, as Ray tasks with an address)."""
     if not tasks:
+        return
+    if ray_address is not None:
+        from .ray_exec import ray_map
+
+        yield from ray_map(run_one, tasks, ray_address, num_cpus=workers,
+                           label=lambda task: f"run {task['run_id']}")
         return
     if workers == 1 or len(tasks) == 1:
         for task in tasks:
