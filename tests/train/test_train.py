@@ -15,7 +15,7 @@ from uchain_marl.policies.registry import PolicyError, make_policy
 from uchain_marl.sim.observation import OBS_INDEX, OBS_SIZE
 from uchain_marl.sim.radio import RadioParams
 from uchain_marl.train.config import ConfigError, config_from_dict
-from uchain_marl.train.ppo import train
+from uchain_marl.train.ppo import planned_timesteps, rounding_note, train
 
 #: a static chain (paper-b map, random starts) with short episodes
 TINY_SCENARIO = "paper-b"
@@ -87,6 +87,28 @@ def test_saved_policy_acts_like_the_sb3_model(trained):
     policy.save(trained / "copy" / "again")
     again = load_policy(trained / "copy" / "again.npz")
     np.testing.assert_array_equal(again.act(obs), policy.act(obs))
+
+
+def test_timesteps_round_up_to_whole_rollouts_and_the_summary_says_so(trained):
+    summary = json.loads((trained / "summary.json").read_text())
+    from uchain_marl.sim.scenario import load_scenario
+
+    slots = TINY["groups"][0]["n_envs"] * load_scenario(TINY_SCENARIO).relays
+    rollout = TINY["ppo"]["n_steps"] * slots
+    assert summary["rollout_timesteps"] == rollout
+    assert summary["timesteps_requested"] == TINY["total_timesteps"]
+    assert summary["timesteps"] == planned_timesteps(TINY["total_timesteps"], 0, rollout)
+    assert summary["timesteps"] - rollout < TINY["total_timesteps"] <= summary["timesteps"]
+
+
+def test_planned_timesteps_and_the_rounding_note():
+    assert planned_timesteps(20_000, 0, 54_272) == 54_272
+    assert planned_timesteps(108_544, 0, 54_272) == 108_544
+    assert planned_timesteps(60_000, 54_272, 54_272) == 108_544
+    note = rounding_note(20_000, 54_272, 64, 848)
+    assert note == ("uchain train: PPO learns in whole rollouts of 64 steps x 848 relay slots = 54,272 "
+                    "timesteps: 20,000 requested, training to 54,272")
+    assert rounding_note(54_272, 54_272, 64, 848) is None
 
 
 def test_resume_continues_from_the_latest_checkpoint(trained, tmp_path):

@@ -33,7 +33,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train PPO relays (stable-baselines3) on the batched core")
     p.add_argument("--config", help="JSON file of TrainConfig settings (default: the built-in ones)")
     p.add_argument("--timesteps", type=positive_count, default=None,
-                   help="total relay timesteps (overrides the config; 2e7 is accepted)")
+                   help="total relay timesteps (overrides the config; 2e7 is accepted), rounded up to "
+                   "whole PPO rollouts of n_steps x relay slots: the run says when it rounds")
     p.add_argument("--seed", type=nonneg_int, default=None, help="training seed (overrides the config)")
     p.add_argument("--out", default="out/train", help="output folder (default out/train)")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")

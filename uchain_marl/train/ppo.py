@@ -20,7 +20,10 @@
 
 Policies are written as :mod:`uchain_marl.policies.learned` files (JSON +
 npz, no pickle) beside SB3's zip. A timestep is one relay's step (one VecEnv
-slot), so ``total_timesteps`` counts relay decisions.
+slot), so ``total_timesteps`` counts relay decisions. PPO learns in whole
+rollouts of ``n_steps`` x slots timesteps, so a total that is not a whole
+number of rollouts is rounded up to the next one (:func:`planned_timesteps`);
+the run says so when it rounds, and ``summary.json`` records both figures.
 """
 
 from __future__ import annotations
@@ -295,6 +298,21 @@ def _load_normaliser(venv, path: Path) -> None:
         venv.ret_rms.count = float(data["ret_count"])
 
 
+def planned_timesteps(requested: int, done_before: int, rollout: int) -> int:
+    """The timesteps a run reaches for ``requested`` in all: SB3's PPO collects whole
+    rollouts of ``rollout`` timesteps until it has at least ``requested``."""
+    remaining = requested - done_before
+    return done_before + -(-remaining // rollout) * rollout
+
+
+def rounding_note(requested: int, planned: int, n_steps: int, slots: int) -> str | None:
+    """What a run says when it trains more than ``requested`` timesteps (None when it does not)."""
+    if planned == requested:
+        return None
+    return (f"uchain train: PPO learns in whole rollouts of {n_steps} steps x {slots} relay slots = "
+            f"{n_steps * slots:,} timesteps: {requested:,} requested, training to {planned:,}")
+
+
 def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True,
           verbose: bool = True) -> dict:
     """Train (or resume) and write policies, checkpoints, TensorBoard logs and a summary."""
@@ -346,6 +364,10 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
     if remaining <= 0:
         raise UChainError(f"nothing to do: the checkpoint has {done_before} timesteps, "
                           f"the config asks for {config.total_timesteps}")
+    planned = planned_timesteps(config.total_timesteps, done_before, ppo.n_steps * venv.num_envs)
+    note = rounding_note(config.total_timesteps, planned, ppo.n_steps, venv.num_envs)
+    if note is not None and verbose:
+        print(note)
 
     def current_policy(name: str) -> MLPPolicy:
         return policy_from_model(model, venv.obs_rms, venv.clip_obs, venv.epsilon, name,
@@ -389,7 +411,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
             if progress:
                 from tqdm import tqdm
 
-                self.bar = tqdm(total=config.total_timesteps, initial=self.model.num_timesteps,
+                self.bar = tqdm(total=planned, initial=self.model.num_timesteps,
                                 unit="step", unit_scale=True, smoothing=0.1)
 
         def _on_step(self) -> bool:
@@ -439,6 +461,8 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
     final_eval = run_evaluation() if config.eval.episodes > 0 else None
     summary = {
         "timesteps": int(model.num_timesteps),
+        "timesteps_requested": int(config.total_timesteps),
+        "rollout_timesteps": int(ppo.n_steps * venv.num_envs),
         "timesteps_this_run": int(model.num_timesteps - done_before),
         "wall_time_s": wall_s,
         "steps_per_second": (model.num_timesteps - done_before) / max(wall_s, 1e-9),
