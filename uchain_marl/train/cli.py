@@ -1,9 +1,11 @@
-"""``uchain train [--config FILE] [--timesteps N] [--out DIR] [--seed N] [--resume]``."""
+"""``uchain train [--config FILE] [--timesteps N] [--out DIR] [--seed N] [--resume]``,
+``uchain sweep --set KEY=V1,V2 ... [--ray [ADDRESS]]`` and ``uchain import-sb3``."""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 
 from ..cliargs import nonneg_int, positive_count
 from .config import load_config
@@ -18,6 +20,20 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.seed is not None:
         config = dataclasses.replace(config, seed=args.seed)
     train(config, args.out, resume=args.resume, progress=not args.no_progress)
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from .sweep import SWEEP_FILE, parse_setting, sweep
+
+    settings = [parse_setting(text) for text in args.set]
+    results = sweep(load_config(args.config), settings, args.out, timesteps=args.timesteps,
+                    ray_address=args.ray, num_cpus=args.workers)
+    for result in results:
+        score = "-" if result["final_score"] is None else f"{result['final_score']:.2f}"
+        print(f"trial {result['trial']:3d}  {json.dumps(result['settings'])}  "
+              f"timesteps {result['timesteps']}  score {score}  ({result['wall_time_s']:.0f} s)")
+    print(f"wrote {args.out}/{SWEEP_FILE} and {len(results)} trial folders")
     return 0
 
 
@@ -40,6 +56,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
+    p = sub.add_parser("sweep", help="train every combination of --set values (one uchain train each), "
+                       "optionally as Ray tasks")
+    p.add_argument("--set", action="append", required=True, metavar="KEY=V1,V2",
+                   help="a dotted TrainConfig key and its values (repeat for a grid)")
+    p.add_argument("--config", help="JSON file of the base TrainConfig (default: the built-in one)")
+    p.add_argument("--timesteps", type=positive_count, default=None,
+                   help="total relay timesteps of every trial (overrides the config)")
+    p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="run the trials as Ray tasks: alone, on a Ray started here; with an address, "
+                   "on that cluster (pip install -e '.[ray]')")
+    p.add_argument("--workers", type=positive_count, default=None,
+                   help="with --ray alone, the CPUs of the local Ray (default: all)")
+    p.add_argument("--out", default="out/sweep", help="output folder (default out/sweep)")
+    p.set_defaults(func=cmd_sweep)
     p = sub.add_parser("import-sb3", help="convert a trusted SB3 PPO zip into a safe policy file")
     p.add_argument("zip", help="the SB3 PPO zip (it is unpickled: only files you trust)")
     p.add_argument("--vecnormalize", help="the VecNormalize statistics saved with it (also a pickle)")
