@@ -33,7 +33,7 @@ $(BM_STAMP): pyproject.toml
 	touch $(BM_STAMP)
 
 test-extras: $(BM_STAMP)
-	$(BM_VENV)/bin/python -m pytest tests/ecosystem/test_benchmarl.py
+	$(BM_VENV)/bin/python -m pytest tests/ecosystem/test_benchmarl.py tests/ecosystem/test_torchrl.py
 
 demo: $(STAMP)
 	$(BIN)/uchain simulate --scenario paper-b --policy uchain-k --seed 0 --out out/demo

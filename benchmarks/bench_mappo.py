@@ -37,14 +37,19 @@ DYNAMICS = "centerline"
 
 
 def build(scenario: str, n_envs: int, hidden: int, device: str = "cpu"):
-    """The environment, actor (ProbabilisticActor), critic and the actor's mean network."""
+    """The environment, actor (ProbabilisticActor), critic and the actor's mean network.
+
+    The reward is the one ``uchain train`` trains on (TrainConfig's weights: the team
+    reward with the per-relay balance term and small motion costs)."""
     from tensordict.nn import NormalParamExtractor, TensorDictModule
     from torch import nn
     from torchrl.modules import MLP, MultiAgentMLP, ProbabilisticActor, TanhNormal
 
     from uchain_marl.envs.torchrl_env import GROUP, UChainTorchRLEnv
+    from uchain_marl.train.config import TrainConfig
 
-    env = UChainTorchRLEnv(scenario=scenario, num_envs=n_envs, dynamics=DYNAMICS, device=device)
+    env = UChainTorchRLEnv(scenario=scenario, num_envs=n_envs, dynamics=DYNAMICS, device=device,
+                           reward=TrainConfig().reward)
     r = env.n_relays
     obs_size = env.full_observation_spec[GROUP, "observation"].shape[-1]
     state_size = env.full_observation_spec["state"].shape[-1]
@@ -151,7 +156,7 @@ def main() -> None:
             torch.nn.utils.clip_grad_norm_(loss.parameters(), 1.0)
             optimiser.step()
         collector.update_policy_weights_()
-        elapsed = time.perf_counter() - started
+        train_s = time.perf_counter() - started - eval_s
         if batch % args.eval_every == 0:
             t0 = time.perf_counter()
             gap = mean_gap_db(args.scenario, policy, seeds)
@@ -159,11 +164,12 @@ def main() -> None:
             best = min(best, gap)
             reward = data["next", GROUP, "reward"].mean().item()
             print(f"batch {batch:5d}  agent-steps {batch * frames * env.n_relays:>11,}  "
-                  f"mean reward {reward:7.3f}  gap {gap:6.3f} dB  train {elapsed - eval_s:7.1f} s")
+                  f"mean reward {reward:7.3f}  gap {gap:6.3f} dB  train {train_s:7.1f} s")
             if gap <= target:
-                reached = (elapsed - eval_s, time.perf_counter() - started, batch)
+                reached = (train_s, time.perf_counter() - started, batch)
                 break
-        if elapsed > args.max_minutes * 60 or (args.max_batches is not None and batch >= args.max_batches):
+        out_of_time = time.perf_counter() - started > args.max_minutes * 60
+        if out_of_time or (args.max_batches is not None and batch >= args.max_batches):
             break
     collector.shutdown()
     if reached is not None:
