@@ -31,8 +31,11 @@ collectors send. Seeds follow the SB3 VecEnv's rule: after
 ``reset(seed=base + k)`` step for step (same observations, rewards, infos).
 
 The episode and reward rules are those of every adapter (``envs.batch.
-ChainBatch``). On ``device="cpu"`` the outputs are views of the core's numpy
-arrays, no copies; another device gets one transfer per array and step.
+ChainBatch``). On ``device="cpu"`` the observations, dones and state are
+views of the arrays the core computes each step (``torch.from_numpy``); the
+rewards and the infos, float64 in the core, are cast to float32 once (the
+infos into one array, each key a view of it). Another device gets one
+transfer per array and step.
 
 Arguments: those of ``uchain_v0.parallel_env`` but rendering and traces
 (``scenario``, ``dynamics``, ``base_signal``, ``reward``, ``max_cycles``,
