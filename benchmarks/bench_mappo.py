@@ -4,7 +4,8 @@ MAPPO from TorchRL's own multi-agent pieces: a shared-parameter actor
 (``MultiAgentMLP``, decentralised: each relay sees its own observation;
 TanhNormal actions in [-1, 1]), a centralised critic on the environment's
 global state (``"state"``: true links, positions, statuses) giving one value
-per relay, ``ClipPPOLoss`` with GAE, a ``Collector`` over
+per relay, ``ClipPPOLoss`` with GAE and a step size annealed linearly to a
+tenth over ``--anneal-batches``, a ``Collector`` over
 ``UChainTorchRLEnv`` (``--envs`` chains of the scenario, ``centerline``
 dynamics, the training mode). Every ``--eval-every`` batches the actor's
 deterministic action (tanh of its mean) flies ``--eval-seeds`` episodes
@@ -34,6 +35,8 @@ from uchain_marl.policies.base import Policy
 EVAL_SEED = 1_000_000
 #: dynamics of training and evaluation
 DYNAMICS = "centerline"
+#: the step size after --anneal-batches, as a fraction of --lr
+LR_END_FRACTION = 0.1
 
 
 def build(scenario: str, n_envs: int, hidden: int, device: str = "cpu"):
@@ -100,7 +103,9 @@ def main() -> None:
     parser.add_argument("--steps-per-batch", type=int, default=32, help="env steps per collected batch")
     parser.add_argument("--epochs", type=int, default=4, help="PPO epochs per batch")
     parser.add_argument("--minibatch", type=int, default=2048, help="PPO minibatch (env steps)")
-    parser.add_argument("--lr", type=float, default=3e-4)
+    parser.add_argument("--lr", type=float, default=3e-4, help="Adam step size of the first batch")
+    parser.add_argument("--anneal-batches", type=int, default=300,
+                        help="batches over which the step size falls linearly to a tenth (default 300)")
     parser.add_argument("--hidden", type=int, default=64)
     parser.add_argument("--gamma", type=float, default=0.98)
     parser.add_argument("--eval-every", type=int, default=10, help="batches between evaluations")
@@ -135,6 +140,8 @@ def main() -> None:
                   sample_log_prob=(GROUP, "action_log_prob"))
     loss.make_value_estimator(ValueEstimators.GAE, gamma=args.gamma, lmbda=0.95)
     optimiser = torch.optim.Adam(loss.parameters(), lr=args.lr)
+    schedule = torch.optim.lr_scheduler.LinearLR(optimiser, 1.0, LR_END_FRACTION,
+                                                 total_iters=max(args.anneal_batches, 1))
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(frames), sampler=SamplerWithoutReplacement(),
                                     batch_size=args.minibatch)
     policy = ActorPolicy(mean_net, env.n_relays)
@@ -155,6 +162,7 @@ def main() -> None:
             total.backward()
             torch.nn.utils.clip_grad_norm_(loss.parameters(), 1.0)
             optimiser.step()
+        schedule.step()
         collector.update_policy_weights_()
         train_s = time.perf_counter() - started - eval_s
         if batch % args.eval_every == 0:
