@@ -80,7 +80,7 @@ class ChainBatch:
             raise UChainError(f"max_cycles: must be >= 1, got {max_cycles}")
         b, r = n_envs, self.n_relays
         self.steps = np.zeros(b, dtype=np.int64)
-        #: episodes each chain has started since the base seed was set (see episode_seeds)
+        #: the index of each chain's current episode since the base seed was set (episode_seeds)
         self.episode = np.zeros(b, dtype=np.int64)
         self.seeds = np.zeros(b, dtype=np.int64)
         self.prev_action = np.zeros((b, r))
