@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 from gymnasium import spaces
+from numba import njit
 
 from ..sim.core import ARMING, FLYING, GONE, GROUND, ChainSim
 from ..sim.observation import OBS_HIGH, OBS_LOW, RSSI_CENTER_DB, RSSI_SCALE_DB
@@ -36,32 +37,46 @@ INFO_KEYS = ("position_m", "x_m", "y_m", "flying", "link_front_true_db", "link_b
 UNDEFINED_LINK_DB = np.inf
 #: the relay statuses of the state's one-hot, in order
 STATUS_NAMES = (("ground", GROUND), ("arming", ARMING), ("flying", FLYING), ("gone", GONE))
-#: row ``code`` of this table is the one-hot of status ``code`` over STATUS_NAMES
-_STATUS_ONE_HOT = np.stack([np.arange(max(code for _, code in STATUS_NAMES) + 1) == code
-                            for _, code in STATUS_NAMES], axis=1).astype(np.float32)
+#: the status codes of the state's one-hot, in STATUS_NAMES order
+_STATUS_CODES = np.array([code for _, code in STATUS_NAMES], dtype=np.int8)
 
 
-def relay_infos(sim: ChainSim, link_true_db: np.ndarray, bottleneck_db: np.ndarray) -> dict[str, np.ndarray]:
-    """Per-relay infos (see the module docstring): ``INFO_KEYS`` -> float64 arrays (B, R).
+def relay_info_array(sim: ChainSim, link_true_db: np.ndarray, bottleneck_db: np.ndarray,
+                     dtype: type = np.float64) -> np.ndarray:
+    """Per-relay infos (see the module docstring) as one array (B, R, len(INFO_KEYS)) of ``dtype``,
+    the keys in INFO_KEYS order along the last axis.
 
     ``link_true_db`` (B, R + 1) and ``bottleneck_db`` (B,) are the step's
     (StepResult) or, after a reset, ``sim.link_true_db()`` and its maximum.
     """
-    r = sim.n_relays
-    flying = sim.status == FLYING
-    front = np.take_along_axis(link_true_db, sim.neighbours[:, 1:r + 1, 0], axis=1)
-    back = link_true_db[:, 1:r + 1]
-    shape = flying.shape
-    return {
-        "position_m": sim.s[:, 1:r + 1],
-        "x_m": sim.xy[:, 1:r + 1, 0],
-        "y_m": sim.xy[:, 1:r + 1, 1],
-        "flying": flying.astype(np.float64),
-        "link_front_true_db": np.where(flying, front, UNDEFINED_LINK_DB),
-        "link_back_true_db": np.where(flying, back, UNDEFINED_LINK_DB),
-        "bottleneck_db": np.broadcast_to(np.asarray(bottleneck_db, dtype=np.float64)[:, None], shape),
-        "head_position_m": np.broadcast_to(sim.s[:, :1], shape),
-    }
+    out = np.empty((sim.batch_size, sim.n_relays, len(INFO_KEYS)), dtype=dtype)
+    _info_kernel(sim.s, sim.xy, sim.status, sim.neighbours, np.asarray(link_true_db, dtype=np.float64),
+                 np.asarray(bottleneck_db, dtype=np.float64), FLYING, UNDEFINED_LINK_DB, out)
+    return out
+
+
+def relay_infos(sim: ChainSim, link_true_db: np.ndarray, bottleneck_db: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-relay infos as ``INFO_KEYS`` -> float64 arrays (B, R) (views of relay_info_array's)."""
+    infos = relay_info_array(sim, link_true_db, bottleneck_db)
+    return {key: infos[..., j] for j, key in enumerate(INFO_KEYS)}
+
+
+@njit(cache=True)
+def _info_kernel(s, xy, status, neighbours, links, bottleneck, flying_code, undefined, out):
+    """relay_info_array's values, chain by chain (numba: the numpy version's dozen array
+    passes cost more than the core's compiled step at large batches)."""
+    for b in range(out.shape[0]):
+        for i in range(out.shape[1]):
+            slot = i + 1
+            flying = status[b, i] == flying_code
+            out[b, i, 0] = s[b, slot]
+            out[b, i, 1] = xy[b, slot, 0]
+            out[b, i, 2] = xy[b, slot, 1]
+            out[b, i, 3] = 1.0 if flying else 0.0
+            out[b, i, 4] = links[b, neighbours[b, slot, 0]] if flying else undefined
+            out[b, i, 5] = links[b, slot] if flying else undefined
+            out[b, i, 6] = bottleneck[b]
+            out[b, i, 7] = s[b, 0]
 
 
 def state_fields(n_relays: int) -> list[str]:
@@ -87,13 +102,29 @@ def global_state(sim: ChainSim, link_true_db: np.ndarray | None = None) -> np.nd
     ``link_true_db`` (B, R + 1): the step's true links when at hand (StepResult),
     else computed from the sim.
     """
-    r = sim.n_relays
     links = sim.link_true_db() if link_true_db is None else link_true_db
-    valid = ~np.isnan(links)
-    scaled = np.where(valid, np.clip((links - RSSI_CENTER_DB) / RSSI_SCALE_DB, OBS_LOW, OBS_HIGH), 0.0)
-    parts = [np.minimum(sim.t / sim.scenario.duration_s, OBS_HIGH)[:, None],
-             sim.s[:, :r + 1] / sim.tunnels.length[:, None],
-             scaled,
-             valid,
-             np.take(_STATUS_ONE_HOT, sim.status, axis=0).reshape(sim.batch_size, -1)]
-    return np.concatenate(parts, axis=1, dtype=np.float32, casting="same_kind")
+    out = np.empty((sim.batch_size, len(state_fields(sim.n_relays))), dtype=np.float32)
+    # one tunnel length for every chain, or one per chain (procedural tunnels)
+    length_m = np.ascontiguousarray(np.broadcast_to(sim.tunnels.length, (sim.batch_size,)))
+    _state_kernel(sim.t, sim.scenario.duration_s, sim.s, length_m, np.asarray(links, dtype=np.float64),
+                  sim.status, _STATUS_CODES, RSSI_CENTER_DB, RSSI_SCALE_DB, OBS_LOW, OBS_HIGH, out)
+    return out
+
+
+@njit(cache=True)
+def _state_kernel(t, duration_s, s, length, links, status, codes, center_db, scale_db, low, high, out):
+    """global_state's values, chain by chain, in state_fields order (numba, as _info_kernel)."""
+    n_links = links.shape[1]
+    n_relays = status.shape[1]
+    for b in range(out.shape[0]):
+        out[b, 0] = min(t[b] / duration_s, high)
+        for k in range(n_links):
+            out[b, 1 + k] = s[b, k] / length[b]
+            link = links[b, k]
+            valid = not np.isnan(link)
+            out[b, 1 + n_links + k] = min(max((link - center_db) / scale_db, low), high) if valid else 0.0
+            out[b, 1 + 2 * n_links + k] = 1.0 if valid else 0.0
+        base = 1 + 3 * n_links
+        for i in range(n_relays):
+            for c in range(len(codes)):
+                out[b, base + i * len(codes) + c] = 1.0 if status[b, i] == codes[c] else 0.0

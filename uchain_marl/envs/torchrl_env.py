@@ -56,7 +56,7 @@ from ..sim.observation import OBS_HIGH, OBS_LOW, OBS_SIZE
 from ..sim.scenario import Scenario
 from .batch import ChainBatch, scenario_with_overrides
 from .reward import RewardWeights, reward_weights
-from .state import INFO_KEYS, global_state, relay_infos, state_fields
+from .state import INFO_KEYS, global_state, relay_info_array, state_fields
 
 #: the agent group of the relays
 GROUP = "agents"
@@ -164,10 +164,8 @@ class UChainTorchRLEnv(EnvBase):
         done = tensor(truncated.reshape(n, 1))
         not_done = torch.zeros_like(done)
         done_per_agent = done.unsqueeze(1).expand(n, r, 1)
-        infos = relay_infos(sim, links, bottleneck_db)
         # one float32 array for all keys, each key a view of it
-        stacked = tensor(np.stack([infos[key] for key in INFO_KEYS], axis=-1, dtype=np.float32,
-                                  casting="same_kind"))
+        stacked = tensor(relay_info_array(sim, links, bottleneck_db, np.float32))
         info = TensorDict(dict(zip(INFO_KEYS, stacked.unbind(-1), strict=True)), batch_size=(n, r),
                           device=dev)
         group = {"observation": tensor(sim.observations()), "info": info,
