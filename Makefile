@@ -28,7 +28,8 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --upgrade pip
 	# torch first, pinned: a bare torch requirement can pull a multi-GB CUDA build
 	$(BIN)/pip install torch==2.13.0
-	$(BIN)/pip install -e '.[test]'
+	# the ray extra too: CI runs the Ray and RLlib tests (tests/ecosystem)
+	$(BIN)/pip install -e '.[test,ray]'
 	touch $(STAMP)
 
 install: $(STAMP)
