@@ -45,11 +45,12 @@ def relay_rows(scenario: str, law: str, seed: int, dynamics: str) -> list[dict]:
     from eval_gain_schedule_study import make_law
 
     from uchain_marl.runner import run_episode
-    from uchain_marl.sim.core import FLYING, NE, NW, SE, SW, _side_valid
+    from uchain_marl.sim.common import FLYING, NE, NW, SE, SW
+    from uchain_marl.sim.core import _side_valid
 
     steps: list[tuple] = []
 
-    def record(sim) -> None:  # after each step: environment 0's slots
+    def record(sim, _result) -> None:  # after each step: environment 0's slots
         heading = sim.tunnels.point_at(sim.s)[1][0]  # the centerline's heading at each slot
         tof, ratio = sim.tof[0], sim.params.wall_invalid_ratio
         mode = 2 * _side_valid(tof[:, NW], tof[:, SW], ratio) + _side_valid(tof[:, NE], tof[:, SE], ratio)

@@ -5,7 +5,8 @@ import numpy as np
 from uchain_marl.policies.registry import make_policy
 from uchain_marl.robust.harness import fault_metrics, fault_scenario_names, run_batch
 from uchain_marl.runner import run_episode
-from uchain_marl.sim.core import BACK, FLYING, FRONT, GONE, ChainSim
+from uchain_marl.sim.common import BACK, FLYING, FRONT, GONE
+from uchain_marl.sim.core import ChainSim
 from uchain_marl.sim.faults import FAULT_KINDS
 from uchain_marl.sim.scenario import load_scenario
 
@@ -30,7 +31,7 @@ def test_relay_loss_neighbours_reequalise_and_a_spare_takes_off():
         faults=[{"kind": "relay_loss", "relay": 1, "at_s": loss_s}])
     head_back = []
     trace = run_episode(scn, "uchain-k",
-                        on_step=lambda sim: head_back.append(sim.neighbours[0, 0, BACK]))
+                        on_step=lambda sim, _result: head_back.append(sim.neighbours[0, 0, BACK]))
     t, status, links = trace["time_s"], trace["status"], trace["link_true_db"]
     before, after = t < loss_s - 1e-9, t >= loss_s + 1.0
     assert status[before][-1, 0] == FLYING and np.all(status[after, 0] == GONE)

@@ -174,7 +174,7 @@ def test_unknown_preset_name_suggests_the_closest():
     ({"packet_loss": 1.5}, "radio.packet_loss: must be in"),
     ({"noise_var_db2": -3}, "radio.noise_var_db2: must be >= 0"),
     ({"noise_var_db2": "loud"}, "radio.noise_var_db2: must be a number"),
-    ({"control_dt_s": 0}, "radio.control_dt_s: must be > 0"),
+    ({"control_dt_s": 0}, r"radio.control_dt_s: must be in \[0.01, 10\]"),
     ({"settle_time_scale_s": 0}, "radio.settle_time_scale_s: must be > 0"),
     ({"settle_band_db": -1}, "radio.settle_band_db: must be >= 0"),
     ({"kalman_q_db2": math.nan}, "radio.kalman_q_db2: must be finite"),
@@ -211,9 +211,9 @@ def test_radio_overrides(radio, field):
     ({"kind": "packet_loss_burst", "at_s": 1, "duration_s": 2, "probability": 1.5},
      r"faults\[0\].probability: must be in \[0, 1\]"),
     ({"kind": "packet_loss_burst", "at_s": 1, "duration_s": 0, "probability": 0.5},
-     r"faults\[0\].duration_s: must be > 0"),
+     r"faults\[0\].duration_s: must be in \(0, "),
     ({"kind": "head_too_fast", "at_s": 1, "duration_s": 2, "speed_mps": -1},
-     r"faults\[0\].speed_mps: must be > 0"),
+     r"faults\[0\].speed_mps: must be in \(0, "),
     ({"kind": "pool_exhausted", "at_s": True}, r"faults\[0\].at_s: must be a number"),
     ("relay_loss", r"faults\[0\]: a fault must be an object"),
 ])
@@ -346,7 +346,7 @@ def test_cli_bad_values_exit_2_with_one_line(capsys, tmp_path, argv, needle):
         with_("faults", [{"kind": "relay_lost", "relay": 1, "at_s": 1}])))
     code, err = cli_error(capsys, [a.replace("{tmp}", str(tmp_path)) for a in argv])
     assert code == 2
-    assert len(err) == 1 and err[0].startswith("uchain: error:") and needle in err[0]
+    assert len(err) == 1 and err[0].startswith("uchain") and "error:" in err[0] and needle in err[0]
     assert "Traceback" not in err[0]
 
 
@@ -361,13 +361,12 @@ def test_cli_bad_values_exit_2_with_one_line(capsys, tmp_path, argv, needle):
 def test_cli_bad_arguments_exit_2(capsys, argv, needle):
     code, err = cli_error(capsys, argv)
     assert code == 2
-    # argparse prints its usage line, then the one error line
-    assert err[-1].startswith("uchain") and "error:" in err[-1] and needle in err[-1]
-    assert not any("Traceback" in line for line in err)
+    assert len(err) == 1 and err[0].startswith("uchain") and "error:" in err[0] and needle in err[0]
+    assert "Traceback" not in err[0]
 
 
 def test_faults_take_a_policy_file_as_every_other_command_does(tmp_path, capsys):
-    from uchain_marl.deploy.export import random_mlp
+    from tests.random_policy import random_mlp
 
     path = random_mlp(np.random.default_rng(0), hidden=(8,)).save(tmp_path / "net" / "policy")
     argv = ["faults", "--out", str(tmp_path / "out"), "--seeds", "1", "--policies", f"{path},uchain-k"]

@@ -19,7 +19,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import UChainError
-from ..sim.core import FLYING, ChainSim, StepResult
+from ..sim.common import FLYING, StepResult
+from ..sim.core import ChainSim
 from ..sim.scenario import SCENARIO_KEYS, Scenario, load_scenario
 from .reward import RewardWeights, link_imbalance_db, relay_rewards, relay_settled, team_reward
 

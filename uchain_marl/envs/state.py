@@ -27,7 +27,8 @@ import numpy as np
 from gymnasium import spaces
 from numba import njit
 
-from ..sim.core import ARMING, FLYING, GONE, GROUND, ChainSim
+from ..sim.common import ARMING, FLYING, GONE, GROUND
+from ..sim.core import ChainSim
 from ..sim.observation import OBS_HIGH, OBS_LOW, RSSI_CENTER_DB, RSSI_SCALE_DB
 
 #: keys of every relay's info, in order

@@ -1,12 +1,12 @@
-"""Episode metrics from a trace (SPEC section 4, DESIGN section 4): one
+"""Episode metrics from a trace (docs/model.md#measures): one
 implementation used by ``uchain simulate``, ``uchain eval`` and the
 environment, so the same seed gives the same numbers through every path.
 
 All signal measures use the true, noiseless link RSSI. The oracle keys come
 from :mod:`uchain_marl.eval.oracle` (computed from the map and radio stored in
-the trace's metadata); pass ``oracle=None`` to skip them (they are then null).
+the trace's metadata); pass ``oracle=False`` to skip them (they are then null).
 
-Definitions (beyond SPEC section 4, where it leaves a choice):
+Definitions (beyond docs/model.md#measures, where it leaves a choice):
 
 - ``unneeded_takeoffs`` (oracle): take-off decisions after which the relays
   already launched could have kept every link at or under s_min for the rest
@@ -36,12 +36,12 @@ Definitions (beyond SPEC section 4, where it leaves a choice):
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import numpy as np
 
-from ..sim.core import ARMING, FLYING
-from ..trace import Trace
+from ..sim.common import FLYING
+from ..trace import Trace, in_air, relays_flown
+from .oracle import MapOracle, oracle_bottleneck_series_db, trace_oracle
 
 METRIC_KEYS = (
     "scenario", "policy", "seed", "duration_s", "relays_launched", "oracle_relays",
@@ -49,13 +49,13 @@ METRIC_KEYS = (
     "bottleneck_gap_db", "converged", "convergence_time_s", "position_std_m",
     "mean_speed_mps", "connected_fraction", "delivery_ratio",
 )
-#: keys beyond DESIGN.md section 4 (appended, so the contract's columns keep their order)
+#: keys beyond METRIC_KEYS, the contract (appended, so the contract's columns keep their order)
 EXTRA_METRIC_KEYS = ("settled_bottleneck_gap_db", "direction_reversals_per_min",
                      "noise_triggered_takeoffs")
 #: bumped whenever a metric's definition changes (part of an evaluation's configuration)
 METRICS_VERSION = 3
 ALL_METRIC_KEYS = METRIC_KEYS + EXTRA_METRIC_KEYS
-#: spread of the links under which the chain counts as converged, dB (SPEC section 4)
+#: spread of the links under which the chain counts as converged, dB (docs/model.md#measures)
 CONVERGENCE_TOLERANCE_DB = 3.0
 #: the spread is judged on its moving average over this window, seconds. A
 #: relay at equilibrium near a corner keeps moving by a few centimetres under
@@ -141,7 +141,7 @@ def takeoff_decision_rows(status: np.ndarray) -> np.ndarray:
     """Step indices at which the base decided a take-off (a relay left the ground)."""
     rows = []
     for r in range(status.shape[1]):
-        left = np.flatnonzero(status[:, r] >= ARMING)
+        left = np.flatnonzero(in_air(status[:, r]))
         if len(left) and left[0] > 0:  # relays flying from t = 0 (random starts) never took off
             rows.append(int(left[0]))
     return np.asarray(sorted(rows), dtype=np.int64)
@@ -154,16 +154,40 @@ def base_link_true_db(link_true_db: np.ndarray) -> np.ndarray:
     return link_true_db[np.arange(len(link_true_db)), last]
 
 
+def settled_index(trace: Trace, tolerance_db: float = CONVERGENCE_TOLERANCE_DB,
+                  window_s: float = CONVERGENCE_WINDOW_S) -> int | None:
+    """Step index from which the chain counts as converged (None: it does not): the
+    convergence rule of the module docstring, settled for CONVERGENCE_MIN_SETTLED_S."""
+    t = trace["time_s"]
+    conv = convergence_index(link_spread_db(trace["link_true_db"]), evaluation_start_index(trace),
+                             tolerance_db, judged_spread_db(trace, window_s))
+    if conv is not None and t[-1] - t[conv] < CONVERGENCE_MIN_SETTLED_S:
+        return None
+    return conv
+
+
+def convergence_time_s(trace: Trace, tolerance_db: float = CONVERGENCE_TOLERANCE_DB,
+                       window_s: float = CONVERGENCE_WINDOW_S) -> float | None:
+    """The ``convergence_time_s`` metric alone: from the evaluation start to
+    :func:`settled_index`, seconds (None: never converged)."""
+    conv = settled_index(trace, tolerance_db, window_s)
+    t = trace["time_s"]
+    return None if conv is None else float(t[conv] - t[evaluation_start_index(trace)])
+
+
 def compute_metrics(
     trace: Trace,
-    oracle: Callable[[Trace], dict] | None | str = "default",
+    oracle: bool = True,
     tolerance_db: float = CONVERGENCE_TOLERANCE_DB,
     window_s: float = CONVERGENCE_WINDOW_S,
+    oracle_series_db: np.ndarray | None = None,
 ) -> dict:
-    """The DESIGN.md section 4 keys (then EXTRA_METRIC_KEYS) for one episode.
+    """The METRIC_KEYS (then EXTRA_METRIC_KEYS) for one episode.
 
-    ``oracle``: "default" (the harness's oracle), a callable returning the
-    oracle keys, or None (oracle keys null).
+    ``oracle``: fill the oracle keys from the map and radio in the trace's
+    metadata (False leaves them null); ``oracle_series_db`` is the trace's
+    :func:`~uchain_marl.eval.oracle.oracle_bottleneck_series_db` when the
+    caller has it already.
     """
     t = trace["time_s"]
     links = trace["link_true_db"]
@@ -172,10 +196,7 @@ def compute_metrics(
     radio = trace.meta.get("radio", {})
     bottleneck = np.nanmax(links, axis=1)
     start = evaluation_start_index(trace)
-    conv = convergence_index(link_spread_db(links), start, tolerance_db,
-                             judged_spread_db(trace, window_s))
-    if conv is not None and t[-1] - t[conv] < CONVERGENCE_MIN_SETTLED_S:
-        conv = None
+    conv = settled_index(trace, tolerance_db, window_s)
     converged = conv is not None
     flying_final = status[-1] == FLYING
     position_std = mean_speed = reversals = None
@@ -202,7 +223,7 @@ def compute_metrics(
         "policy": trace.meta.get("policy"),
         "seed": trace.meta.get("seed"),
         "duration_s": float(t[-1] - t[0]),
-        "relays_launched": int(np.sum(np.any(status >= FLYING, axis=0))),
+        "relays_launched": int(np.sum(relays_flown(status))),
         "noise_triggered_takeoffs": noise_triggered,
         "bottleneck_rssi_mean": float(np.mean(bottleneck)),
         "converged": bool(converged),
@@ -213,16 +234,20 @@ def compute_metrics(
         "delivery_ratio": float(np.mean(trace["delivered"])),
         "direction_reversals_per_min": reversals,
     }
-    if oracle == "default":
-        from .oracle import trace_oracle_metrics
-
-        oracle = trace_oracle_metrics
-    if oracle is not None:
-        out.update(oracle(trace))
+    if oracle:
+        out.update(trace_oracle_metrics(trace, oracle_series_db))
     return {k: _clean(out.get(k)) for k in ALL_METRIC_KEYS}
 
 
-def oracle_metrics(trace: Trace, map_oracle, oracle_series_db: np.ndarray) -> dict:
+def trace_oracle_metrics(trace: Trace, series_db: np.ndarray | None = None) -> dict:
+    """The oracle keys of METRIC_KEYS for one trace; ``series_db`` is the trace's
+    :func:`~uchain_marl.eval.oracle.oracle_bottleneck_series_db` when the caller has it already."""
+    if series_db is None:
+        series_db = oracle_bottleneck_series_db(trace)
+    return oracle_metrics(trace, trace_oracle(trace), series_db)
+
+
+def oracle_metrics(trace: Trace, map_oracle: MapOracle, oracle_series_db: np.ndarray) -> dict:
     """Oracle keys from the per-step oracle bottleneck (T,) and the map's oracle."""
     t = trace["time_s"]
     links = trace["link_true_db"]
@@ -230,12 +255,12 @@ def oracle_metrics(trace: Trace, map_oracle, oracle_series_db: np.ndarray) -> di
     settled = t >= t[-1] - SETTLED_WINDOW_S
     oracle_relays = map_oracle.min_relays(float(trace["position_m"][-1, 0]))
     status = trace["status"]
-    launched = int(np.sum(np.any(status >= FLYING, axis=0)))
+    launched = int(np.sum(relays_flown(status)))
     s_min = map_oracle.params.rssi_takeoff_db
     head = trace["position_m"][:, 0]
     unneeded = 0
     for row in takeoff_decision_rows(status):
-        before = int(np.sum(status[row - 1] >= ARMING))
+        before = int(np.sum(in_air(status[row - 1])))
         worst_after = map_oracle.bottleneck_db(head[row:], np.full(len(head) - row, before)).max()
         unneeded += bool(worst_after <= s_min)
     return {

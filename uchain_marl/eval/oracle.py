@@ -1,4 +1,4 @@
-"""The oracle: the best any chain could do on a map (SPEC section 4).
+"""The oracle: the best any chain could do on a map (docs/model.md#measures).
 
 For a head abscissa ``h``, a relay count ``n`` and a map, the oracle bottleneck
 is the smallest possible worst link ``min over x_1..x_n of max_i RSSI_i`` over
@@ -17,9 +17,26 @@ holds (RSSI grows with distance). Around a corner the distance may shrink
 while the other end moves on (a U-turn), but the rock crossed grows; whether
 RSSI stays monotone is a property of the map and radio, measured by
 :func:`exact_below_db` (the reproduction report prints it for
-each map). Where it is not monotone the oracle is a feasible configuration
-(an upper bound on the true optimum), not necessarily the optimum. The oracle
-ignores the too-close rule (RSSI under 40 pushes drones apart): the optimum
+each map): greedy is exact for every level under that one.
+
+Non-monotone maps. Where a link through a wall reads better than a longer one
+around it (the ``multiwall`` radio on the serpentine and rooms maps), greedy
+placement is not optimal. A problem whose greedy bottleneck is not under the
+map's exact-below level is solved again by dynamic programming over the table
+grid (:meth:`MapOracle.solve_dp`): with ``f_k(i)`` the best worst link of a
+chain base -> k relays ending at grid point ``s_i``, ``f_k(i) = min over
+i' <= i of max(f_{k-1}(i'), RSSI(s_i', s_i))``; the bottleneck for a head at
+``h`` is ``min over s_i <= h of max(f_n(i), RSSI(s_i, h))``. It is the exact
+optimum over relays on the grid (spacing ``TABLE_GRID_M``, table values are the
+exact model's), so it is achievable; the optimum over all abscissae is lower by
+at most ``K * TABLE_GRID_M``, where ``K`` bounds the slope of a link's RSSI in
+the abscissa of either end (each relay moves at most half a step to the grid,
+and a link has two ends) on the stretch the optimal chain's links sweep, as
+long as no such link is within half a step of grazing a wall corner (there a
+multi-wall link jumps by ``wall_loss_db``). :meth:`MapOracle.dp_error_bound_db`
+computes ``K * TABLE_GRID_M`` from the table away from those jumps; a finer
+table (``MapOracle(..., table_grid_m=...)``) measures the actual error.
+The oracle ignores the too-close rule (RSSI under 40 pushes drones apart): the optimum
 of the paper's maps never asks for links that short.
 
 Cost. Every (head, count) problem is solved in one vectorised batch. Along an
@@ -36,8 +53,9 @@ import math
 from functools import lru_cache
 
 import numpy as np
+from numba import njit
 
-from ..sim.core import FLYING
+from ..sim.common import FLYING
 from ..sim.radio import RadioModel, RadioParams
 from ..sim.scenario import MAX_RELAYS
 from ..sim.tunnel import Tunnel, TunnelBatch
@@ -52,25 +70,43 @@ HEAD_GRID_M = 0.05
 #: spacing of the per-map RSSI table, metres, and the levels tried at once per search round
 TABLE_GRID_M = 0.05
 TABLE_LEVELS = 16
+#: grid points the table is filled past the cell it must cover (floating-point slack)
+TABLE_SPARE_POINTS = 1
 #: grid spacing of the monotonicity check, metres, and the drop it ignores, dB
 MONOTONE_GRID_M = 0.05
 MONOTONE_TOL_DB = 1e-6
 #: largest batch of link evaluations at once (bounds the memory of ray crossings)
 CHUNK_LINKS = 20000
+#: a step of a link's RSSI between neighbouring table points larger than this counts as a
+#: jump (a link grazing a wall corner), not as slope, in dp_error_bound_db; dB. In line of
+#: sight a table step is at most 20 log10((d + step) / d), about 0.9 dB at d = 0.5 m
+JUMP_DB = 1.0
 
 
 class MapOracle:
     """Oracle bottleneck and relay count on one map under one radio preset."""
 
-    def __init__(self, tunnel: Tunnel, params: RadioParams):
+    def __init__(self, tunnel: Tunnel, params: RadioParams, table_grid_m: float = TABLE_GRID_M):
         self.tunnel = tunnel
         self.params = params
+        if not (math.isfinite(table_grid_m) and table_grid_m > 0):
+            raise ValueError(f"table_grid_m: must be a finite number > 0, got {table_grid_m!r}")
+        #: spacing of the RSSI table (and of the dynamic programme's grid), metres
+        self.table_grid_m = table_grid_m
         self.batch = TunnelBatch([tunnel])
         self.radio = RadioModel(params, self.batch)
         self.length_m = tunnel.length_m
-        #: relay count -> {head grid index: level dB}
-        self._grid: dict[int, dict[int, float]] = {}
+        #: relay count -> level dB at every head grid index (NaN: not solved yet)
+        self._grid: dict[int, np.ndarray] = {}
         self._rssi_table: tuple[np.ndarray, np.ndarray, float] | None = None
+        #: grid points (from the base) between which the table is filled
+        self._table_points = 0
+        #: the dynamic programme's f_k (k+1, P) and its argmin pointers (k, P) over the
+        #: table's first P points
+        self._dp_best = np.zeros((0, 0))
+        self._dp_from = np.zeros((0, 0), dtype=np.int64)
+        #: exact-below level of the table's first j+1 points, for j < P (nonincreasing in j)
+        self._exact_below = np.zeros(0)
 
     # ------------------------------------------------------------ primitives
     def link_db(self, a_m: np.ndarray, b_m: np.ndarray) -> np.ndarray:
@@ -119,7 +155,8 @@ class MapOracle:
     # --------------------------------------------------------------- exact
     def solve_exact(self, head_m, n_relays) -> tuple[np.ndarray, np.ndarray]:
         """Oracle bottleneck (K,) in dB and relay positions (K, max n), by bisection
-        on the exact radio model (slow: for validating :meth:`solve`).
+        on the exact radio model (slow: for validating :meth:`solve`'s greedy search;
+        like it, optimal under :meth:`exact_below_level_db` only).
 
         ``head_m`` and ``n_relays`` broadcast to (K,); positions are abscissae
         ordered from the base, NaN past each problem's count.
@@ -149,58 +186,58 @@ class MapOracle:
 
     # --------------------------------------------------------------- table
     def _table(self) -> tuple[np.ndarray, np.ndarray, float]:
-        """Grid abscissae (N+1,), RSSI between every pair (N+1, N+1), spacing."""
+        """Grid abscissae (N+1,), RSSI between pairs of grid points (N+1, N+1), spacing.
+
+        Filled from the base up to the point :meth:`_extend_table` was asked for (NaN past it).
+        """
         if self._rssi_table is None:
-            n = max(int(np.ceil(self.length_m / TABLE_GRID_M)), 1)
+            n = max(int(np.ceil(self.length_m / self.table_grid_m)), 1)
             s = np.linspace(0.0, self.length_m, n + 1)
-            i, j = np.triu_indices(n + 1, k=1)
-            table = np.zeros((n + 1, n + 1))
-            table[i, j] = self.link_db(s[i], s[j])
-            table[j, i] = table[i, j]
+            table = np.full((n + 1, n + 1), np.nan)
+            table[0, 0] = 0.0
             self._rssi_table = (s, table, self.length_m / n)
+            self._table_points = 1
         return self._rssi_table
 
-    def _rows(self, a_m: np.ndarray) -> np.ndarray:
-        """Table RSSI from abscissae a (K,) to every grid point (K, N+1), linear in a."""
+    def _extend_table(self, upto_m: float) -> None:
+        """Fill the table between every pair of grid points up to the cell after ``upto_m``
+        (the reach and the links never read past the head's cell). Each entry is the link
+        of its two points alone, so the table does not depend on the order it was filled in."""
         s, table, step = self._table()
-        i = np.clip(np.floor(a_m / step).astype(np.int64), 0, len(s) - 2)
-        w = (a_m - s[i]) / step
-        return (1.0 - w)[:, None] * table[i] + w[:, None] * table[i + 1]
+        want = min(len(s), int(np.floor(upto_m / step)) + 2 + TABLE_SPARE_POINTS)
+        old = self._table_points
+        if want <= old:
+            return
+        j, i = np.nonzero(np.tri(want, want, k=-1, dtype=bool)[old:])  # i < j, j in [old, want)
+        j = j + old
+        table[i, j] = self.link_db(s[i], s[j])
+        table[j, i] = table[i, j]
+        new = np.arange(old, want)
+        table[new, new] = 0.0
+        self._table_points = want
 
     def _approx_link(self, a_m: np.ndarray, b_m: np.ndarray) -> np.ndarray:
-        """Bilinear table RSSI between a and b (K,)."""
-        s, _, step = self._table()
-        rows = self._rows(a_m)
-        j = np.clip(np.floor(b_m / step).astype(np.int64), 0, len(s) - 2)
-        w = (b_m - s[j]) / step
-        k = np.arange(len(a_m))
-        return (1.0 - w) * rows[k, j] + w * rows[k, j + 1]
+        """Bilinear table RSSI between a and b (K,): linear in a between the table's rows,
+        then in b between its columns."""
+        s, table, step = self._table()
+        i = _grid_cell(a_m, step, len(s))
+        j = _grid_cell(b_m, step, len(s))
+        wa = (a_m - s[i]) / step
+        wb = (b_m - s[j]) / step
+        row_j = (1.0 - wa) * table[i, j] + wa * table[i + 1, j]
+        row_j1 = (1.0 - wa) * table[i, j + 1] + wa * table[i + 1, j + 1]
+        return (1.0 - wb) * row_j + wb * row_j1
 
     def _reach_table(self, a_m: np.ndarray, head_m: np.ndarray, level_db: np.ndarray) -> np.ndarray:
-        """Farthest abscissa in [a, head] whose table link to a stays <= level (K,)."""
-        s, _, _ = self._table()
-        rows = self._rows(a_m)
-        ahead = (s[None, :] > a_m[:, None]) & (s[None, :] < head_m[:, None])
-        bad = ahead & (rows > level_db[:, None])
-        has_bad = bad.any(axis=1)
-        j = np.argmax(bad, axis=1)
-        k = np.arange(len(a_m))
-        prev_on_grid = (j > 0) & (s[np.maximum(j - 1, 0)] > a_m)
-        prev_s = np.where(prev_on_grid, s[np.maximum(j - 1, 0)], a_m)
-        prev_v = np.where(prev_on_grid, rows[k, np.maximum(j - 1, 0)], 0.0)
-        span = rows[k, j] - prev_v
-        frac = np.clip((level_db - prev_v) / np.where(span > 0, span, 1.0), 0.0, 1.0)
-        crossing = prev_s + frac * (s[j] - prev_s)
-        # no grid point ahead breaks the level: the head decides (reach it or stop short)
-        to_head = self._approx_link(a_m, head_m) <= level_db
-        last_s = np.where(ahead.any(axis=1), np.max(np.where(ahead, s[None, :], -np.inf), axis=1), a_m)
-        last_v = np.where(ahead.any(axis=1),
-                          rows[k, np.argmax(np.where(ahead, s[None, :], -np.inf), axis=1)], 0.0)
-        head_v = self._approx_link(a_m, head_m)
-        span_h = head_v - last_v
-        frac_h = np.clip((level_db - last_v) / np.where(span_h > 0, span_h, 1.0), 0.0, 1.0)
-        before_head = last_s + frac_h * (head_m - last_s)
-        return np.where(has_bad, crossing, np.where(to_head, head_m, before_head))
+        """Farthest abscissa in [a, head] whose table link to a stays <= level (K,).
+
+        The link from ``a`` is read at the grid points ahead of it up to the first one
+        past the level, and interpolated linearly between that one and the previous
+        point; when none is past it, between the last grid point and the head.
+        """
+        s, table, step = self._table()
+        a_m, head_m, level_db = (np.ascontiguousarray(x, dtype=float) for x in (a_m, head_m, level_db))
+        return _reach_kernel(s, table, step, a_m, head_m, level_db, self._approx_link(a_m, head_m))
 
     def solve(self, head_m, n_relays) -> tuple[np.ndarray, np.ndarray]:
         """Oracle bottleneck (K,) in dB and relay positions (K, max n), base first.
@@ -210,9 +247,12 @@ class MapOracle:
         bottleneck returned is the exact radio model's worst link of the
         configuration found, so it is always achievable. Its excess over the
         exact optimum is the table's interpolation error (bounded in the tests
-        against :meth:`solve_exact`).
+        against :meth:`solve_exact`). Problems whose level is not under
+        :meth:`exact_below_level_db` (greedy placement is not optimal there) are
+        solved again by :meth:`solve_dp`, and the lower of the two kept.
         """
         head, count = self._problems(head_m, n_relays)
+        self._extend_table(float(head.max(initial=0.0)))
         # any chain's longest link spans at least 1/(n+1) of the base-head distance, in
         # line of sight at best: a lower bound; the direct link is an upper bound
         base_xy, _ = self.batch.point_at(np.zeros((1, len(head))))
@@ -222,21 +262,121 @@ class MapOracle:
         lo = np.maximum(lo - LEVEL_TOL_DB, 0.0)
         hi = np.maximum(self._approx_link(np.zeros_like(head), head), lo) + LEVEL_TOL_DB
         frac = np.arange(1, TABLE_LEVELS + 1) / (TABLE_LEVELS + 1)
-        while np.any(hi - lo > LEVEL_TOL_DB):
-            levels = lo[:, None] + (hi - lo)[:, None] * frac[None, :]
-            k = len(head)
-            ok, _ = self._greedy(np.repeat(head, TABLE_LEVELS), np.repeat(count, TABLE_LEVELS),
+        # a problem leaves the search once its interval is under the tolerance: its level
+        # is then a function of its own head and count, whatever it was solved beside
+        open_ = np.flatnonzero(hi - lo > LEVEL_TOL_DB)
+        while len(open_):
+            lo_o, hi_o = lo[open_], hi[open_]
+            levels = lo_o[:, None] + (hi_o - lo_o)[:, None] * frac[None, :]
+            k = len(open_)
+            ok, _ = self._greedy(np.repeat(head[open_], TABLE_LEVELS), np.repeat(count[open_], TABLE_LEVELS),
                                  levels.reshape(-1), table=True)
             ok = ok.reshape(k, TABLE_LEVELS)
             ok = np.cumprod(ok[:, ::-1], axis=1)[:, ::-1].astype(bool)  # feasible above the first ok
             first_ok = np.where(ok.any(axis=1), np.argmax(ok, axis=1), TABLE_LEVELS)
             rows = np.arange(k)
             best = levels[rows, np.minimum(first_ok, TABLE_LEVELS - 1)]
-            new_hi = np.where(first_ok < TABLE_LEVELS, best, hi)
-            new_lo = np.where(first_ok > 0, levels[rows, np.maximum(first_ok - 1, 0)], lo)
-            lo, hi = new_lo, new_hi
+            hi[open_] = np.where(first_ok < TABLE_LEVELS, best, hi_o)
+            lo[open_] = np.where(first_ok > 0, levels[rows, np.maximum(first_ok - 1, 0)], lo_o)
+            open_ = open_[hi[open_] - lo[open_] > LEVEL_TOL_DB]
         _, positions = self._greedy(head, count, hi, table=True)
+        level = self.chain_bottleneck_db(head, positions)
+        # greedy is exact under the exact-below level of the map up to the head; elsewhere
+        # the grid optimum
+        redo = np.flatnonzero(level >= self._exact_below_upto(head))
+        if len(redo):
+            dp_level, dp_positions = self.solve_dp(head[redo], count[redo])
+            better = dp_level < level[redo]
+            level[redo] = np.where(better, dp_level, level[redo])
+            width = max(positions.shape[1], dp_positions.shape[1])
+            positions = _pad_columns(positions, width)
+            positions[redo[better]] = _pad_columns(dp_positions, width)[better]
+        return level, positions
+
+    # ------------------------------------------------------ non-monotone maps
+    def exact_below_level_db(self) -> float:
+        """The level under which greedy placement is exact on this map's table (inf: monotone)."""
+        self._extend_table(self.length_m)
+        return float(self._exact_below_prefix()[-1])
+
+    def _exact_below_prefix(self) -> np.ndarray:
+        """Exact-below level of the table's first j+1 points, for every filled j (P,)."""
+        s, table, _ = self._table()
+        size = self._table_points
+        if len(self._exact_below) != size:
+            self._exact_below = _prefix_first_drop(s[:size], table[:size, :size], MONOTONE_TOL_DB)
+        return self._exact_below
+
+    def _exact_below_upto(self, head_m: np.ndarray) -> np.ndarray:
+        """Exact-below level of the map from the base to each head (K,): computed from the
+        table points a problem with that head reads (up to the head's cell), so it does not
+        depend on how far the table was filled for other problems."""
+        s, _, step = self._table()
+        self._extend_table(float(np.max(head_m, initial=0.0)))
+        last = np.minimum(_grid_cell(np.asarray(head_m, dtype=float), step, len(s)) + 1,
+                          self._table_points - 1)
+        return self._exact_below_prefix()[last]
+
+    def _dp_tables(self, n_max: int) -> tuple[np.ndarray, np.ndarray]:
+        """f_k for k = 0..n_max (rows) over the table's filled points, and each f_k's argmin
+        pointers. f_k(i) reads table entries between points up to i only, so the values at
+        the first points do not depend on how far the table was filled."""
+        size = self._table_points
+        if len(self._dp_best) <= n_max or self._dp_best.shape[1] != size:
+            _, table, _ = self._table()
+            table = table[:size, :size]
+            best = [np.full(size, np.inf)]
+            best[0][0] = 0.0  # no relay: the chain ends at the base
+            pointers: list[np.ndarray] = []
+            # cost[i', i]: a relay at s_i after one at s_i' (i' <= i)
+            later = np.triu(np.ones((size, size), dtype=bool))
+            for _ in range(n_max):
+                cost = np.where(later, np.maximum(best[-1][:, None], table), np.inf)
+                pointers.append(np.argmin(cost, axis=0))
+                best.append(cost[pointers[-1], np.arange(size)])
+            self._dp_best = np.stack(best)
+            self._dp_from = np.stack(pointers) if pointers else np.zeros((0, size), dtype=np.int64)
+        return self._dp_best, self._dp_from
+
+    def solve_dp(self, head_m, n_relays) -> tuple[np.ndarray, np.ndarray]:
+        """Grid optimum: bottleneck (K,) in dB and relay positions (K, max n), base first.
+
+        The exact minimum of the worst link over relays at table grid points in order
+        from the base, the head's link on the exact radio model (module docstring: the
+        error against any abscissae). The bottleneck returned is the exact model's worst
+        link of that configuration.
+        """
+        head, count = self._problems(head_m, n_relays)
+        self._extend_table(float(head.max(initial=0.0)))
+        n_max = int(count.max(initial=0))
+        best, pointers = self._dp_tables(n_max)
+        s = self._table()[0][:self._table_points]
+        to_head = self.link_db(s[None, :], head[:, None])  # (K, P)
+        reachable = s[None, :] <= head[:, None] + POSITION_TOL_M
+        total = np.where(reachable, np.maximum(best[count], to_head), np.inf)
+        last = np.argmin(total, axis=1)
+        positions = np.full((len(head), n_max), np.nan)
+        index = last
+        for k in range(n_max, 0, -1):
+            active = k <= count
+            positions[:, k - 1] = np.where(active, s[index], np.nan)
+            index = np.where(active, pointers[k - 1][index], index)
         return self.chain_bottleneck_db(head, positions), positions
+
+    def dp_error_bound_db(self, level_db: float) -> float:
+        """``K * TABLE_GRID_M`` at a bottleneck level: how far the grid optimum may sit above
+        the optimum over all abscissae (module docstring).
+
+        Moving each relay to its nearest grid point moves each end of a link by at most half
+        a step, so a link changes by at most one table step in one end's abscissa. Only links
+        reading within JUMP_DB of the level can become the bottleneck that way; their largest
+        table step is the bound. Steps over JUMP_DB (a wall corner grazed) are left out.
+        """
+        self._extend_table(self.length_m)
+        _, table, _ = self._table()
+        steps = np.abs(np.diff(table, axis=1))
+        near = np.minimum(table[:, :-1], table[:, 1:]) >= level_db - JUMP_DB
+        return float(np.where(near & (steps <= JUMP_DB), steps, 0.0).max(initial=0.0))
 
     def chain_bottleneck_db(self, head_m: np.ndarray, positions_m: np.ndarray) -> np.ndarray:
         """Exact worst link (K,) of chains base -> positions (K, n, NaN-padded) -> head."""
@@ -255,29 +395,28 @@ class MapOracle:
         """
         head, count = np.broadcast_arrays(np.asarray(head_m, dtype=float), np.asarray(n_relays))
         head = np.clip(head, 0.0, self.length_m)
-        out = np.empty(head.shape)
         pos = head / HEAD_GRID_M
         lo_idx = np.floor(pos).astype(np.int64)
         frac = pos - lo_idx
-        missing_heads, missing_counts = [], []
-        for n in np.unique(count):
+        # the grid points around each head position, solved once per map and count
+        n_grid = int(np.floor(self.length_m / HEAD_GRID_M)) + 2
+        counts = np.unique(count)
+        missing = []
+        for n in counts.tolist():
+            grid = self._grid.setdefault(n, np.full(n_grid, np.nan))
+            needed = np.unique(np.concatenate([lo_idx[count == n], lo_idx[count == n] + 1]))
+            missing.append((n, needed[np.isnan(grid[needed])]))
+        todo_idx = np.concatenate([idx for _, idx in missing])
+        if len(todo_idx):
+            todo_n = np.concatenate([np.full(len(idx), n) for n, idx in missing])
+            levels, _ = self.solve(np.minimum(todo_idx * HEAD_GRID_M, self.length_m), todo_n)
+            for n in counts.tolist():
+                self._grid[n][todo_idx[todo_n == n]] = levels[todo_n == n]
+        out = np.empty(head.shape)
+        for n in counts.tolist():
             sel = count == n
-            table = self._grid.setdefault(int(n), {})
-            needed = np.unique(np.concatenate([lo_idx[sel], lo_idx[sel] + 1]))
-            for i in needed.tolist():
-                if i not in table:
-                    missing_heads.append(i)
-                    missing_counts.append(int(n))
-        if missing_heads:
-            idx = np.asarray(missing_heads)
-            levels, _ = self.solve(np.minimum(idx * HEAD_GRID_M, self.length_m), np.asarray(missing_counts))
-            for i, n, level in zip(missing_heads, missing_counts, levels.tolist(), strict=True):
-                self._grid[n][i] = level
-        for n in np.unique(count):
-            sel = count == n
-            table = self._grid[int(n)]
-            lo_val = np.array([table[i] for i in lo_idx[sel]])
-            hi_val = np.array([table[i + 1] for i in lo_idx[sel]])
+            grid = self._grid[n]
+            lo_val, hi_val = grid[lo_idx[sel]], grid[lo_idx[sel] + 1]
             out[sel] = lo_val + frac[sel] * (hi_val - lo_val)
         return out
 
@@ -290,6 +429,13 @@ class MapOracle:
         """
         s_min = self.params.rssi_takeoff_db if s_min_db is None else s_min_db
         head = np.array([min(max(float(head_m), 0.0), self.length_m)])
+        self._extend_table(float(head[0]))
+        if s_min >= self._exact_below_upto(head)[0]:
+            # non-monotone at that level: the grid optimum of each count, fewest first
+            for n in range(max_relays + 1):
+                if self.solve_dp(head, n)[0][0] <= s_min:
+                    return n
+            return None
         level = np.array([s_min])
         last = np.zeros(1)
         for n in range(max_relays + 1):
@@ -317,6 +463,11 @@ def exact_below_db(tunnel: Tunnel, params: RadioParams, grid_m: float = MONOTONE
     rssi = np.full((len(s), len(s)), np.nan)
     rssi[i, j] = oracle.link_db(s[i], s[j])
     rssi[j, i] = rssi[i, j]
+    return _first_drop(s, rssi, tol_db)
+
+
+def _first_drop(s: np.ndarray, rssi: np.ndarray, tol_db: float) -> tuple[float, float, float]:
+    """exact_below_db's scan of a table ``rssi`` (N, N) between grid abscissae ``s`` (N,)."""
     worst = (math.inf, math.nan, math.nan)
     for row in range(len(s)):
         for ahead, others in ((rssi[row, row + 1:], s[row + 1:]),
@@ -330,6 +481,81 @@ def exact_below_db(tunnel: Tunnel, params: RadioParams, grid_m: float = MONOTONE
                 if ahead[k] < worst[0]:
                     worst = (float(ahead[k]), float(s[row]), float(others[k]))
     return worst
+
+
+def _prefix_first_drop(s: np.ndarray, rssi: np.ndarray, tol_db: float) -> np.ndarray:
+    """_first_drop's level for every prefix of the grid (N,): entry j is the lowest level at
+    which a link between points up to j stops growing with separation (inf: none)."""
+    lowest_ending_at = np.full(len(s), np.inf)
+    for row in range(len(s)):
+        ahead = rssi[row, row + 1:]
+        if len(ahead):
+            bad = np.flatnonzero(np.maximum.accumulate(ahead) - ahead > tol_db)
+            np.minimum.at(lowest_ending_at, row + 1 + bad, ahead[bad])
+        behind = rssi[row, :row][::-1]
+        if len(behind):
+            bad = np.flatnonzero(np.maximum.accumulate(behind) - behind > tol_db)
+            if len(bad):
+                lowest_ending_at[row] = min(lowest_ending_at[row], float(behind[bad].min()))
+    return np.minimum.accumulate(lowest_ending_at)
+
+
+def _grid_cell(x_m: np.ndarray, step_m: float, n_points: int) -> np.ndarray:
+    """Index of the table cell [s_i, s_i+1] holding each abscissa (clipped to the table)."""
+    return np.clip(np.floor(x_m / step_m).astype(np.int64), 0, n_points - 2)
+
+
+@njit(cache=True, error_model="numpy")
+def _unit_clip(x: float) -> float:
+    """x clipped to [0, 1] (NaN stays NaN, as np.clip)."""
+    if x < 0.0:
+        return 0.0
+    if x > 1.0:
+        return 1.0
+    return x
+
+
+@njit(cache=True, error_model="numpy")
+def _reach_kernel(s, table, step, a_m, head_m, level_db, head_link_db):
+    """MapOracle._reach_table per problem: walks the table row of ``a`` from the first grid
+    point past ``a`` to the first point past the level or the last point before the head."""
+    out = np.empty(len(a_m))
+    n_points = len(s)
+    for k in range(len(a_m)):
+        a, head, level = a_m[k], head_m[k], level_db[k]
+        i = min(max(int(np.floor(a / step)), 0), n_points - 2)
+        w = (a - s[i]) / step
+        j = 0
+        while j < n_points and not s[j] > a:
+            j += 1
+        prev_s, prev_v = a, 0.0
+        crossed, crossing = False, 0.0
+        while j < n_points and s[j] < head:
+            v = (1.0 - w) * table[i, j] + w * table[i + 1, j]
+            if v > level:
+                span = v - prev_v
+                frac = _unit_clip((level - prev_v) / (span if span > 0 else 1.0))
+                crossed, crossing = True, prev_s + frac * (s[j] - prev_s)
+                break
+            prev_s, prev_v = s[j], v
+            j += 1
+        if crossed:
+            out[k] = crossing
+        elif head_link_db[k] <= level:
+            out[k] = head
+        else:
+            # prev_s, prev_v: the last grid point before the head (or a itself, 0 dB)
+            span = head_link_db[k] - prev_v
+            frac = _unit_clip((level - prev_v) / (span if span > 0 else 1.0))
+            out[k] = prev_s + frac * (head - prev_s)
+    return out
+
+
+def _pad_columns(positions: np.ndarray, width: int) -> np.ndarray:
+    """NaN-pad relay positions (K, n) to (K, width) columns."""
+    out = np.full((len(positions), width), np.nan)
+    out[:, :positions.shape[1]] = positions
+    return out
 
 
 # ------------------------------------------------------------------ per map
@@ -364,9 +590,3 @@ def oracle_bottleneck_series_db(trace: Trace) -> np.ndarray:
     flying = np.sum(trace["status"] == FLYING, axis=1)
     return oracle.bottleneck_db(trace["position_m"][:, 0], flying)
 
-
-def trace_oracle_metrics(trace: Trace) -> dict:
-    """The oracle keys of DESIGN.md section 4 for one trace (see metrics.py)."""
-    from .metrics import oracle_metrics
-
-    return oracle_metrics(trace, trace_oracle(trace), oracle_bottleneck_series_db(trace))

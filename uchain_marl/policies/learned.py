@@ -16,16 +16,16 @@ path, or a folder holding ``policy.json``.
       "layers": [{"weight": "w0", "bias": "b0", "activation": "tanh"}, ...,
                  {"weight": "wK", "bias": "bK", "activation": "linear"}],
       "action": "clip(mean, -1, 1) * active",
-      "schedule": {"momentum": 0.5, "anneal_s": 3.0},   # optional, steps 0 and 4 (drift_*, base_lean_*)
+      "schedule": {"momentum": 0.5, "anneal_s": 3.0},   # optional, steps 0 and 4 (uchain_marl.schedule)
       "training": {...}                            # free-form provenance
     }
 
 Evaluation of one observation ``obs`` (OBS_SIZE,), in float32:
 
-0. with a ``schedule`` that has ``base_lean_db`` (and ``base_lean_band_db``), the
-   observation is first leaned (:func:`leaned_observation`: the relay next to the
-   base reads its back link up to that much worse near s_min); every later step
-   reads the leaned observation;
+0. with a ``schedule`` (an :class:`~uchain_marl.schedule.ActionSchedule`, a policy
+   trained with ``TrainConfig.action_schedule``), the observation goes through its
+   observation stages (the base-margin lean: the relay next to the base reads its
+   back link worse near s_min); every later step reads the result;
 1. ``x = clip((obs - mean) / sqrt(var + epsilon), -clip, clip)``
    (stable-baselines3's VecNormalize);
 2. for every layer: ``x = activation(W @ x + b)`` with ``W`` of shape
@@ -33,18 +33,14 @@ Evaluation of one observation ``obs`` (OBS_SIZE,), in float32:
 3. the last layer has one output, the mean of the Gaussian policy; the
    deterministic action is ``clip(mean, -1, 1)``, times the ``active`` field
    (a relay on the ground or gone commands nothing);
-4. with a ``schedule`` (a policy trained with ``TrainConfig.action_schedule``,
-   whose ``action`` then reads ``SCHEDULED_ACTION_RULE``): the action as a speed,
-   ``clip(mean, -1, 1) x top speed``, goes through uchain-ma's schedule
-   (:func:`~uchain_marl.policies.uchain.scheduled_speed_mps`: divided by
-   ``1 + t / anneal_s``, t the ``settled`` time, plus ``momentum`` x the
-   ``last_command`` field; an optional ``reset_db`` keeps t at 0 while the two
-   filtered estimates differ by more), then back to [-1, 1]. It reads the radio
-   preset the policy is bound to (top speed, settle time scale). A schedule with
-   ``drift_gain`` (and ``drift_sway_mps``, ``drift_leak``, ``drift_max_mps``) also
-   keeps a drift integral per relay, the policy's only memory (cleared by
-   ``reset``): :func:`~uchain_marl.policies.uchain.scheduled_action`. A schedule
-   with only ``base_lean_db`` leans (step 0) and clips.
+4. with a ``schedule`` (the ``action`` then reads ``SCHEDULED_ACTION_RULE``): the
+   action as a speed, ``clip(mean, -1, 1) x top speed``, goes through the
+   schedule's gain stages (the annealed gain) and term stages (momentum, the
+   drift integral), then back to [-1, 1]
+   (:meth:`~uchain_marl.schedule.ActionSchedule.action`). It reads the radio preset
+   the policy is bound to (top speed, settle time scale, s_min). The per-relay
+   state of its stateful stages (the drift integral) is the policy's only memory,
+   cleared by ``reset``.
 
 A description whose observation layout differs from this build's, a missing
 or corrupt file, or arrays of the wrong shapes raise :class:`PolicyError`
@@ -63,9 +59,11 @@ from typing import Any
 
 import numpy as np
 
-from ..sim.observation import OBS_INDEX, OBS_SIZE, RSSI_CENTER_DB, RSSI_SCALE_DB, layout_description
-from .base import Policy
-from .registry import PolicyError, register_policy
+from .. import limits
+from ..io import open_atomic, write_json_atomic
+from ..schedule import ActionSchedule, ScheduleError
+from ..sim.observation import OBS_INDEX, OBS_SIZE, layout_description
+from .base import Policy, PolicyError
 
 FORMAT_NAME = "uchain-mlp"
 FORMAT_VERSION = 1
@@ -74,6 +72,16 @@ ACTION_RULE = "clip(mean, -1, 1) * active"
 SCHEDULED_ACTION_RULE = "clip(schedule(clip(mean, -1, 1) * top_speed) / top_speed, -1, 1) * active"
 #: the shipped policy, in uchain_marl/policies/data/
 SHIPPED_NAME = "ppo"
+#: the keys of one layer and of the normalisation in a description
+LAYER_KEYS = {"weight", "bias", "activation"}
+NORMALISATION_KEYS = {"mean", "var", "epsilon", "clip"}
+#: the normalisation's epsilon and clip when a description gives none (VecNormalize's)
+DEFAULT_EPSILON = 1e-8
+DEFAULT_CLIP = 10.0
+#: bytes per value the weights may use (float32, float64)
+WEIGHT_ITEMSIZES = (4, 8)
+#: the most bytes an npy header takes (format 2.0 headers may be longer than 1.0's 64 KiB)
+MAX_MEMBER_HEADER_BYTES = 2**16
 
 
 class MLPPolicy(Policy):
@@ -86,14 +94,14 @@ class MLPPolicy(Policy):
         layers: list[tuple[np.ndarray, np.ndarray, str]],
         obs_mean: np.ndarray,
         obs_var: np.ndarray,
-        obs_epsilon: float = 1e-8,
-        obs_clip: float = 10.0,
+        obs_epsilon: float = DEFAULT_EPSILON,
+        obs_clip: float = DEFAULT_CLIP,
         name: str = "mlp",
         training: dict | None = None,
-        schedule: dict | None = None,
+        schedule: ActionSchedule | None = None,
     ):
         self.name = name
-        self.schedule = check_schedule(schedule, name)
+        self.schedule = schedule if schedule is not None else ActionSchedule()
         self.layers = [(np.asarray(w, np.float32), np.asarray(b, np.float32), act)
                        for w, b, act in layers]
         self.obs_mean = np.asarray(obs_mean, np.float32)
@@ -101,10 +109,19 @@ class MLPPolicy(Policy):
         self.obs_epsilon = float(obs_epsilon)
         self.obs_clip = float(obs_clip)
         self.training = dict(training or {})
-        #: the schedule's drift integral per relay, m/s (None: not started, or no integral)
-        self._drift: np.ndarray | None = None
         self._check()
         self._inv_std = (1.0 / np.sqrt(self.obs_var + np.float32(self.obs_epsilon))).astype(np.float32)
+
+    @property
+    def schedule(self) -> ActionSchedule:
+        """The action schedule around the network (no stages: none)."""
+        return self._schedule
+
+    @schedule.setter
+    def schedule(self, schedule: ActionSchedule) -> None:
+        self._schedule = schedule
+        #: the schedule's per-relay state (ActionSchedule.initial_state; None: not started)
+        self._state: dict[str, np.ndarray] | None = None
 
     def _check(self) -> None:
         if self.obs_mean.shape != (OBS_SIZE,) or self.obs_var.shape != (OBS_SIZE,):
@@ -113,6 +130,13 @@ class MLPPolicy(Policy):
         if not (np.all(np.isfinite(self.obs_mean)) and np.all(np.isfinite(self.obs_var))
                 and np.all(self.obs_var >= 0)):
             raise PolicyError(f"{self.name}: normalisation: mean/var must be finite, var >= 0")
+        if not (np.isfinite(self.obs_epsilon) and self.obs_epsilon >= 0
+                and np.all(self.obs_var + np.float32(self.obs_epsilon) > 0)):
+            raise PolicyError(f"{self.name}: normalisation.epsilon: must be finite, >= 0, with "
+                              f"var + epsilon > 0, got {self.obs_epsilon!r}")
+        if not (np.isfinite(self.obs_clip) and self.obs_clip > 0):
+            raise PolicyError(f"{self.name}: normalisation.clip: must be finite and > 0, "
+                              f"got {self.obs_clip!r}")
         if not self.layers:
             raise PolicyError(f"{self.name}: layers: needs at least one layer")
         width = OBS_SIZE
@@ -144,39 +168,36 @@ class MLPPolicy(Policy):
     def act(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, np.float32)
         params = getattr(self, "params", None)
-        if self.schedule is not None:
+        if self.schedule:
             if params is None:
                 raise PolicyError(f"{self.name}: a scheduled policy reads its radio preset: bind() it first")
-            obs = leaned_observation(obs, params, self.schedule)
+            obs = self.schedule.observe(obs, params)
         action = np.clip(self.mean_action(obs), -1.0, 1.0)
-        if self.schedule is not None:
-            from .uchain import scheduled_action
-
-            drift = None
-            if "drift_gain" in self.schedule:
-                if self._drift is None or self._drift.shape != action.shape:
-                    self._drift = np.zeros(action.shape)
-                drift = self._drift
-            action = scheduled_action(action, obs, params, self.schedule, drift)
+        if self.schedule:
+            if self._state is None or any(v.shape != action.shape for v in self._state.values()):
+                self._state = self.schedule.initial_state(action.shape)
+            action = self.schedule.action(action, obs, params, self._state)
         return (action * (obs[..., OBS_INDEX["active"]] > 0)).astype(float)
 
     def reset(self, batch_shape: tuple[int, ...] | None = None, mask: np.ndarray | None = None) -> None:
-        """Clear the schedule's drift integral (all relays, or where ``mask`` is true)."""
-        if mask is None or self._drift is None:
-            self._drift = None
+        """Clear the schedule's state (all relays, or where ``mask`` is true)."""
+        if mask is None or self._state is None:
+            self._state = None
         else:
-            self._drift[np.asarray(mask, dtype=bool)] = 0.0
+            for values in self._state.values():
+                values[np.asarray(mask, dtype=bool)] = 0.0
 
     def describe(self) -> dict:
         out = {"name": self.name, "format": FORMAT_NAME,
                "hidden": [int(w.shape[0]) for w, _, _ in self.layers[:-1]]}
-        if self.schedule is not None:
-            out["schedule"] = dict(self.schedule)
+        if self.schedule:
+            out["schedule"] = self.schedule.to_json()
         return out
 
     # ------------------------------------------------------------------ files
     def save(self, path: str | Path) -> Path:
-        """Write ``PATH.json`` and ``PATH.npz`` (PATH without suffix); returns the JSON path."""
+        """Write ``PATH.json`` and ``PATH.npz`` (PATH without suffix), each atomically; returns
+        the JSON path."""
         path = Path(path)
         if path.suffix in (".json", ".npz"):
             path = path.with_suffix("")
@@ -187,7 +208,8 @@ class MLPPolicy(Policy):
             arrays[f"w{k}"], arrays[f"b{k}"] = w, b
             layers.append({"weight": f"w{k}", "bias": f"b{k}", "activation": act})
         weights = path.with_suffix(".npz")
-        np.savez_compressed(weights, **arrays)
+        with open_atomic(weights, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
         description = {
             "format": FORMAT_NAME,
             "format_version": FORMAT_VERSION,
@@ -197,115 +219,13 @@ class MLPPolicy(Policy):
             "normalisation": {"mean": self.obs_mean.tolist(), "var": self.obs_var.tolist(),
                               "epsilon": self.obs_epsilon, "clip": self.obs_clip},
             "layers": layers,
-            "action": ACTION_RULE if self.schedule is None else SCHEDULED_ACTION_RULE,
+            "action": SCHEDULED_ACTION_RULE if self.schedule else ACTION_RULE,
             "training": self.training,
         }
-        if self.schedule is not None:
-            description["schedule"] = dict(self.schedule)
+        if self.schedule:
+            description["schedule"] = self.schedule.to_json()
         json_path = path.with_suffix(".json")
-        json_path.write_text(json.dumps(description, indent=1) + "\n")
-        return json_path
-
-
-#: the drift integral's keys in a schedule, with their defaults (scheduled_action)
-DRIFT_DEFAULTS = {"drift_sway_mps": 0.1, "drift_leak": 0.95, "drift_max_mps": 0.05}
-#: the base-margin lean's keys in a schedule, with their defaults (leaned_observation)
-LEAN_DEFAULTS = {"base_lean_band_db": 3.0}
-_SCHEDULE_KEYS = {"momentum", "anneal_s", "reset_db", "drift_gain", *DRIFT_DEFAULTS, "base_lean_db",
-                  *LEAN_DEFAULTS}
-#: the back-link fields the lean raises, and the margins it lowers (leaned_observation)
-LEAN_RAISED = ("back_filtered", "back_slow")
-LEAN_LOWERED = ("back_margin_takeoff", "back_margin_lost")
-
-
-def leaned_observation(obs: np.ndarray, params: Any, schedule: dict | None) -> np.ndarray:
-    """The observation a policy with a base-margin lean (``schedule["base_lean_db"]``) reads,
-    float32; ``obs`` itself when the schedule has none.
-
-    The relay whose back neighbour is the base reads its back link worse by up to
-    ``base_lean_db`` once its back estimate is within ``base_lean_band_db`` of the take-off
-    threshold s_min: the shift ramps from 0 at s_min - band to the whole lean at s_min and
-    beyond (``back_raw`` where a packet arrived, ``back_filtered``, ``back_slow`` raised; the
-    back margins lowered by as much). Near s_min that relay so balances with the base's link
-    a little stronger than its front one. The base launches a relay on its own noisy
-    estimate of that link: a chain balanced right at the level the head's position needs
-    keeps it within noise of s_min, and noise launched relays the chain never needed
-    (docs/eval-notes.md, section k)."""
-    if schedule is None or "base_lean_db" not in schedule:
-        return obs
-    i = OBS_INDEX
-    x = np.array(obs, dtype=np.float32)
-    band = np.float32(schedule["base_lean_band_db"])
-    back_db = x[..., i["back_filtered"]] * np.float32(RSSI_SCALE_DB) + np.float32(RSSI_CENTER_DB)
-    ramp = np.clip((back_db - np.float32(params.rssi_takeoff_db - schedule["base_lean_band_db"])) / band,
-                   np.float32(0.0), np.float32(1.0))
-    leaning = (x[..., i["active"]] > 0) & (x[..., i["back_is_base"]] > 0.5) \
-        & (x[..., i["back_filtered_valid"]] > 0.5)
-    shift = np.where(leaning, np.float32(schedule["base_lean_db"] / RSSI_SCALE_DB) * ramp, np.float32(0.0))
-    for name in LEAN_RAISED:
-        x[..., i[name]] += shift
-    x[..., i["back_raw"]] += np.where(x[..., i["back_raw_valid"]] > 0.5, shift, np.float32(0.0))
-    for name in LEAN_LOWERED:
-        x[..., i[name]] -= shift
-    return x
-
-
-def check_schedule(schedule: Any, where: str) -> dict | None:
-    """A validated action schedule ``{"momentum": [0, 1), "anneal_s": > 0 or None, "reset_db":
-    > 0 or None (needs anneal_s)}``, optionally with a drift integral (``drift_gain`` > 0, and
-    ``drift_sway_mps`` > 0, ``drift_leak`` in [0, 1), ``drift_max_mps`` > 0, defaults in
-    DRIFT_DEFAULTS; see policies.uchain.scheduled_action) and a base-margin lean
-    (``base_lean_db`` > 0, and ``base_lean_band_db`` > 0, default in LEAN_DEFAULTS; see
-    leaned_observation), or None (no schedule, or one that does nothing)."""
-    if schedule is None:
-        return None
-    if not isinstance(schedule, dict) or set(schedule) - _SCHEDULE_KEYS:
-        unknown = sorted(set(schedule) - _SCHEDULE_KEYS) if isinstance(schedule, dict) else None
-        raise PolicyError(f"{where}: schedule: expected an object with momentum, anneal_s and "
-                          f"optionally reset_db, drift_gain, drift_sway_mps, drift_leak, drift_max_mps, "
-                          f"base_lean_db and base_lean_band_db, "
-                          f"got {schedule!r}" + (f" (unknown: {', '.join(unknown)})" if unknown else ""))
-
-    def number(key: str, default: Any, ok, rule: str) -> float | None:
-        value = schedule.get(key, default)
-        if value is None:
-            return None
-        if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value) \
-                or not ok(value):
-            raise PolicyError(f"{where}: schedule.{key}: must be a number {rule}, got {value!r}")
-        return float(value)
-
-    momentum = number("momentum", 0.0, lambda v: 0.0 <= v < 1.0, "in [0, 1)")
-    anneal_s = number("anneal_s", None, lambda v: v > 0, "> 0 or null")
-    reset_db = number("reset_db", None, lambda v: v > 0, "> 0 or null")
-    drift_gain = number("drift_gain", None, lambda v: v > 0, "> 0 or null")
-    base_lean = number("base_lean_db", None, lambda v: v > 0, "> 0 or null")
-    if momentum is None:
-        raise PolicyError(f"{where}: schedule.momentum: must be a number in [0, 1), got None")
-    if reset_db is not None and anneal_s is None:
-        raise PolicyError(f"{where}: schedule.reset_db: resets the annealing, so it needs anneal_s")
-    if drift_gain is None and set(schedule) & set(DRIFT_DEFAULTS):
-        raise PolicyError(f"{where}: schedule: {', '.join(sorted(set(schedule) & set(DRIFT_DEFAULTS)))} "
-                          "set the drift integral, which needs drift_gain")
-    if base_lean is None and set(schedule) & set(LEAN_DEFAULTS):
-        raise PolicyError(f"{where}: schedule: {', '.join(sorted(set(schedule) & set(LEAN_DEFAULTS)))} "
-                          "set the base-margin lean, which needs base_lean_db")
-    if momentum == 0.0 and anneal_s is None and drift_gain is None and base_lean is None:
-        return None
-    out = {"momentum": momentum, "anneal_s": anneal_s}
-    if reset_db is not None:
-        out["reset_db"] = reset_db
-    if drift_gain is not None:
-        out["drift_gain"] = drift_gain
-        for key, ok, rule in (("drift_sway_mps", lambda v: v > 0, "> 0"),
-                              ("drift_leak", lambda v: 0 <= v < 1, "in [0, 1)"),
-                              ("drift_max_mps", lambda v: v > 0, "> 0")):
-            out[key] = number(key, DRIFT_DEFAULTS[key], ok, rule)
-    if base_lean is not None:
-        out["base_lean_db"] = base_lean
-        out["base_lean_band_db"] = number("base_lean_band_db", LEAN_DEFAULTS["base_lean_band_db"],
-                                          lambda v: v > 0, "> 0")
-    return out
+        return write_json_atomic(json_path, description)
 
 
 def _description_path(path: Path) -> Path:
@@ -314,6 +234,18 @@ def _description_path(path: Path) -> Path:
     if path.suffix == ".npz":
         return path.with_suffix(".json")
     return path
+
+
+def _weights_path(json_path: Path, description: dict) -> Path:
+    """The weights file a description names (default: beside it, same stem, ``.npz``)."""
+    return json_path.parent / str(description.get("weights", json_path.with_suffix(".npz").name))
+
+
+def policy_files(path: str | Path) -> tuple[Path, Path]:
+    """The description and weights files that loading the policy at ``path`` reads
+    (``path`` must hold a loadable policy: see :func:`load_policy`)."""
+    json_path = _description_path(Path(path))
+    return json_path, _weights_path(json_path, json.loads(json_path.read_text()))
 
 
 def _layout_difference(saved: Any) -> str | None:
@@ -378,63 +310,179 @@ def _with_inputs_appended(layers: list, mean: np.ndarray, var: np.ndarray, count
     return layers, mean, var
 
 
-def load_policy(path: str | Path, name: str | None = None) -> MLPPolicy:
-    """Load a learned policy (``.json``, ``.npz`` or a folder); never unpickles."""
-    json_path = _description_path(Path(path))
+def _member_header(zf: zipfile.ZipFile, member: str, where: str) -> tuple[tuple[int, ...], np.dtype]:
+    """Shape and dtype of the .npy array ``member`` of an open npz, from its header alone."""
     try:
-        description = json.loads(json_path.read_text())
+        with zf.open(member) as fh:
+            version = np.lib.format.read_magic(fh)
+            read_header = {(1, 0): np.lib.format.read_array_header_1_0,
+                           (2, 0): np.lib.format.read_array_header_2_0}.get(version)
+            if read_header is None:
+                raise ValueError(f"npy format version {version}")
+            shape, fortran_order, dtype = read_header(fh)
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
+        raise PolicyError(f"{where}: not a readable array ({limits.shown(str(exc))})") from None
+    if dtype.kind != "f" or dtype.itemsize not in WEIGHT_ITEMSIZES or dtype.hasobject:
+        raise PolicyError(f"{where}: expected float32 or float64 values, the file has {dtype}")
+    return shape, dtype
+
+
+def _read_member(zf: zipfile.ZipFile, member: str, where: str) -> np.ndarray:
+    """The array ``member`` (its header already checked), read without unpickling."""
+    try:
+        with zf.open(member) as fh:
+            return np.lib.format.read_array(fh, allow_pickle=False)
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise PolicyError(f"{where}: corrupt array ({limits.shown(str(exc))})") from None
+
+
+def _read_weights(weights_path: Path, layer_specs: list[dict], input_width: int) -> list[tuple]:
+    """(weight, bias, activation) of every layer, each array's shape and dtype checked against
+    the layer chain from its npy header before it is read; members the layers do not name
+    are never read, and a weights file whose directory announces a member larger than the
+    widest layer allows is refused unread."""
+    member_bytes = MAX_MEMBER_HEADER_BYTES + limits.MAX_POLICY_WIDTH ** 2 * max(WEIGHT_ITEMSIZES)
+    try:
+        with zipfile.ZipFile(weights_path) as zf:
+            infos = zf.infolist()
+            if len(infos) > limits.MAX_POLICY_MEMBERS:
+                raise PolicyError(f"{weights_path}: {len(infos)} arrays, more than "
+                                  f"{limits.MAX_POLICY_MEMBERS}")
+            for info in infos:
+                if info.file_size > member_bytes:
+                    raise PolicyError(f"{weights_path}: {limits.shown(info.filename)}: "
+                                      f"{info.file_size} bytes, larger than any layer may be "
+                                      f"({member_bytes} bytes)")
+            members = {info.filename for info in infos}
+            layers = []
+            width = input_width
+            for k, spec in enumerate(layer_specs):
+                arrays = []
+                for key in ("weight", "bias"):
+                    member = f"{spec[key]}.npy"
+                    where = f"{weights_path}: layers[{k}].{key} {spec[key]!r}"
+                    if member not in members:
+                        raise PolicyError(f"{weights_path}: layers[{k}].{key}: array {spec[key]!r} "
+                                          f"is not in the weights file")
+                    shape, _ = _member_header(zf, member, where)
+                    out = shape[0] if key == "weight" and len(shape) == 2 else None
+                    expected = (out, width) if key == "weight" else (arrays[0].shape[0],)
+                    if shape != expected or not 1 <= shape[0] <= limits.MAX_POLICY_WIDTH:
+                        wanted = f"(out, {width})" if key == "weight" else str(expected)
+                        raise PolicyError(f"{where}: expected a {key} of shape {wanted} with out in "
+                                          f"[1, {limits.MAX_POLICY_WIDTH}], the file has {shape}")
+                    arrays.append(_read_member(zf, member, where))
+                layers.append((*arrays, spec["activation"]))
+                width = arrays[0].shape[0]
+            return layers
+    except PolicyError:
+        raise
     except FileNotFoundError:
-        raise PolicyError(f"{json_path}: no such policy description file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise PolicyError(f"{json_path}: cannot read: {exc}") from None
-    except json.JSONDecodeError as exc:
-        raise PolicyError(f"{json_path}: corrupt policy description (not JSON: {exc.msg} at line "
-                          f"{exc.lineno})") from None
+        raise PolicyError(f"{weights_path}: no such weights file") from None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise PolicyError(f"{weights_path}: corrupt weights file ({limits.shown(str(exc))})") from None
+
+
+def _layer_specs(specs: Any, where: str) -> list[dict]:
+    """The description's ``layers``: 1 to MAX_POLICY_LAYERS objects naming a weight and a bias
+    array and an activation."""
+    if not isinstance(specs, list) or not 1 <= len(specs) <= limits.MAX_POLICY_LAYERS:
+        raise PolicyError(f"{where}: layers: must be a list of 1 to {limits.MAX_POLICY_LAYERS} layers, "
+                          f"got {limits.shown(specs)}")
+    for k, spec in enumerate(specs):
+        if not isinstance(spec, dict) or set(spec) != LAYER_KEYS:
+            raise PolicyError(f"{where}: layers[{k}]: must be an object with exactly "
+                              f"{', '.join(sorted(LAYER_KEYS))}, got {limits.shown(spec)}")
+        for key in ("weight", "bias"):
+            limits.check_name(spec[key], f"{where}: layers[{k}].{key}", PolicyError)
+        if spec["activation"] not in ACTIVATIONS:
+            raise PolicyError(f"{where}: layers[{k}].activation: must be one of {ACTIVATIONS}, "
+                              f"got {limits.shown(spec['activation'])}")
+    return specs
+
+
+def _normalisation(norm: Any, size: int, where: str) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """(mean, var, epsilon, clip) of the description's ``normalisation``: ``size`` finite numbers
+    each, var >= 0, epsilon in [0, MAX_NORMALISATION_EPSILON] with var + epsilon > 0, and clip
+    in (0, MAX_NORMALISATION_CLIP]."""
+    where = f"{where}: normalisation"
+    if not isinstance(norm, dict) or not {"mean", "var"} <= set(norm) <= NORMALISATION_KEYS:
+        raise PolicyError(f"{where}: must be an object with mean and var (and optionally epsilon "
+                          f"and clip), got {limits.shown(norm)}")
+    columns = {}
+    for key in ("mean", "var"):
+        values = norm[key]
+        if not isinstance(values, list) or len(values) != size:
+            raise PolicyError(f"{where}.{key}: must be a list of {size} numbers, got {limits.shown(values)}")
+        minimum = 0.0 if key == "var" else None
+        columns[key] = np.array([limits.number(v, f"{where}.{key}[{i}]", PolicyError, minimum)
+                                 for i, v in enumerate(values)], dtype=np.float32)
+    epsilon = limits.number(norm.get("epsilon", DEFAULT_EPSILON), f"{where}.epsilon", PolicyError, 0.0,
+                            limits.MAX_NORMALISATION_EPSILON)
+    clip = limits.number(norm.get("clip", DEFAULT_CLIP), f"{where}.clip", PolicyError, 0.0,
+                         limits.MAX_NORMALISATION_CLIP, above=True)
+    if np.any(columns["var"] + np.float32(epsilon) <= 0):
+        raise PolicyError(f"{where}.epsilon: var + epsilon must be > 0 everywhere (epsilon {epsilon:g})")
+    return columns["mean"], columns["var"], epsilon, clip
+
+
+def load_policy(path: str | Path, name: str | None = None) -> MLPPolicy:
+    """Load a learned policy (``.json``, ``.npz`` or a folder); never unpickles.
+
+    Every field of the description is checked (types, ranges, the name's characters) and
+    every array's shape and dtype against the layer chain before it is read."""
+    json_path = _description_path(Path(path))
+    description = limits.read_json(json_path, PolicyError, "corrupt policy description: ")
+    where = str(json_path)
     if not isinstance(description, dict):
         raise PolicyError(f"{json_path}: corrupt policy description (not a JSON object)")
     if description.get("format") != FORMAT_NAME:
         raise PolicyError(f"{json_path}: format: expected {FORMAT_NAME!r}, "
-                          f"got {description.get('format')!r}")
+                          f"got {limits.shown(description.get('format'))}")
     if description.get("format_version") != FORMAT_VERSION:
         raise PolicyError(f"{json_path}: format_version: this build reads {FORMAT_VERSION}, "
-                          f"the file is {description.get('format_version')!r}")
+                          f"the file is {limits.shown(description.get('format_version'))}")
+    policy_name = limits.check_name(
+        name if name is not None else description.get("name", _default_name(json_path)),
+        f"{json_path}: name", PolicyError)
     diff = _layout_difference(description.get("observation_layout"))
     appended = 0 if diff is None else _appended_since(description.get("observation_layout"))
     if diff is not None and not appended:
         raise PolicyError(f"{json_path}: observation layout does not match: {diff}")
-    schedule = check_schedule(description.get("schedule"), str(json_path))
-    rule = ACTION_RULE if schedule is None else SCHEDULED_ACTION_RULE
+    try:
+        schedule = ActionSchedule.from_json(description.get("schedule"), f"{json_path}: schedule")
+    except ScheduleError as exc:
+        raise PolicyError(str(exc)) from None
+    rule = SCHEDULED_ACTION_RULE if schedule else ACTION_RULE
     if description.get("action", ACTION_RULE) != rule:
         raise PolicyError(f"{json_path}: action: this build applies {rule!r}, "
-                          f"the file says {description.get('action')!r}")
-    weights_path = json_path.parent / str(description.get("weights", json_path.with_suffix(".npz").name))
+                          f"the file says {limits.shown(description.get('action'))}")
+    for key in ("normalisation", "layers"):
+        if key not in description:
+            raise PolicyError(f"{json_path}: {key}: missing required key")
+    weights = description.get("weights", json_path.with_suffix(".npz").name)
+    if not isinstance(weights, str) or not weights or "\0" in weights:
+        raise PolicyError(f"{json_path}: weights: must be a file name, got {limits.shown(weights)}")
+    training = description.get("training", {})
+    if not isinstance(training, dict):
+        raise PolicyError(f"{json_path}: training: must be an object, got {limits.shown(training)}")
+    input_width = OBS_SIZE - appended
+    mean, var, epsilon, clip = _normalisation(description["normalisation"], input_width, where)
+    layers = _read_weights(_weights_path(json_path, description), _layer_specs(description["layers"], where),
+                           input_width)
+    if appended:
+        layers, mean, var = _with_inputs_appended(layers, mean, var, appended)
     try:
-        with np.load(weights_path, allow_pickle=False) as data:
-            arrays = {key: data[key] for key in data.files}
-    except FileNotFoundError:
-        raise PolicyError(f"{weights_path}: no such weights file") from None
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise PolicyError(f"{weights_path}: corrupt weights file ({exc})") from None
-    try:
-        norm = description["normalisation"]
-        layers = []
-        for k, layer in enumerate(description["layers"]):
-            for key in ("weight", "bias"):
-                if layer[key] not in arrays:
-                    raise PolicyError(f"{weights_path}: layers[{k}].{key}: array {layer[key]!r} "
-                                      f"is not in the weights file")
-            layers.append((arrays[layer["weight"]], arrays[layer["bias"]], layer["activation"]))
-        mean, var = np.asarray(norm["mean"], dtype=np.float32), np.asarray(norm["var"], dtype=np.float32)
-        if appended:
-            layers, mean, var = _with_inputs_appended(layers, mean, var, appended)
-        return MLPPolicy(
-            layers, mean, var,
-            float(norm.get("epsilon", 1e-8)), float(norm.get("clip", 10.0)),
-            name=name or str(description.get("name", json_path.stem)),
-            training=description.get("training"), schedule=schedule,
-        )
-    except (KeyError, TypeError, ValueError) as exc:
-        raise PolicyError(f"{json_path}: corrupt policy description ({type(exc).__name__}: {exc})") from None
+        return MLPPolicy(layers, mean, var, epsilon, clip, name=policy_name, training=training,
+                         schedule=schedule)
+    except PolicyError as exc:
+        raise PolicyError(f"{json_path}: {exc}") from None
+
+
+def _default_name(json_path: Path) -> str:
+    """The name of a description that gives none: its file's (or folder's) stem, made safe."""
+    stem = json_path.parent.name if json_path.name == "policy.json" else json_path.stem
+    return limits.safe_name(stem, "policy")
 
 
 def shipped_policy_path() -> Path:
@@ -442,9 +490,6 @@ def shipped_policy_path() -> Path:
     return Path(str(resources.files("uchain_marl") / "policies" / "data" / f"{SHIPPED_NAME}.json"))
 
 
-def _shipped() -> MLPPolicy:
+def shipped_policy() -> MLPPolicy:
+    """The shipped ``ppo`` policy (the registry's entry for that name)."""
     return load_policy(shipped_policy_path(), name=SHIPPED_NAME)
-
-
-register_policy(SHIPPED_NAME, _shipped,
-                "PPO-trained MLP relays shipped with the package (uchain train; see README)")

@@ -24,8 +24,8 @@ Floating point: the result is bit-identical to the reference: the same IEEE
 operation in the same order. The logarithms (the RSSI's log10, Box-Muller's log) are
 rng.ln and rng.log10, fdlibm's algorithm from additions, multiplications and one
 division, which the kernels ln_into and log10_into run on SIMD lanes between the
-advance and radio kernels (numpy's own float64 log10 and log1p, which the reference
-used before, are the C library's scalar routines on AVX2 machines, 12-18 ns per
+advance and radio kernels (numpy's own float64 log10 and log1p are the C library's
+scalar routines on AVX2 machines, 12-18 ns per
 element, and SVML on AVX-512 ones, which round differently). The Box-Muller cosine
 is rng.cos_2pi, a polynomial of additions and multiplications (the C library's
 scalar cos cost about a fifth of a step). ``sin`` and ``cos`` of the 2-D headings and
@@ -53,23 +53,24 @@ import numpy as np
 from numba import njit, prange
 
 from . import rng as crng
-from .core import (
-    _MAX_SUBSTEPS,
-    _S_FLOW,
-    _S_MEAS_LOSS,
-    _S_MEAS_NOISE,
-    _S_TOF,
+from .common import (
     ARM_TIMER_SLACK_S,
     ARMING,
     BACK,
+    END_CLEARANCE_M,
     FLYING,
     FRONT,
     GROUND,
+    MAX_SUBSTEPS,
     MIN_TOF_READING_M,
     MIN_WALL_LENGTH2_M2,
     NE,
     NW,
     SE,
+    STREAM_FLOW,
+    STREAM_MEAS_LOSS,
+    STREAM_MEAS_NOISE,
+    STREAM_TOF,
     SW,
     TOF_ANGLES_RAD,
     StepResult,
@@ -86,7 +87,7 @@ from .observation import (
 )
 from .radio import RadioParams
 from .rules import TIMER_SLACK_S
-from .scenario import END_CLEARANCE_M, HeadScript
+from .scenario import HeadScript
 from .tunnel import INSIDE_RAY_DIRECTION, INSIDE_RAY_LENGTH_M, RAY_PARALLEL_EPS
 
 #: batches at least this large step their environments on numba's thread pool, when
@@ -126,8 +127,13 @@ nrt_free_kernel = njit(cache=True, error_model="numpy", _nrt=False)
  P_MAX_LATERAL, P_CT, P_CR, P_WALL_FOLLOW, P_WALL_RATIO, P_WALL_PUSH_M, P_WALL_PUSH_SPEED, P_MAX_YAW_RATE,
  P_TOF_RANGE, P_TOF_NOISE,
  # the sway average (observation.sway_weights)
- P_SWAY_KEEP, P_SWAY_GAIN, P_SIZE) = range(42)
+ P_SWAY_KEEP, P_SWAY_GAIN,
+ # multiwall shadowing
+ P_WALL_LOSS, P_SIZE) = range(43)
 HEAD_STATIC, HEAD_EXPLORE, HEAD_BACK_AND_FORTH = 0, 1, 2
+#: the radio's shadowing modes (RadioParams.shadowing), as the kernels' switch
+SHADOW_CONTINUOUS, SHADOW_WALLS, SHADOW_MULTIWALL = 0, 1, 2
+_SHADOW_MODES = {"continuous": SHADOW_CONTINUOUS, "walls": SHADOW_WALLS, "multiwall": SHADOW_MULTIWALL}
 _HEAD_MODES = {"static": HEAD_STATIC, "explore": HEAD_EXPLORE, "back_and_forth": HEAD_BACK_AND_FORTH}
 
 # random streams: the constants of rng.py (numba freezes module globals as constants)
@@ -187,6 +193,7 @@ def param_vector(params: RadioParams, head: HeadScript) -> np.ndarray:
     vec[P_ALPHA_MAX] = prm.alpha_max
     vec[P_ALPHA_PER_WALL] = prm.alpha_per_wall
     vec[P_ALPHA_PER_ROCK] = prm.alpha_per_rock_m
+    vec[P_WALL_LOSS] = prm.wall_loss_db
     vec[P_KALMAN_A] = prm.kalman_a_db_per_m
     vec[P_KALMAN_Q] = prm.kalman_q_db2
     vec[P_KALMAN_SLOW_Q] = prm.kalman_slow_q_db2
@@ -455,13 +462,20 @@ def _insertion_sort(a, n):
 
 
 @inline_kernel
-def _link_factors(count, start_inside, t_hits, dx, dy, n_edges, prm, walls_mode, widths, frames, left):
-    """RadioModel.true_rssi's ``d / d0`` and ``10 alpha`` of one link (no extensions), with
-    tunnel.obstruction's rock length, from its crossings: ``count`` hit parameters in
-    edge order in t_hits, whether its origin is inside, its direction d."""
+def _link_factors(count, start_inside, t_hits, dx, dy, n_edges, prm, shadow_mode, widths, frames, left):
+    """RadioModel.true_rssi's ``d / d0``, ``10 alpha`` and multi-wall loss (dB) of one link (no
+    extensions), with tunnel.obstruction_runs's rock length and stretches of rock, from its
+    crossings: ``count`` hit parameters in edge order in t_hits, whether its origin is
+    inside, its direction d."""
     length = math.sqrt(dx * dx + dy * dy)
-    if walls_mode:
+    wall_db = 0.0
+    if shadow_mode == SHADOW_WALLS:
         extra = prm[P_ALPHA_PER_WALL] * count
+    elif shadow_mode == SHADOW_MULTIWALL:
+        extra = 0.0
+        end_inside = start_inside == (count % 2 == 0)
+        runs = (count + (0 if start_inside else 1) + (0 if end_inside else 1)) // 2
+        wall_db = prm[P_WALL_LOSS] * runs
     elif count == 0:
         # no crossing: the one interval is free space or rock, and numpy's sum of
         # [1, 0, ...] or [0, ...] is exact
@@ -485,11 +499,11 @@ def _link_factors(count, start_inside, t_hits, dx, dy, n_edges, prm, walls_mode,
         extra = prm[P_ALPHA_PER_ROCK] * (rock_m * length)
     d = max(length, prm[P_D0])
     alpha = min(prm[P_ALPHA_LOS] + extra, prm[P_ALPHA_MAX])
-    return d / prm[P_D0], 10 * alpha
+    return d / prm[P_D0], 10 * alpha, wall_db
 
 
 @inline_kernel
-def _block_link_factors(k, ints, reals, t_all, prm, walls_mode, t_hits, widths, frames, left):
+def _block_link_factors(k, ints, reals, t_all, prm, shadow_mode, t_hits, widths, frames, left):
     """_link_factors of link k of a block, from _block_crossings."""
     n_edges = t_all.shape[0]
     count = 0
@@ -499,19 +513,19 @@ def _block_link_factors(k, ints, reals, t_all, prm, walls_mode, t_hits, widths, 
                 t_hits[count] = t_all[e, k]
                 count += 1
     return _link_factors(count, ints[_L_PARITY, k] % 2 == 1, t_hits, reals[_L_DX, k], reals[_L_DY, k],
-                         n_edges, prm, walls_mode, widths, frames, left)
+                         n_edges, prm, shadow_mode, widths, frames, left)
 
 
 @inline_kernel
-def _link_pass(ex0, ey0, ex1, ey1, prm, walls_mode, scratch, count, ratio, ten_alpha):
-    """One tunnel for all: the ``d / d0`` and ``10 alpha`` of a block's first ``count`` links
-    into ratio and ten_alpha."""
+def _link_pass(ex0, ey0, ex1, ey1, prm, shadow_mode, scratch, count, ratio, ten_alpha, wall_db):
+    """One tunnel for all: the ``d / d0``, ``10 alpha`` and wall loss of a block's first
+    ``count`` links into ratio, ten_alpha and wall_db."""
     ints, reals, t_all, t_hits, widths, frames, left = scratch[:7]
     _block_crossings(ex0, ey0, ex1, ey1, t_all.shape[0], ints, reals, count, t_all)
     for k in range(count):
         b, j = ints[_L_ENV, k], ints[_L_SLOT, k]
-        ratio[b, j], ten_alpha[b, j] = _block_link_factors(k, ints, reals, t_all, prm, walls_mode, t_hits,
-                                                           widths, frames, left)
+        ratio[b, j], ten_alpha[b, j], wall_db[b, j] = _block_link_factors(
+            k, ints, reals, t_all, prm, shadow_mode, t_hits, widths, frames, left)
 
 
 # ------------------------------------------------------------------------ step
@@ -716,13 +730,13 @@ def _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, to
 
 @kernel
 def _tof_draws(keys, step_count, substeps, n_slots, out):
-    """The uniforms of this step's ToF noise (rng.normal, stream _S_TOF, counted per
+    """The uniforms of this step's ToF noise (rng.normal, stream STREAM_TOF, counted per
     sub-step): out[0] = 1 - u1 (exact), out[1] = u2, (B, sub-steps, 4 slots) each."""
     for b in range(keys.shape[0]):
         for sub in range(substeps):
-            counter = step_count[b] * _MAX_SUBSTEPS + sub + 1
-            base1 = stream_base(keys[b], counter, _NORMAL_BASE + 2 * _S_TOF)
-            base2 = stream_base(keys[b], counter, _NORMAL_BASE + 2 * _S_TOF + 1)
+            counter = step_count[b] * MAX_SUBSTEPS + sub + 1
+            base1 = stream_base(keys[b], counter, _NORMAL_BASE + 2 * STREAM_TOF)
+            base2 = stream_base(keys[b], counter, _NORMAL_BASE + 2 * STREAM_TOF + 1)
             for e in range(4 * n_slots):
                 out[0, b, sub, e] = 1.0 - uniform_at(base1, e)
                 out[1, b, sub, e] = uniform_at(base2, e)
@@ -785,10 +799,10 @@ def _block_draws(keys, step_count, bases, first, stop, n, one_minus_u1, phase):
     for k in range(stop - first):
         u = np.uint64(k)
         key, step = keys[first + k], step_count[first + k]
-        bases[0, u] = stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW)
-        bases[1, u] = stream_base(key, step, _NORMAL_BASE + 2 * _S_FLOW + 1)
-        bases[2, u] = stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE)
-        bases[3, u] = stream_base(key, step, _NORMAL_BASE + 2 * _S_MEAS_NOISE + 1)
+        bases[0, u] = stream_base(key, step, _NORMAL_BASE + 2 * STREAM_FLOW)
+        bases[1, u] = stream_base(key, step, _NORMAL_BASE + 2 * STREAM_FLOW + 1)
+        bases[2, u] = stream_base(key, step, _NORMAL_BASE + 2 * STREAM_MEAS_NOISE)
+        bases[3, u] = stream_base(key, step, _NORMAL_BASE + 2 * STREAM_MEAS_NOISE + 1)
     for row in range(3 * n - 3):
         flow = row < n - 1
         element = row if flow else row - (n - 2)
@@ -857,8 +871,8 @@ def link_scratch(n_edges, n_columns, n_slots):
 
 
 @inline_kernel
-def _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, one_minus_u1,
-                  phase, tof_noise, joined, scratch, two_d):
+def _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, wall_db,
+                  one_minus_u1, phase, tof_noise, joined, scratch, two_d):
     """ChainSim.step up to the radio's RSSI for environments first..stop-1.
 
     Per block of PHYS_BLOCK environments: each slot's command and onboard rules (and, in
@@ -868,17 +882,17 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
     kernels below, so each compiles only its own dynamics.
 
     Leaves, for the logarithm passes between the kernels (see FastPath.step), each link's
-    ``d / d0`` and ``10 alpha`` (RSSI = 10 alpha log10(d / d0)) and the Box-Muller
-    arguments ``1 - u1`` and ``u2`` of this step's optic-flow (rows 0..slots-2) and
-    measurement noise (row slots - 2 + 2 slot + side) normals, one column per environment
-    (_block_draws).
+    ``d / d0``, ``10 alpha`` and multi-wall loss (RSSI = 10 alpha log10(d / d0) + wall loss)
+    and the Box-Muller arguments ``1 - u1`` and ``u2`` of this step's optic-flow (rows
+    0..slots-2) and measurement noise (row slots - 2 + 2 slot + side) normals, one column
+    per environment (_block_draws).
     """
     (keys, step_count, t, s, xy, yaw, v_body, v_along, status, arm_timer, since_launch, est, init,
      unheard_s, neigh_speed, neighbours, raw, received, relay_cmd, head_cmd, speed_limit, head_override,
      external_head, launches, tof, tof_ok) = state
     (seg_start, seg_tangent, cum_s, nseg, seg_heading, edges, length, seg_length, seg_mask, seg_cos,
      seg_sin, ex0, ey0, ex1, ey1) = geometry
-    substeps, head_mode, base_raw, walls_mode = config[0], config[1], config[2], config[3]
+    substeps, head_mode, base_raw, shadow_mode = config[0], config[1], config[2], config[3]
     n = len(slots) if len(slots) > 0 else s.shape[1]  # a constant where slots has a length (slot_tuple)
     r = n - 2
     ints, reals, t_hits, widths, frames, left, bases, t_columns = scratch[0], scratch[1], *scratch[3:9]
@@ -947,8 +961,8 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
                     v_along[b, j], s[b, j], v_body[b, j, 0] = v, pos, v
                     _point_at(seg_start, seg_tangent, cum_s, nseg, seg_heading, g, pos, xy, yaw, b, j)
             dt = prm[P_DT]
-            t[b] += dt
             step_count[b] += 1
+            t[b] = step_count[b] * dt  # from the step index, as the reference
             since_launch[b] += dt
             # 4. take-off
             any_joined = False
@@ -1007,16 +1021,16 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
             # 7. each member's back link: distance and attenuation factor; with one tunnel for
             # all, in blocks of links (_link_pass), the link's ends and _inside's ray collected here
             for j in range(n - 1):
-                ratio[b, j], ten_alpha[b, j] = 1.0, 0.0
+                ratio[b, j], ten_alpha[b, j], wall_db[b, j] = 1.0, 0.0, 0.0
                 if j == 0 or status[b, j - 1] == FLYING:
                     q = neighbours[b, j, BACK]
                     ox, oy = xy[b, j, 0], xy[b, j, 1]
                     if not single:
                         hits, inside = _crossings_and_inside(ex0, ey0, ex1, ey1, g, ox, oy, xy[b, q, 0],
                                                              xy[b, q, 1], t_columns, t_hits)
-                        ratio[b, j], ten_alpha[b, j] = _link_factors(
+                        ratio[b, j], ten_alpha[b, j], wall_db[b, j] = _link_factors(
                             hits, inside, t_hits, xy[b, q, 0] - ox, xy[b, q, 1] - oy, n_edges, prm,
-                            walls_mode, widths, frames, left)
+                            shadow_mode, widths, frames, left)
                         continue
                     k = block_links
                     ints[_L_ENV, k], ints[_L_SLOT, k] = b, j
@@ -1027,31 +1041,32 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
                     block_links += 1
             if block_links > capacity - (n - 1) or b - block_first + 1 == capacity or b == stop - 1:
                 if block_links:
-                    _link_pass(ex0, ey0, ex1, ey1, prm, walls_mode, scratch, block_links, ratio, ten_alpha)
+                    _link_pass(ex0, ey0, ex1, ey1, prm, shadow_mode, scratch, block_links, ratio, ten_alpha,
+                               wall_db)
                 _block_draws(keys, step_count, bases, block_first, b + 1, n, one_minus_u1, phase)
                 block_links = 0
                 block_first = b + 1
 
 
 @nrt_free_kernel
-def _advance_range_centerline(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha,
-                              one_minus_u1, phase, tof_noise, joined, scratch):
+def _advance_range_centerline(first, stop, slots, action, state, geometry, prm, config, ratio,
+                              ten_alpha, wall_db, one_minus_u1, phase, tof_noise, joined, scratch):
     """_advance_envs along the centerline."""
-    _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, one_minus_u1,
-                  phase, tof_noise, joined, scratch, False)
+    _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, wall_db,
+                  one_minus_u1, phase, tof_noise, joined, scratch, False)
 
 
 @nrt_free_kernel
-def _advance_range_2d(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha,
+def _advance_range_2d(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, wall_db,
                       one_minus_u1, phase, tof_noise, joined, scratch):
     """_advance_envs in the plane."""
-    _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, one_minus_u1,
-                  phase, tof_noise, joined, scratch, True)
+    _advance_envs(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha, wall_db,
+                  one_minus_u1, phase, tof_noise, joined, scratch, True)
 
 
 @nrt_free_kernel
-def _radio_range(first, stop, slots, state, settled_s, sway_ms2, prm, ten_alpha, log10_ratio, normals,
-                 link_true, bottleneck, connected):
+def _radio_range(first, stop, slots, state, settled_s, sway_ms2, prm, ten_alpha, wall_db, log10_ratio,
+                 normals, link_true, bottleneck, connected):
     """The rest of ChainSim.step for environments first..stop-1: optic flow, packets, Kalman filters.
 
     Takes log10_into's log10(d / d0) and the step's normals (normals_into), and
@@ -1076,7 +1091,7 @@ def _radio_range(first, stop, slots, state, settled_s, sway_ms2, prm, ten_alpha,
         connected[b] = True
         for j in range(n - 1):
             if j == 0 or status[b, j - 1] == FLYING:
-                rssi = ten_alpha[b, j] * log10_ratio[b, j]
+                rssi = ten_alpha[b, j] * log10_ratio[b, j] + wall_db[b, j]
                 link_true[b, j] = rssi
                 worst = max(worst, rssi)
                 connected[b] &= rssi <= prm[P_LOST]
@@ -1084,7 +1099,7 @@ def _radio_range(first, stop, slots, state, settled_s, sway_ms2, prm, ten_alpha,
                 link_true[b, j] = np.nan
         bottleneck[b] = worst
         noise_sd = math.sqrt(noise_var[b])
-        loss_base = stream_base(keys[b], step_count[b], _S_MEAS_LOSS)
+        loss_base = stream_base(keys[b], step_count[b], STREAM_MEAS_LOSS)
         kalman_a, dt, r_db2, p0_db2 = prm[P_KALMAN_A], prm[P_DT], prm[P_KALMAN_R], prm[P_KALMAN_P0]
         q_db2, slow_q_db2, lost_db = prm[P_KALMAN_Q], prm[P_KALMAN_SLOW_Q], prm[P_LOST]
         # the helpers below take scalars only: an array handed to a numba function costs
@@ -1246,9 +1261,9 @@ def normals_into(one_minus_u1, u2, exponent):
     is a multiple of 2^-53 in (0, 1], so none is special (the normals no reading uses come
     out too, and are never read).
 
-    A serial call of its own, in the parallel path too: at 1,024 envs on the 2-core
-    development machine, inlined into the radio kernel it cost about 150 us more per
-    step, and on numba's thread pool about 50 us more (not investigated further)."""
+    A serial call of its own, in the parallel path too: inlined into the radio kernel, or
+    spread over numba's thread pool, it makes a step slower (by about 150 and 50 us at
+    1,024 environments on two cores)."""
     n = u2.shape[0]
     _split_range(one_minus_u1, exponent, 0, n)
     for i in range(n):
@@ -1289,8 +1304,8 @@ def _kalman(estimate, variance, initialised, ok, measurement, separation, kalman
 
 
 @parallel_kernel
-def _advance_parallel(slots, action, state, geometry, prm, config, ratio, ten_alpha, one_minus_u1, phase,
-                      tof_noise, joined):
+def _advance_parallel(slots, action, state, geometry, prm, config, ratio, ten_alpha, wall_db,
+                      one_minus_u1, phase, tof_noise, joined):
     size = action.shape[0]
     n_edges, n_columns = geometry[5].shape[1], geometry[11].shape[1]
     for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
@@ -1298,21 +1313,21 @@ def _advance_parallel(slots, action, state, geometry, prm, config, ratio, ten_al
         stop = min(first + PARALLEL_CHUNK, size)
         scratch = link_scratch(n_edges, n_columns, state[3].shape[1])
         if config[4]:  # two_d
-            _advance_range_2d(first, stop, slots, action, state, geometry, prm, config, ratio, ten_alpha,
-                              one_minus_u1, phase, tof_noise, joined, scratch)
+            _advance_range_2d(first, stop, slots, action, state, geometry, prm, config, ratio,
+                              ten_alpha, wall_db, one_minus_u1, phase, tof_noise, joined, scratch)
         else:
             _advance_range_centerline(first, stop, slots, action, state, geometry, prm, config, ratio,
-                                      ten_alpha, one_minus_u1, phase, tof_noise, joined, scratch)
+                                      ten_alpha, wall_db, one_minus_u1, phase, tof_noise, joined, scratch)
 
 
 @parallel_kernel
-def _radio_parallel(slots, state, settled_s, sway_ms2, prm, ten_alpha, log10_ratio, normals, link_true,
-                    bottleneck, connected):
+def _radio_parallel(slots, state, settled_s, sway_ms2, prm, ten_alpha, wall_db, log10_ratio, normals,
+                    link_true, bottleneck, connected):
     size = link_true.shape[0]
     for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
         first = np.int64(chunk) * PARALLEL_CHUNK
         _radio_range(first, min(first + PARALLEL_CHUNK, size), slots, state, settled_s, sway_ms2, prm,
-                     ten_alpha, log10_ratio, normals, link_true, bottleneck, connected)
+                     ten_alpha, wall_db, log10_ratio, normals, link_true, bottleneck, connected)
 
 
 # ------------------------------------------------------------------ observation
@@ -1410,11 +1425,10 @@ def slot_tuple(n_slots: int, batch_size: int) -> tuple:
     A tuple's length is part of its numba type, so each slot count gets kernels of its
     own (compiled once, then loaded from numba's cache), in which ``len(slots)`` is a
     constant: LLVM unrolls the loops over slots and links and keeps fewer values in
-    registers. On one thread at 1,024 environments a step took about 35 us less: the
-    advance kernel 178 -> 149 us and radio 92 -> 88 us on paper-explore (5 slots),
-    271 -> 241 us and 107 -> 100 us on random (6 slots). The price is a compilation per
-    slot count, about 25 s for the serial centerline kernels, 27 s more for 2-D and 10 s
-    for the parallel ones on the 2-core development machine, so only batches of
+    registers, which makes a step at 1,024 environments on one thread about a tenth
+    faster. The price is a compilation per slot count (about 25 s for the serial
+    centerline kernels, 27 s more for 2-D and 10 s for the parallel ones on two cores),
+    so only batches of
     SPECIALIZE_MIN_BATCH environments and more get them unless SPECIALIZE_ENV says
     otherwise; the empty tuple selects the kernels that read the count from the arrays.
     """
@@ -1447,9 +1461,9 @@ class FastPath:
         #: the slot count as a type, or () (slot_tuple)
         self.slots = slot_tuple(sim.n_slots, sim.batch_size)
         #: the kernels' switches: physics sub-steps, head script, the base's raw take-off
-        #: signal, walls shadowing, 2-D dynamics
+        #: signal, the shadowing mode, 2-D dynamics
         self.config = (self.substeps, _HEAD_MODES[sim.head.mode], sim.base_signal == "raw",
-                       sim.params.shadowing == "walls", self.two_d)
+                       _SHADOW_MODES[sim.params.shadowing], self.two_d)
         self._tunnels = None
         self._n_slots = sim.n_slots
         self._geometry_arrays: tuple = ()
@@ -1458,14 +1472,15 @@ class FastPath:
         self._advance_state = operator.attrgetter(*ADVANCE_ARRAYS)
         self._radio_state = operator.attrgetter(*RADIO_ARRAYS)
         b, n = sim.batch_size, sim.n_slots
-        #: d / d0 (then its log10), 10 alpha, 1 - u1 (then its log) and the Box-Muller phases
-        #: (rows: the step's 3 n - 3 usable normals; columns: environments; see _block_draws)
-        self._scratch = (np.empty((b, n - 1)), np.empty((b, n - 1)), np.empty((3 * n - 3, b)),
-                         np.empty((3 * n - 3, b)))
+        #: d / d0 (then its log10), 10 alpha, the multi-wall loss, 1 - u1 (then its log) and
+        #: the Box-Muller phases (rows: the step's 3 n - 3 usable normals; columns:
+        #: environments; see _block_draws)
+        self._scratch = (np.empty((b, n - 1)), np.empty((b, n - 1)), np.empty((b, n - 1)),
+                         np.empty((3 * n - 3, b)), np.empty((3 * n - 3, b)))
         #: the ToF noise's 1 - u1 (then its log) and phases, per sub-step (2-D only)
         self._tof_noise = np.empty((2, b, self.substeps, 4 * n) if self.two_d else (2, 1, 1, 1))
         #: the exponents of the logarithm passes (ln_into, log10_into), as long as the largest
-        self._exponents = np.empty(max(self._scratch[2].size, self._tof_noise[0].size))
+        self._exponents = np.empty(max(self._scratch[3].size, self._tof_noise[0].size))
         #: threads that step a batch of at least PARALLEL_MIN_BATCH environments
         self.threads = _threads_from_env()
 
@@ -1504,14 +1519,14 @@ class FastPath:
         parallel = self.threads > 1 and b >= PARALLEL_MIN_BATCH
         if parallel:
             numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
-        ratio, ten_alpha, one_minus_u1, phase = self._scratch
+        ratio, ten_alpha, wall_db, one_minus_u1, phase = self._scratch
         joined = np.empty((b, n - 2), dtype=bool)
         tof_noise = self._tof_noise
         if self.two_d:
             _tof_draws(sim.keys, sim.step_count, self.substeps, n, tof_noise)
             ln_into(tof_noise[0].reshape(-1), self._exponents[:tof_noise[0].size])
         args = (self.slots, action, self._advance_state(sim), geometry, self.prm, self.config, ratio,
-                ten_alpha, one_minus_u1, phase, tof_noise, joined)
+                ten_alpha, wall_db, one_minus_u1, phase, tof_noise, joined)
         if parallel:
             _advance_parallel(*args)
         elif self.two_d:
@@ -1526,8 +1541,8 @@ class FastPath:
         bottleneck = np.empty(b)
         connected = np.empty(b, dtype=bool)
         normals = phase
-        args = (self.slots, self._radio_state(sim), sim.settled_s, sim.sway_ms2, self.prm, ten_alpha, ratio,
-                normals, link_true, bottleneck, connected)
+        args = (self.slots, self._radio_state(sim), sim.settled_s, sim.sway_ms2, self.prm, ten_alpha,
+                wall_db, ratio, normals, link_true, bottleneck, connected)
         if parallel:
             _radio_parallel(*args)
         else:

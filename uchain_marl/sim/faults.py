@@ -48,7 +48,9 @@ from typing import Any
 
 import numpy as np
 
-from .scenario import ScenarioError
+from .. import limits
+from ..errors import ScenarioError
+from .common import GONE, GROUND
 
 #: kind -> (required fields, optional fields), besides "kind"
 FAULT_FIELDS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
@@ -88,18 +90,26 @@ class FaultSpec:
         return out
 
 
+#: a fault time within this fraction of a control period past a step's start falls on that
+#: step (fault times are decimal seconds; step starts are multiples of the binary period)
+STEP_SNAP = 1e-9
+
+
+def first_step_at(time_s: float, dt_s: float) -> float:
+    """Index of the first step that starts at or after ``time_s`` (inf for inf)."""
+    if not math.isfinite(time_s):
+        return math.inf
+    return float(math.ceil(time_s / dt_s - STEP_SNAP))
+
+
 def _suggest(value: str, valid: tuple[str, ...] | list[str]) -> str:
     close = difflib.get_close_matches(value, list(valid), n=1)
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
-def _number(spec: dict, key: str, where: str) -> float:
-    value = spec[key]
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ScenarioError(f"{where}.{key}: must be a number, got {value!r}")
-    if not math.isfinite(value):
-        raise ScenarioError(f"{where}.{key}: must be finite, got {value!r}")
-    return float(value)
+def _number(spec: dict, key: str, where: str, minimum: float | None = None,
+            maximum: float | None = None, above: bool = False) -> float:
+    return limits.number(spec[key], f"{where}.{key}", ScenarioError, minimum, maximum, above)
 
 
 def parse_fault(spec: Any, index: int, relays: int, duration_s: float, source: str) -> FaultSpec:
@@ -112,13 +122,13 @@ def parse_fault(spec: Any, index: int, relays: int, duration_s: float, source: s
     kind = spec["kind"]
     if not isinstance(kind, str) or kind not in FAULT_FIELDS:
         hint = _suggest(kind, FAULT_KINDS) if isinstance(kind, str) else ""
-        raise ScenarioError(f"{where}.kind: unknown fault kind {kind!r}{hint}; "
+        raise ScenarioError(f"{where}.kind: unknown fault kind {limits.shown(kind)}{hint}; "
                             f"one of {', '.join(FAULT_KINDS)}")
     required, optional = FAULT_FIELDS[kind]
     valid = ("kind", *required, *optional)
     for key in sorted(set(spec) - set(valid), key=str):
-        raise ScenarioError(f"{where}.{key}: unknown key for {kind}{_suggest(str(key), valid)}; "
-                            f"{kind} takes {', '.join(valid)}")
+        raise ScenarioError(f"{where}.{limits.key_text(key)}: unknown key for {kind}"
+                            f"{_suggest(str(key), valid)}; {kind} takes {', '.join(valid)}")
     for key in required:
         if key not in spec:
             raise ScenarioError(f"{where}.{key}: missing (required for {kind})")
@@ -128,73 +138,68 @@ def parse_fault(spec: Any, index: int, relays: int, duration_s: float, source: s
         raise ScenarioError(f"{where}.at_s: must be in [0, duration_s = {duration_s:g}), got {at_s:g}")
     values["at_s"] = at_s
     if "duration_s" in spec:
-        length = _number(spec, "duration_s", where)
-        if length <= 0:
-            raise ScenarioError(f"{where}.duration_s: must be > 0, got {length:g}")
-        values["duration_s"] = length
+        values["duration_s"] = _number(spec, "duration_s", where, 0.0, limits.MAX_DURATION_S,
+                                       above=True)
     if "relay" in spec:
         relay = spec["relay"]
         if isinstance(relay, bool) or not isinstance(relay, int) or not 1 <= relay <= relays:
             span = f"in [1, {relays}] (relays in launch order)" if relays else "absent: no relays"
-            raise ScenarioError(f"{where}.relay: must be an integer {span}, got {relay!r}")
+            raise ScenarioError(f"{where}.relay: must be an integer {span}, got {limits.shown(relay)}")
         values["relay"] = relay
     if "probability" in spec:
-        probability = _number(spec, "probability", where)
-        if not 0.0 <= probability <= 1.0:
-            raise ScenarioError(f"{where}.probability: must be in [0, 1], got {probability:g}")
-        values["probability"] = probability
+        values["probability"] = _number(spec, "probability", where, 0.0, 1.0)
     if "speed_mps" in spec:
-        speed = _number(spec, "speed_mps", where)
-        if speed <= 0:
-            raise ScenarioError(f"{where}.speed_mps: must be > 0, got {speed:g}")
-        values["speed_mps"] = speed
+        values["speed_mps"] = _number(spec, "speed_mps", where, 0.0, limits.MAX_SPEED_MPS, above=True)
     return FaultSpec(**values)
 
 
 def parse_faults(specs: Any, relays: int, duration_s: float, source: str) -> tuple[FaultSpec, ...]:
     """Validate a scenario's ``faults`` list."""
-    if not isinstance(specs, list):
-        raise ScenarioError(f"{source}: faults: must be a list, got {type(specs).__name__}")
+    if not isinstance(specs, list) or len(specs) > limits.MAX_FAULTS:
+        raise ScenarioError(f"{source}: faults: must be a list of at most {limits.MAX_FAULTS} faults, "
+                            f"got {limits.shown(specs) if isinstance(specs, list) else type(specs).__name__}")
     return tuple(parse_fault(spec, i, relays, duration_s, source) for i, spec in enumerate(specs))
 
 
 class FaultInjector:
     """Applies a scenario's faults to a ChainSim, once per step, before the step.
 
-    Each step the fault-driven arrays are recomputed from the schedule (so a
-    fault ends by itself); ``packet_loss`` returns to the value it had when
-    the burst began. A relay lost stays gone until the environment is reset.
+    A fault is active on the steps that start in ``[at_s, end_s)`` (step ``k``
+    starts at ``k * control_dt_s``, see :func:`first_step_at`). Each step the
+    fault-driven arrays are recomputed from the schedule (so a fault ends by
+    itself); ``packet_loss`` returns to the value it had when the burst began.
+    A relay lost stays gone until the environment is reset.
     """
 
     def __init__(self, sim: Any, faults: tuple[FaultSpec, ...]):
-        from .core import GONE, GROUND  # core builds the injector: import here, not at load
-
-        self.gone, self.ground = GONE, GROUND
         self.faults = faults
+        dt = sim.params.control_dt_s
+        #: per fault, the steps it is active on: [first, stop)
+        self.steps = [(first_step_at(f.at_s, dt), first_step_at(f.end_s, dt)) for f in faults]
         self.n_slots = sim.n_slots
         self.top_speed_mps = sim.params.max_speed_mps
         self._burst_active = np.zeros(sim.batch_size, dtype=bool)
         self._loss_before = sim.packet_loss.copy()
 
     def apply(self, sim: Any) -> None:
-        """Drive the simulation's fault arrays for the step about to run (time ``sim.t``)."""
-        t = sim.t
+        """Drive the simulation's fault arrays for the step about to run (``sim.step_count``)."""
+        step = sim.step_count
         b = sim.batch_size
         blackout = np.zeros((b, self.n_slots), dtype=bool)
         flow_failed = np.zeros((b, self.n_slots), dtype=bool)
         tof_failed = np.zeros((b, self.n_slots), dtype=bool)
         burst_loss = np.full(b, np.nan)
         head_speed = np.full(b, np.nan)
-        for fault in self.faults:
-            active = (t >= fault.at_s) & (t < fault.end_s)
+        for fault, (first, stop) in zip(self.faults, self.steps, strict=True):
+            active = (step >= first) & (step < stop)
             if fault.kind == "relay_loss":
                 column = fault.relay - 1
-                sim.status[:, column] = np.where(active, self.gone, sim.status[:, column])
+                sim.status[:, column] = np.where(active, GONE, sim.status[:, column])
                 # a landed drone's filters are not estimates of any link any more
                 sim.init[:, fault.relay] &= ~active[:, None]
             elif fault.kind == "pool_exhausted":
-                waiting = active[:, None] & (sim.status == self.ground)
-                sim.status[:] = np.where(waiting, self.gone, sim.status)
+                waiting = active[:, None] & (sim.status == GROUND)
+                sim.status[:] = np.where(waiting, GONE, sim.status)
             elif fault.kind == "link_blackout":
                 blackout[:, fault.relay] |= active
             elif fault.kind == "optic_flow_failure":

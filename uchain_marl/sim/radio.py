@@ -8,7 +8,11 @@ Paper Eq. 22 (after Vinogradov et al. 2018)::
 ``alpha`` is ``alpha_los`` in line of sight and grows to ``alpha_max`` with the
 rock between the drones, either by counting walls (the paper) or continuously
 with the length of the segment inside rock (keeps RSSI continuous, which the
-convergence proof assumes). Optional extensions beyond the paper (off in the
+convergence proof assumes). The third mode, ``multiwall``, is the multi-wall
+model of indoor propagation (COST 231): line-of-sight path loss at ``alpha_los``
+plus a fixed ``wall_loss_db`` per wall crossed, a wall being one stretch of rock
+the segment passes through. A link through a thin wall then reads better than a
+longer one around it, so RSSI need not grow along the tunnel. Optional extensions beyond the paper (off in the
 paper preset): corner loss per wall pair, a two-slope model, log-normal
 correlated shadowing along the tunnel, and a yaw-dependent antenna term.
 
@@ -21,16 +25,23 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from .. import limits
 from .rng import log10
 from .tunnel import TunnelBatch
 
-SHADOWING_MODES = ("walls", "continuous")
+SHADOWING_MODES = ("walls", "continuous", "multiwall")
+#: the most a parameter may be, by the unit its name ends with (limits.py, docs/limits.md)
+UNIT_MAXIMA = {"_mps": limits.MAX_SPEED_MPS, "_s": limits.MAX_DURATION_S, "_m": limits.MAX_COORDINATE_M}
+
+
+def _unit_maximum(name: str) -> float | None:
+    """The largest value a parameter named ``name`` may take (None: no bound beyond finite)."""
+    return next((most for suffix, most in UNIT_MAXIMA.items() if name.endswith(suffix)), None)
 
 
 @dataclass(frozen=True)
@@ -45,15 +56,20 @@ class RadioParams:
     alpha_los: float = 2.0
     #: attenuation factor cap through rock
     alpha_max: float = 6.0
-    #: "walls" (paper: alpha grows per wall crossed) or "continuous" (per metre of rock)
+    #: "walls" (paper: alpha grows per wall crossed), "continuous" (per metre of rock) or
+    #: "multiwall" (alpha_los plus wall_loss_db per stretch of rock crossed, COST 231)
     shadowing: str = "continuous"
     #: alpha added per wall crossed ("walls" mode)
     alpha_per_wall: float = 1.0
     #: alpha added per metre of rock crossed ("continuous" mode). The paper gives no
     #: rate; 0.25 is calibrated on its Fig. 4A-C claim (every static run converges):
     #: at 0.5, RSSI past a corner rises ~13 dB/m and the relays' 0.1 m random walk
-    #: moves the links by more than 3 dB (docs/eval-notes.md, section a)
+    #: moves the links by more than 3 dB (docs/research/convergence.md)
     alpha_per_rock_m: float = 0.25
+    #: loss per wall crossed ("multiwall" mode), dB; COST 231 measured a few dB for light
+    #: internal walls to about 7 dB for concrete ones. At most rssi_lost_db: a larger loss
+    #: loses every link through a wall, as that value already does
+    wall_loss_db: float = 5.0
     #: measurement noise variance, dB^2 (paper: 3)
     noise_var_db2: float = 3.0
     #: probability that a packet is lost
@@ -84,7 +100,7 @@ class RadioParams:
     # --- onboard Kalman filter (paper Eq. 16-19) ---
     # A, Q and P0 chosen by `uchain tune-kalman` (uchain_marl/eval/tuning.py): the
     # smallest RMSE of the estimate against the true RSSI when the filter is replayed
-    # on recorded paper-explore/a/b/c runs (0.93 dB, against 1.01 dB for the former
+    # on recorded paper-explore/a/b/c runs (0.93 dB, against 1.01 dB for a
     # hand-set A 1.5, Q 0.1, P0 0.1, and 1.74 dB for raw RSSI); R is the model's noise.
     #: A: dB of RSSI change per metre of separation (A * u * dt per step)
     kalman_a_db_per_m: float = 5.0
@@ -158,25 +174,22 @@ class RadioParams:
     name: str = field(default="custom", compare=False)
 
     def __post_init__(self) -> None:
-        problems = []
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            if f.name in ("name", "shadowing"):
+            where = f"radio.{f.name}"
+            if f.name == "shadowing":
                 continue
-            if f.name == "physics_substeps":
-                if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                    problems.append(f"radio.{f.name}: must be an integer >= 1, got {value!r}")
-                continue
-            if not isinstance(value, int | float) or isinstance(value, bool):
-                problems.append(f"radio.{f.name}: must be a number, got {value!r}")
-            elif not math.isfinite(value):
-                problems.append(f"radio.{f.name}: must be finite, got {value!r}")
-            elif value < 0:
-                problems.append(f"radio.{f.name}: must be >= 0, got {value!r}")
-        if problems:
-            raise ValueError(problems[0])
-        if self.shadowing not in SHADOWING_MODES:
-            raise ValueError(f"radio.shadowing: must be one of {SHADOWING_MODES}, got {self.shadowing!r}")
+            if f.name == "name":
+                limits.check_name(value, where, ValueError)
+            elif f.name == "physics_substeps":
+                limits.integer(value, where, ValueError, 1, limits.MAX_PHYSICS_SUBSTEPS)
+            elif f.name == "control_dt_s":
+                limits.number(value, where, ValueError, limits.MIN_CONTROL_DT_S, limits.MAX_CONTROL_DT_S)
+            else:
+                limits.number(value, where, ValueError, 0.0, _unit_maximum(f.name))
+        if not isinstance(self.shadowing, str) or self.shadowing not in SHADOWING_MODES:
+            raise ValueError(f"radio.shadowing: must be one of {SHADOWING_MODES}, "
+                             f"got {limits.shown(self.shadowing)}")
         positive = ("control_dt_s", "d0_m", "alpha_los", "kalman_r_db2", "max_speed_mps",
                     "lipschitz_k_db_per_m", "max_accel_mps2", "shadowing_corr_m", "settle_time_scale_s",
                     "sway_time_s")
@@ -185,6 +198,12 @@ class RadioParams:
                 raise ValueError(f"radio.{name}: must be > 0, got {getattr(self, name)!r}")
         if not 0.0 <= self.packet_loss <= 1.0:
             raise ValueError(f"radio.packet_loss: must be in [0, 1], got {self.packet_loss!r}")
+        if self.shadowing == "multiwall" and self.wall_loss_db > self.rssi_lost_db:
+            raise ValueError(f"radio.wall_loss_db: must be <= rssi_lost_db ({self.rssi_lost_db:g}), "
+                             f"got {self.wall_loss_db!r}")
+        if self.shadowing == "multiwall" and self.corner_loss_db > 0:
+            raise ValueError("radio.corner_loss_db: must be 0 with shadowing multiwall (its wall loss "
+                             "already counts every wall crossed)")
         if self.alpha_max < self.alpha_los:
             raise ValueError("radio.alpha_max: must be >= alpha_los")
         if not self.rssi_too_close_db < self.rssi_takeoff_db < self.rssi_lost_db:
@@ -199,7 +218,7 @@ class RadioParams:
             if key not in names:
                 close = difflib.get_close_matches(key, sorted(names), n=1)
                 hint = f" (did you mean {close[0]!r}?)" if close else ""
-                raise ValueError(f"radio.{key}: unknown radio parameter{hint}")
+                raise ValueError(f"radio.{limits.key_text(key)}: unknown radio parameter{hint}")
         return dataclasses.replace(self, **overrides)
 
     def to_json(self) -> dict:
@@ -215,7 +234,7 @@ RADIO_PRESETS: dict[str, RadioParams] = {
         rssi_lost_db=65.0,
         rssi_takeoff_db=60.0,
         rssi_too_close_db=40.0,
-        kalman_a_db_per_m=1.5,  # not the firmware's (its speed input was always zero): kept as before
+        kalman_a_db_per_m=1.5,  # not the firmware's (its speed input was always zero): the hand-set value
         kalman_q_db2=0.5,
         kalman_r_db2=5.0,
         kalman_p0_db2=5.0,
@@ -254,11 +273,19 @@ class RadioModel:
         self.tunnels = tunnels
 
     def alpha(self, p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Attenuation factor (B, L) and walls crossed (B, L) of links p -> q."""
+        """Attenuation factor (B, L) and walls crossed (B, L) of links p -> q.
+
+        Walls crossed are polygon edges in the ``walls`` and ``continuous`` modes (the
+        corner loss counts them in pairs) and stretches of rock in ``multiwall``, whose
+        alpha stays ``alpha_los`` (the walls add ``wall_loss_db`` each in :meth:`true_rssi`).
+        """
         prm = self.params
-        walls, rock_m = self.tunnels.obstruction(p, q)
+        walls, rock_m, rock_runs = self.tunnels.obstruction_runs(p, q)
         if prm.shadowing == "walls":
             extra = prm.alpha_per_wall * walls
+        elif prm.shadowing == "multiwall":
+            extra = np.zeros(walls.shape)
+            walls = rock_runs
         else:
             extra = prm.alpha_per_rock_m * rock_m
         return np.minimum(prm.alpha_los + extra, prm.alpha_max), walls
@@ -282,6 +309,8 @@ class RadioModel:
             rssi += 10 * np.maximum(alpha, prm.alpha_far) * log10(far)
         else:
             rssi = 10 * alpha * log10(d / prm.d0_m)
+        if prm.shadowing == "multiwall":
+            rssi = rssi + prm.wall_loss_db * walls
         if prm.corner_loss_db > 0:
             rssi = rssi + prm.corner_loss_db * (walls // 2)
         if prm.antenna_loss_db > 0 and yaw_p is not None and yaw_q is not None:

@@ -40,6 +40,9 @@ INSIDE_RAY_DIRECTION = (0.6, 0.8)
 INSIDE_RAY_LENGTH_M = 1e6
 #: A ray whose direction's cross product with a wall is below this is parallel to it.
 RAY_PARALLEL_EPS = 1e-12
+#: Slack of the enclosure check's sweep across the parity ray, metres: edges within it of a
+#: probe's line stay candidates (far above the rounding of the exact test).
+ENCLOSURE_MARGIN_M = 1e-6
 
 
 class TunnelError(UChainError):
@@ -168,29 +171,17 @@ class Tunnel:
         dots = np.einsum("ij,ij->i", tangents[:-1], tangents[1:])
         if np.any(dots < -1.0 + 1e-9):
             raise TunnelError("tunnel.centerline: doubles back on itself (a 180 degree turn)")
-        n = len(seg)
-        for i in range(n):
-            for j in range(i + 2, n):
-                if _segments_intersect(
-                    self.points_m[i], self.points_m[i + 1], self.points_m[j], self.points_m[j + 1]
-                ):
-                    raise TunnelError(
-                        f"tunnel.centerline: self-intersecting (segment {i} crosses segment {j})"
-                    )
-        edges = self.polygon_edges()
-        m = len(edges)
-        for i in range(m):
-            for j in range(i + 2, m):
-                if i == 0 and j == m - 1:
-                    continue
-                if _segments_intersect(edges[i, 0], edges[i, 1], edges[j, 0], edges[j, 1]):
-                    raise TunnelError(
-                        "tunnel: the walls cross each other (a turn too sharp for the width, "
-                        "or two parts of the tunnel overlap)"
-                    )
+        segments = np.stack([self.points_m[:-1], self.points_m[1:]], axis=1)
+        crossing = _first_crossing(segments, closed=False)
+        if crossing is not None:
+            raise TunnelError(f"tunnel.centerline: self-intersecting (segment {crossing[0]} crosses "
+                              f"segment {crossing[1]})")
+        if _first_crossing(self.polygon_edges(), closed=True) is not None:
+            raise TunnelError("tunnel: the walls cross each other (a turn too sharp for the width, "
+                              "or two parts of the tunnel overlap)")
         # every vertex and segment midpoint of the centerline must be in the free space
         probes = np.concatenate([self.points_m, (self.points_m[:-1] + self.points_m[1:]) / 2])
-        if not TunnelBatch([self]).inside(probes[None]).all():
+        if not _enclosed(probes, self.polygon_edges()).all():
             raise TunnelError("tunnel: the walls do not enclose the centerline (widths changing "
                               "too much at a turn)")
 
@@ -200,30 +191,71 @@ class Tunnel:
         return {"centerline": self.points_m.tolist(), "width_m": width}
 
 
-def _segments_intersect(p1: np.ndarray, p2: np.ndarray, q1: np.ndarray, q2: np.ndarray) -> bool:
-    """Proper or touching intersection of two closed segments.
+def _segments_intersect(p1: np.ndarray, p2: np.ndarray, q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """Proper or touching intersection of closed segments p1-p2 and q1-q2 (arrays (..., 2),
+    broadcast against each other; a bool array of the broadcast shape).
 
     Touching counts (an end on the other segment, or collinear overlap): two
     non-adjacent walls that merely touch already make the free space degenerate.
     """
 
-    def orient(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
-        return float((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
+    def orient(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+        return (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) \
+            - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0])
 
-    def on_segment(a: np.ndarray, b: np.ndarray, c: np.ndarray, area: float) -> bool:
+    def on_segment(a: np.ndarray, b: np.ndarray, c: np.ndarray, area: np.ndarray) -> np.ndarray:
         """c lies on the closed segment a-b, given orient(a, b, c) = area."""
-        scale = float(np.hypot(*(b - a))) * max(float(np.hypot(*(c - a))), MIN_SEGMENT_M)
-        if abs(area) > COLLINEAR_SIN * scale:
-            return False
-        return (min(a[0], b[0]) - MIN_SEGMENT_M <= c[0] <= max(a[0], b[0]) + MIN_SEGMENT_M
-                and min(a[1], b[1]) - MIN_SEGMENT_M <= c[1] <= max(a[1], b[1]) + MIN_SEGMENT_M)
+        ab = b - a
+        ac = c - a
+        scale = np.hypot(ab[..., 0], ab[..., 1]) * np.maximum(np.hypot(ac[..., 0], ac[..., 1]),
+                                                              MIN_SEGMENT_M)
+        within = np.ones(np.shape(area), dtype=bool)
+        for axis in (0, 1):
+            low = np.minimum(a[..., axis], b[..., axis]) - MIN_SEGMENT_M
+            high = np.maximum(a[..., axis], b[..., axis]) + MIN_SEGMENT_M
+            within &= (low <= c[..., axis]) & (c[..., axis] <= high)
+        return (np.abs(area) <= COLLINEAR_SIN * scale) & within
 
     d1, d2 = orient(q1, q2, p1), orient(q1, q2, p2)
     d3, d4 = orient(p1, p2, q1), orient(p1, p2, q2)
-    if (d1 * d2 < 0) and (d3 * d4 < 0):
-        return True
-    return (on_segment(q1, q2, p1, d1) or on_segment(q1, q2, p2, d2)
-            or on_segment(p1, p2, q1, d3) or on_segment(p1, p2, q2, d4))
+    proper = (d1 * d2 < 0) & (d3 * d4 < 0)
+    return proper | on_segment(q1, q2, p1, d1) | on_segment(q1, q2, p2, d2) \
+        | on_segment(p1, p2, q1, d3) | on_segment(p1, p2, q2, d4)
+
+
+def _first_crossing(segments: np.ndarray, closed: bool) -> tuple[int, int] | None:
+    """The first pair (i, j), i < j, of non-adjacent segments (S, 2, 2) of a polyline that
+    intersect, or None. ``closed``: the polyline is a polygon, so the last segment and the
+    first are adjacent too.
+
+    A sweep along the axis over which the segments spread most: sorted by their low
+    end on that axis, each segment is only tested against those whose low end falls
+    within its own extent there, and whose boxes overlap on the other axis; a
+    tunnel's walls then give a few candidates per segment instead of all of them.
+    """
+    count = len(segments)
+    low, high = segments.min(axis=1), segments.max(axis=1)
+    axis = int(np.argmax(high.max(axis=0) - low.min(axis=0)))
+    order = np.argsort(low[:, axis], kind="stable")
+    sorted_low = low[order, axis]
+    # segment order[k] meets order[k + 1 .. reach[k] - 1] on the sweep axis
+    reach = np.searchsorted(sorted_low, high[order, axis] + MIN_SEGMENT_M, side="right")
+    spans = reach - np.arange(count) - 1
+    first = np.repeat(np.arange(count), spans)
+    second = first + 1 + np.arange(len(first)) - np.repeat(np.cumsum(spans) - spans, spans)
+    i, j = np.minimum(order[first], order[second]), np.maximum(order[first], order[second])
+    other = 1 - axis
+    keep = (j >= i + 2) & (low[j, other] <= high[i, other] + MIN_SEGMENT_M) \
+        & (low[i, other] <= high[j, other] + MIN_SEGMENT_M)
+    if closed:
+        keep &= ~((i == 0) & (j == count - 1))
+    i, j = i[keep], j[keep]
+    hit = _segments_intersect(segments[i, 0], segments[i, 1], segments[j, 0], segments[j, 1])
+    if not hit.any():
+        return None
+    pairs = np.stack([i[hit], j[hit]], axis=1)
+    i_first, j_first = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))[0]]
+    return int(i_first), int(j_first)
 
 
 # ====================================================================== batch
@@ -311,9 +343,6 @@ class TunnelBatch:
         s0 = _gather(self.cum_s[:, :-1], idx)
         return start + tangent * (s - s0)[..., None], _gather(self.seg_heading, idx)
 
-    def half_width_at(self, s: np.ndarray) -> np.ndarray:
-        return _gather(self.half_width, self._segment_of(s))
-
     def project(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Nearest centerline point of xy (B, K, 2).
 
@@ -398,16 +427,7 @@ class TunnelBatch:
         else:
             rows = np.repeat(np.arange(b), k * r)
             corners = self.edges.reshape(self.edges.shape[0], -1, 4).transpose(2, 1, 0)[:, :, rows]
-        e0x, e0y, e1x, e1y = corners
-        edx, edy = e1x - e0x, e1y - e0y
-        dx, dy = qx - ox, qy - oy
-        diffx, diffy = e0x - ox, e0y - oy
-        straddles = (dx * diffy - dy * diffx > 0) != (dx * (e1y - oy) - dy * (e1x - ox) > 0)
-        # straddling ends make the denominator non-zero
-        denom = np.where(straddles, dx * edy - dy * edx, 1.0)
-        t = (diffx * edy - diffy * edx) / denom
-        hit = straddles & (t > 0) & (t < 1)
-        return np.where(hit, t, np.inf).T.reshape(b, k, r, -1)
+        return _crossing_t(ox, oy, qx, qy, *corners).T.reshape(b, k, r, -1)
 
     def obstruction(self, p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Walls crossed and length inside rock of the segments p -> q.
@@ -415,6 +435,17 @@ class TunnelBatch:
         p, q (B, L, 2) -> (wall count (B, L) int, rock length (B, L) metres).
         The start point decides the first interval (inside or rock); each
         crossing flips it, so the rock length is exact for the polygon.
+        """
+        count, rock_m, _ = self.obstruction_runs(p, q)
+        return count, rock_m
+
+    def obstruction_runs(self, p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`obstruction` and the stretches of rock (B, L) int the segments pass through.
+
+        A stretch is a maximal run of rock along the segment: a wall between two
+        parallel corridors is one stretch (two polygon edges). With both ends in
+        free space it is half the edges crossed; an end inside rock opens or closes
+        one more: (edges + ends in rock) / 2.
         """
         t = self._crossing_params(p, q[:, :, None, :])[:, :, 0, :]  # (B, L, E)
         count = np.isfinite(t).sum(-1)
@@ -425,7 +456,55 @@ class TunnelBatch:
         interval_inside = (np.arange(widths.shape[-1]) % 2 == 0) == start_inside[..., None]
         frac_rock = np.where(interval_inside, 0.0, widths).sum(-1)
         length = np.linalg.norm(q - p, axis=-1)
-        return count, frac_rock * length
+        end_inside = start_inside == (count % 2 == 0)
+        runs = (count + (~start_inside).astype(np.int64) + (~end_inside).astype(np.int64)) // 2
+        return count, frac_rock * length, runs
+
+
+def _crossing_t(ox: np.ndarray, oy: np.ndarray, qx: np.ndarray, qy: np.ndarray, e0x: np.ndarray,
+                e0y: np.ndarray, e1x: np.ndarray, e1y: np.ndarray) -> np.ndarray:
+    """Where segments o->q cross edges e0->e1 (coordinate arrays, broadcast together): the
+    parameter along o->q in (0, 1), else inf (the rule of TunnelBatch._crossing_params)."""
+    edx, edy = e1x - e0x, e1y - e0y
+    dx, dy = qx - ox, qy - oy
+    diffx, diffy = e0x - ox, e0y - oy
+    straddles = (dx * diffy - dy * diffx > 0) != (dx * (e1y - oy) - dy * (e1x - ox) > 0)
+    # straddling ends make the denominator non-zero
+    denom = np.where(straddles, dx * edy - dy * edx, 1.0)
+    t = (diffx * edy - diffy * edx) / denom
+    hit = straddles & (t > 0) & (t < 1)
+    return np.where(hit, t, np.inf)
+
+
+def _enclosed(points: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Whether each point (P, 2) lies inside the polygon of ``edges`` (E, 2, 2): the parity of
+    TunnelBatch.inside's ray, tested only against the edges that reach across the ray's line.
+
+    Edges are swept by their extent across the ray (sorted by their low end, each point
+    takes those whose low end lies within the longest extent below it); an edge the ray
+    can cross straddles its line, so the others never count. ENCLOSURE_MARGIN_M keeps an
+    edge whose end lies on the line among the candidates, for the exact rule to decide.
+    """
+    direction = np.asarray(INSIDE_RAY_DIRECTION)
+    across = np.array([-direction[1], direction[0]])
+    level = edges @ across  # (E, 2): each end's offset across the ray's direction
+    low, high = level.min(axis=1) - ENCLOSURE_MARGIN_M, level.max(axis=1) + ENCLOSURE_MARGIN_M
+    order = np.argsort(low, kind="stable")
+    sorted_low = low[order]
+    offset = points @ across
+    first = np.searchsorted(sorted_low, offset - (high - low).max(), side="left")
+    last = np.searchsorted(sorted_low, offset, side="right")
+    counts = last - first
+    point = np.repeat(np.arange(len(points)), counts)
+    rank = first[point] + np.arange(len(point)) - np.repeat(np.cumsum(counts) - counts, counts)
+    edge = order[rank]
+    keep = high[edge] >= offset[point]
+    point, edge = point[keep], edge[keep]
+    origin = points[point]
+    end = origin + direction * INSIDE_RAY_LENGTH_M
+    t = _crossing_t(origin[:, 0], origin[:, 1], end[:, 0], end[:, 1],
+                    edges[edge, 0, 0], edges[edge, 0, 1], edges[edge, 1, 0], edges[edge, 1, 1])
+    return np.bincount(point[np.isfinite(t)], minlength=len(points)) % 2 == 1
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -480,3 +559,60 @@ def random_tunnel(
         except TunnelError:
             continue
     raise TunnelError("random tunnel: could not draw a valid tunnel (relax the ranges)")
+
+
+def serpentine_tunnel(
+    rng: np.random.Generator,
+    legs: tuple[int, int] = (2, 4),
+    leg_m: tuple[float, float] = (6.0, 12.0),
+    width_m: tuple[float, float] = (1.0, 1.5),
+    rock_m: tuple[float, float] = (0.3, 0.8),
+    room_probability: float = 0.0,
+    room_width_m: tuple[float, float] = (2.0, 2.5),
+    room_m: tuple[float, float] = (3.0, 5.0),
+    max_tries: int = 100,
+) -> Tunnel:
+    """A seeded serpentine: parallel legs, out and back, joined by U-turns.
+
+    Thin rock (``rock_m``) separates neighbouring legs, so a link through it is
+    shorter than the way round the U-turn. A leg is a corridor (the tunnel's
+    width) or, with ``room_probability``, a row of rooms of width
+    ``room_width_m`` and length ``room_m`` joined by doors as wide as the
+    corridor through walls as thick as the rock. The U-turns are corridors;
+    the serpentine turns left or right at random.
+    """
+    for _ in range(max_tries):
+        n_legs = int(rng.integers(legs[0], legs[1] + 1))
+        corridor = rng.uniform(*width_m)
+        rock = rng.uniform(*rock_m)
+        side = 1.0 if rng.random() < 0.5 else -1.0
+        lengths = rng.uniform(*leg_m, size=n_legs)
+        rooms = rng.random(n_legs) < room_probability
+        room_widths = rng.uniform(*room_width_m, size=n_legs)
+        half = np.where(rooms, room_widths, corridor) / 2.0
+        points = [np.zeros(2)]
+        widths: list[float] = []
+        for k in range(n_legs):
+            direction = 1.0 if k % 2 == 0 else -1.0
+            start = points[-1]
+            if rooms[k]:
+                # rooms and doors along the leg: room, door, room, ..., room
+                count = max(int(lengths[k] // rng.uniform(*room_m)), 1)
+                room = (lengths[k] - (count - 1) * rock) / count
+                pieces = [(room, 2 * half[k])] + [(rock, corridor), (room, 2 * half[k])] * (count - 1)
+            else:
+                pieces = [(lengths[k], corridor)]
+            along = 0.0
+            for piece_m, piece_width in pieces:
+                along += piece_m
+                points.append(start + np.array([direction * along, 0.0]))
+                widths.append(piece_width)
+            if k + 1 < n_legs:
+                spacing = half[k] + half[k + 1] + rock
+                points.append(points[-1] + np.array([0.0, side * spacing]))
+                widths.append(corridor)
+        try:
+            return Tunnel.from_centerline(np.asarray(points), np.asarray(widths), "serpentine")
+        except TunnelError:
+            continue
+    raise TunnelError("serpentine tunnel: could not draw a valid tunnel (relax the ranges)")

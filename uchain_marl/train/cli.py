@@ -7,7 +7,7 @@ import argparse
 import dataclasses
 import json
 
-from ..cliargs import nonneg_int, positive_count
+from ..cliargs import output_folder, positive_count, seed, workers
 from .config import load_config
 
 
@@ -19,7 +19,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         config = dataclasses.replace(config, total_timesteps=args.timesteps)
     if args.seed is not None:
         config = dataclasses.replace(config, seed=args.seed)
-    train(config, args.out, resume=args.resume, progress=not args.no_progress)
+    train(config, args.out, resume=args.resume, progress=not args.no_progress,
+          trust_file=args.i_trust_this_file)
     return 0
 
 
@@ -51,9 +52,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--timesteps", type=positive_count, default=None,
                    help="total relay timesteps (overrides the config; 2e7 is accepted), rounded up to "
                    "whole PPO rollouts of n_steps x relay slots: the run says when it rounds")
-    p.add_argument("--seed", type=nonneg_int, default=None, help="training seed (overrides the config)")
-    p.add_argument("--out", default="out/train", help="output folder (default out/train)")
+    p.add_argument("--seed", type=seed, default=None, help="training seed (overrides the config)")
+    p.add_argument("--out", type=output_folder, default="out/train", help="output folder (default out/train)")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
+    p.add_argument("--i-trust-this-file", action="store_true",
+                   help="with --resume: allow a checkpoint that is only an SB3 zip (it is unpickled, "
+                        "which runs code from the file); the project's own checkpoints need no trust")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
     p = sub.add_parser("sweep", help="train every combination of --set values (one uchain train each), "
@@ -66,9 +70,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                    help="run the trials as Ray tasks: alone, on a Ray started here; with an address, "
                    "on that cluster (pip install -e '.[ray]')")
-    p.add_argument("--workers", type=positive_count, default=None,
+    p.add_argument("--workers", type=workers, default=None,
                    help="with --ray alone, the CPUs of the local Ray (default: all)")
-    p.add_argument("--out", default="out/sweep", help="output folder (default out/sweep)")
+    p.add_argument("--out", type=output_folder, default="out/sweep", help="output folder (default out/sweep)")
     p.set_defaults(func=cmd_sweep)
     p = sub.add_parser("import-sb3", help="convert a trusted SB3 PPO zip into a safe policy file")
     p.add_argument("zip", help="the SB3 PPO zip (it is unpickled: only files you trust)")

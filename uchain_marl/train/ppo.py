@@ -6,7 +6,7 @@
    config's scenario groups, wrapped in VecNormalize (observations always,
    rewards optionally);
 2. makes a PPO with an MLP policy (tanh), or resumes the latest checkpoint
-   of ``out/checkpoints``; with a ``teacher``, clones the teacher policy into
+   of ``out/checkpoints`` (see below); with a ``teacher``, clones the teacher policy into
    the new actor first (:func:`clone_teacher`, DAgger) and keeps the actor
    frozen while the critic warms up;
 3. learns, logging TensorBoard scalars under ``out/tb`` (SB3's own, plus
@@ -24,21 +24,36 @@ slot), so ``total_timesteps`` counts relay decisions. PPO learns in whole
 rollouts of ``n_steps`` x slots timesteps, so a total that is not a whole
 number of rollouts is rounded up to the next one (:func:`planned_timesteps`);
 the run says so when it rounds, and ``summary.json`` records both figures.
+
+Checkpoints hold no pickle: ``checkpoints/model_N.pt`` is the policy's and the
+optimiser's torch state dicts (tensors and numbers, read back with
+``torch.load(weights_only=True)``, which refuses any other object),
+``model_N.norm.npz`` the VecNormalize statistics (read with ``allow_pickle=False``)
+and ``model_N.json``, written last, the counters (each file written atomically).
+``resume`` builds the PPO from the config and loads those into it. An SB3 zip is
+unpickled when SB3 loads it (that runs code from the file): a checkpoint folder whose
+latest checkpoint is only an SB3 zip is resumed from only with ``trust_file=True``
+(``--i-trust-this-file``).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import pickle
 import time
+import warnings
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from ..envs.vec_env import ChainGroup, UChainVecEnv
-from ..errors import UChainError
+from ..errors import UChainError, UnsafeLoadWarning
+from ..io import open_atomic, write_json_atomic
 from ..policies.learned import MLPPolicy, ignoring_inputs
-from ..sim.observation import OBS_FIELDS
+from ..schedule import ActionSchedule
+from ..sim.observation import OBS_FIELDS, OBS_SIZE
 from .config import TrainConfig
 
 #: the evaluation score of a chain that loses its link: dB added per missing fraction
@@ -143,7 +158,7 @@ def set_actor_trainable(model, trainable: bool) -> None:
 
 
 def policy_from_model(model, obs_rms, clip_obs: float, epsilon: float, name: str,
-                      training: dict | None = None, schedule: dict | None = None) -> MLPPolicy:
+                      training: dict | None = None, schedule: ActionSchedule | None = None) -> MLPPolicy:
     """The deterministic MLP of an SB3 PPO model and its observation statistics (and the
     action schedule it was trained with, if any)."""
     import torch
@@ -169,21 +184,16 @@ def policy_from_model(model, obs_rms, clip_obs: float, epsilon: float, name: str
     return MLPPolicy(layers, mean, var, epsilon, clip_obs, name=name, training=training, schedule=schedule)
 
 
-def schedule_wrapper(base_env: UChainVecEnv, schedule: dict):
-    """A VecEnvWrapper that passes the network's actions through ``schedule`` (uchain-ma's,
-    policies.uchain.scheduled_action) before the chains fly them, reading each slot's
-    last raw observation (settled time, last command) and its group's radio preset: the
+def schedule_wrapper(base_env: UChainVecEnv, schedule: ActionSchedule):
+    """A VecEnvWrapper that flies the network's actions through ``schedule`` (its
+    :meth:`~uchain_marl.schedule.ActionSchedule.action`), reading each slot's last
+    observation (settled time, last command) and its group's radio preset, and hands up the
+    observations through the schedule's observation stages (terminal ones included): the
     closed loop PPO learns in is the one the saved policy (MLPPolicy with that schedule)
-    flies. Goes under VecNormalize, which hands it the raw observations. A schedule's drift
-    integral is kept per slot and cleared when the slot's episode ends. A schedule with a
-    base-margin lean leans the observations it hands up (terminal ones included), as the
-    saved policy does before its network."""
+    flies. Goes under VecNormalize, which hands it the raw observations. The schedule's
+    per-relay state is kept per slot and cleared when the slot's episode ends."""
     from stable_baselines3.common.vec_env import VecEnvWrapper
 
-    from ..policies.learned import leaned_observation
-    from ..policies.uchain import scheduled_action
-
-    lean = "base_lean_db" in schedule
     offsets = base_env.slot_offsets
     #: each group's slots and radio preset, and each slot's group
     spans = [(offsets[g], offsets[g + 1], group.sim.params) for g, group in enumerate(base_env.groups)]
@@ -193,20 +203,19 @@ def schedule_wrapper(base_env: UChainVecEnv, schedule: dict):
         def __init__(self) -> None:
             super().__init__(base_env)
             self.last_obs: np.ndarray | None = None
-            self.drift = np.zeros(base_env.num_envs) if "drift_gain" in schedule else None
+            #: the schedule's state per slot (ActionSchedule.initial_state)
+            self.state = schedule.initial_state((base_env.num_envs,))
 
-        def _leaned(self, obs: np.ndarray) -> np.ndarray:
-            if not lean:
-                return obs
+        def _observed(self, obs: np.ndarray) -> np.ndarray:
             out = np.empty_like(obs)
             for lo, hi, params in spans:
-                out[lo:hi] = leaned_observation(obs[lo:hi], params, schedule)
+                out[lo:hi] = schedule.observe(obs[lo:hi], params)
             return out
 
         def reset(self) -> np.ndarray:
-            self.last_obs = self._leaned(self.venv.reset())
-            if self.drift is not None:
-                self.drift[:] = 0.0
+            self.last_obs = self._observed(self.venv.reset())
+            for values in self.state.values():
+                values[:] = 0.0
             return self.last_obs
 
         def step_async(self, actions: np.ndarray) -> None:
@@ -214,40 +223,38 @@ def schedule_wrapper(base_env: UChainVecEnv, schedule: dict):
             action = np.clip(np.asarray(actions, dtype=float).reshape(-1), -1.0, 1.0)
             out = np.empty_like(action)
             for lo, hi, params in spans:
-                drift = None if self.drift is None else self.drift[lo:hi]  # a view: updated in place
-                out[lo:hi] = scheduled_action(action[lo:hi], obs[lo:hi], params, schedule, drift)
+                # views of the slots' state: updated in place
+                state = {name: values[lo:hi] for name, values in self.state.items()}
+                out[lo:hi] = schedule.action(action[lo:hi], obs[lo:hi], params, state)
             self.venv.step_async(out.reshape(np.shape(actions)).astype(np.float32))
 
         def step_wait(self):
             obs, rewards, dones, infos = self.venv.step_wait()
-            obs = self._leaned(obs)
-            if lean:
-                for slot in np.flatnonzero(dones):
-                    terminal = infos[slot].get("terminal_observation")
-                    if terminal is not None:
-                        infos[slot]["terminal_observation"] = leaned_observation(
-                            terminal, spans[slot_group[slot]][2], schedule)
+            obs = self._observed(obs)
+            for slot in np.flatnonzero(dones):
+                terminal = infos[slot].get("terminal_observation")
+                if terminal is not None:
+                    params = spans[slot_group[slot]][2]
+                    infos[slot]["terminal_observation"] = schedule.observe(terminal, params)
             self.last_obs = obs  # a finished chain's slots hold its reset observation
-            if self.drift is not None:
-                self.drift[np.asarray(dones, dtype=bool)] = 0.0
+            for values in self.state.values():
+                values[np.asarray(dones, dtype=bool)] = 0.0
             return obs, rewards, dones, infos
 
     return ScheduleWrapper()
 
 
-def evaluate_policy(policy, config: TrainConfig, oracle=None) -> dict:
+def evaluate_policy(policy, config: TrainConfig) -> dict:
     """Mean harness metrics per scenario over held-out seeds, and a score (lower is better)."""
     from ..eval.metrics import compute_metrics
-    from ..runner import run_episode
+    from ..rollout import rollout
 
     per_scenario = {}
     scores = []
+    seeds = [config.eval.seed_offset + k for k in range(config.eval.episodes)]
     for scenario in config.eval.scenarios:
-        rows = []
-        for k in range(config.eval.episodes):
-            trace = run_episode(scenario, policy, seed=config.eval.seed_offset + k,
-                                dynamics=config.eval.dynamics)
-            rows.append(compute_metrics(trace, oracle=oracle))
+        traces = rollout(scenario, policy, seeds, dynamics=config.eval.dynamics).traces if seeds else []
+        rows = [compute_metrics(trace, oracle=config.eval.oracle) for trace in traces]
         summary = {}
         for key in ("bottleneck_rssi_mean", "bottleneck_gap_db", "excess_relays", "relays_launched",
                     "position_std_m", "connected_fraction", "convergence_time_s"):
@@ -264,35 +271,94 @@ def evaluate_policy(policy, config: TrainConfig, oracle=None) -> dict:
     return {"scenarios": per_scenario, "score": float(np.mean(scores)) if scores else None}
 
 
-def _oracle_or_none():
-    """The harness's oracle when it is installed and usable (else gaps are not measured)."""
-    try:
-        from ..eval.oracle import trace_oracle_metrics
-    except ImportError:
-        return None
+#: ``format`` of a checkpoint's JSON description
+CHECKPOINT_FORMAT = "uchain-marl-ppo-checkpoint"
+CHECKPOINT_VERSION = 1
+#: what a checkpoint's files are named after: model_<timesteps>
+CHECKPOINT_PREFIX = "model_"
+#: what makes a checkpoint unreadable: a missing, truncated or foreign file, a network of other
+#: shapes (load_state_dict's RuntimeError), a pickle weights_only refuses
+_CHECKPOINT_ERRORS = (OSError, ValueError, KeyError, TypeError, RuntimeError, EOFError,
+                      pickle.UnpicklingError, zipfile.BadZipFile)
 
-    def oracle(trace):
-        try:
-            return trace_oracle_metrics(trace)
-        except ImportError:  # the harness is installed only in part: no oracle keys
-            return {}
 
-    return oracle
+def _checkpoint_steps(path: Path) -> int | None:
+    """N of ``model_N.<suffix>``; None for any other name."""
+    digits = path.name.split(".")[0].removeprefix(CHECKPOINT_PREFIX)
+    return int(digits) if path.name.startswith(CHECKPOINT_PREFIX) and digits.isdigit() else None
 
 
 def _latest_checkpoint(folder: Path) -> Path | None:
-    zips = sorted(folder.glob("model_*.zip"), key=lambda p: int(p.stem.split("_")[1]))
-    return zips[-1] if zips else None
+    """The latest checkpoint: its ``.json`` (the safe form), else a bare SB3 ``.zip``."""
+    found: dict[int, Path] = {}
+    for path in [*folder.glob(f"{CHECKPOINT_PREFIX}*.zip"), *folder.glob(f"{CHECKPOINT_PREFIX}*.json")]:
+        steps = _checkpoint_steps(path)
+        if steps is not None and (steps not in found or path.suffix == ".json"):
+            found[steps] = path
+    return found[max(found)] if found else None
 
 
-def _save_normaliser(venv, path: Path) -> None:
-    np.savez(path, obs_mean=venv.obs_rms.mean, obs_var=venv.obs_rms.var, obs_count=venv.obs_rms.count,
-             ret_mean=venv.ret_rms.mean, ret_var=venv.ret_rms.var, ret_count=venv.ret_rms.count)
+def _normaliser_path(path: Path) -> Path:
+    return path.with_suffix(".norm.npz")
+
+
+def _save_checkpoint(model, venv, folder: Path) -> Path:
+    """``model_N.pt``, ``model_N.norm.npz``, then ``model_N.json`` (N: the model's timesteps)."""
+    import torch
+
+    description = folder / f"{CHECKPOINT_PREFIX}{model.num_timesteps}.json"
+    with open_atomic(description.with_suffix(".pt"), "wb") as fh:
+        torch.save({"policy": model.policy.state_dict(), "optimizer": model.policy.optimizer.state_dict()},
+                   fh)
+    obs, ret = venv.obs_rms, venv.ret_rms
+    with open_atomic(_normaliser_path(description), "wb") as fh:
+        np.savez(fh, obs_mean=obs.mean, obs_var=obs.var, obs_count=obs.count,
+                 ret_mean=ret.mean, ret_var=ret.var, ret_count=ret.count)
+    write_json_atomic(description, {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
+                                    "num_timesteps": int(model.num_timesteps),
+                                    "n_updates": int(model._n_updates)})
+    return description
+
+
+def _counter(description: dict, key: str) -> int:
+    value = description.get(key)
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f"{key}: expected a non-negative integer, got {value!r}")
+    return value
+
+
+def _load_checkpoint(model, venv, description_path: Path) -> None:
+    """Load a checkpoint's safe files into ``model`` (built from the config) and ``venv``."""
+    import torch
+
+    path = description_path
+    try:
+        description = json.loads(path.read_text())
+        if not isinstance(description, dict) or description.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"format: not a {CHECKPOINT_FORMAT} description")
+        if description.get("version") != CHECKPOINT_VERSION:
+            raise ValueError(f"version: {description.get('version')!r}, this build reads "
+                             f"{CHECKPOINT_VERSION}")
+        steps, n_updates = _counter(description, "num_timesteps"), _counter(description, "n_updates")
+        path = description_path.with_suffix(".pt")
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        model.policy.load_state_dict(state["policy"])
+        model.policy.optimizer.load_state_dict(state["optimizer"])
+        path = _normaliser_path(description_path)
+        _load_normaliser(venv, path)
+    except _CHECKPOINT_ERRORS as exc:
+        text = " ".join(str(exc).split())  # one line: torch's messages span several
+        raise UChainError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {text})") from None
+    model.num_timesteps, model._n_updates = steps, n_updates
 
 
 def _load_normaliser(venv, path: Path) -> None:
     with np.load(path, allow_pickle=False) as data:
-        venv.obs_rms.mean, venv.obs_rms.var = data["obs_mean"], data["obs_var"]
+        obs_mean, obs_var = np.asarray(data["obs_mean"], float), np.asarray(data["obs_var"], float)
+        if obs_mean.shape != (OBS_SIZE,) or obs_var.shape != (OBS_SIZE,):
+            raise ValueError(f"obs_mean, obs_var: expected shape ({OBS_SIZE},), got {obs_mean.shape}, "
+                             f"{obs_var.shape}")
+        venv.obs_rms.mean, venv.obs_rms.var = obs_mean, obs_var
         venv.obs_rms.count = float(data["obs_count"])
         venv.ret_rms.mean, venv.ret_rms.var = data["ret_mean"], data["ret_var"]
         venv.ret_rms.count = float(data["ret_count"])
@@ -313,9 +379,29 @@ def rounding_note(requested: int, planned: int, n_steps: int, slots: int) -> str
             f"{n_steps * slots:,} timesteps: {requested:,} requested, training to {planned:,}")
 
 
+def _load_sb3_checkpoint(path: Path, venv, trust_file: bool):
+    """A bare SB3 zip checkpoint, unpickled only on the user's say-so."""
+    from stable_baselines3 import PPO
+
+    if not trust_file:
+        raise UChainError(
+            f"{path}: an SB3 zip is unpickled when loaded, which can run code from the file; resume "
+            "from it only if you trust its source, with --i-trust-this-file (trust_file=True)")
+    warnings.warn(f"unpickling {path} on explicit request", UnsafeLoadWarning, stacklevel=3)
+    try:
+        model = PPO.load(path, env=venv, device="cpu")
+        _load_normaliser(venv, _normaliser_path(path))
+    except Exception as exc:  # SB3 raises many kinds for a bad zip
+        raise UChainError(f"{path}: not a loadable SB3 checkpoint ({type(exc).__name__}: {exc})") from None
+    return model
+
+
 def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True,
-          verbose: bool = True) -> dict:
-    """Train (or resume) and write policies, checkpoints, TensorBoard logs and a summary."""
+          verbose: bool = True, trust_file: bool = False) -> dict:
+    """Train (or resume) and write policies, checkpoints, TensorBoard logs and a summary.
+
+    ``trust_file``: resume from a checkpoint that is only an SB3 zip (it is unpickled).
+    """
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -324,22 +410,19 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
     out = Path(out)
     ckpt_dir = out / "checkpoints"
     ckpt_dir.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(json.dumps(config.to_json(), indent=1) + "\n")
+    write_json_atomic(out / "config.json", config.to_json())
     if config.torch_threads > 0:
         torch.set_num_threads(config.torch_threads)
-    oracle = _oracle_or_none() if config.eval.oracle else None
     ppo = config.ppo
 
     base_env = make_vec_env(config)
-    flown = base_env if config.action_schedule is None else schedule_wrapper(base_env, config.action_schedule)
+    flown = schedule_wrapper(base_env, config.action_schedule) if config.action_schedule else base_env
     venv = VecNormalize(flown, norm_obs=True, norm_reward=ppo.norm_reward, gamma=ppo.gamma)
     latest = _latest_checkpoint(ckpt_dir) if resume else None
     if resume and latest is None:
         raise UChainError(f"--resume: no checkpoint in {ckpt_dir}")
-    if latest is not None:
-        model = PPO.load(latest, env=venv, device="cpu")
-        _load_normaliser(venv, latest.with_suffix(".norm.npz"))
-        done_before = model.num_timesteps
+    if latest is not None and latest.suffix == ".zip":
+        model = _load_sb3_checkpoint(latest, venv, trust_file)
     else:
         model = PPO(
             "MlpPolicy", venv, learning_rate=ppo.learning_rate, n_steps=ppo.n_steps,
@@ -350,7 +433,9 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
                            "activation_fn": torch.nn.Tanh, "log_std_init": ppo.log_std_init},
             tensorboard_log=str(out / "tb"), verbose=0,
         )
-        done_before = 0
+        if latest is not None:
+            _load_checkpoint(model, venv, latest)
+    done_before = model.num_timesteps
     teacher_summary = None
     if config.teacher.policy and latest is None:
         teacher_summary = clone_teacher(model, venv, base_env, config.teacher,
@@ -380,7 +465,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
 
     def run_evaluation() -> dict:
         policy = current_policy("ppo")
-        result = evaluate_policy(policy, config, oracle)
+        result = evaluate_policy(policy, config)
         result["timesteps"] = int(model.num_timesteps)
         history.append(result)
         for scenario, summary in result["scenarios"].items():
@@ -434,9 +519,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
             if steps >= warmup_end:
                 set_actor_trainable(self.model, True)
             if steps >= self.next_ckpt:
-                path = ckpt_dir / f"model_{steps}.zip"
-                self.model.save(path)
-                _save_normaliser(venv, path.with_suffix(".norm.npz"))
+                _save_checkpoint(self.model, venv, ckpt_dir)
                 self.next_ckpt += config.checkpoint_every
             if self.next_eval is not None and steps >= self.next_eval and config.eval.episodes > 0:
                 result = run_evaluation()
@@ -452,9 +535,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
     model.learn(total_timesteps=remaining, callback=TrainingCallback(), reset_num_timesteps=latest is None,
                 tb_log_name="ppo")
     wall_s = time.time() - t_start
-    final_path = ckpt_dir / f"model_{model.num_timesteps}.zip"
-    model.save(final_path)
-    _save_normaliser(venv, final_path.with_suffix(".norm.npz"))
+    _save_checkpoint(model, venv, ckpt_dir)
     final = current_policy("ppo")
     final.save(out / "final" / "policy")
     model.save(out / "final" / "sb3_model.zip")
@@ -475,7 +556,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
         "torch_threads": torch.get_num_threads(),
         "cpu_count": os.cpu_count(),
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    write_json_atomic(out / "summary.json", summary)
     if verbose:
         written = [f"{out}/{name}/policy.json" for name in ("cloned", "best", "final")
                    if (out / name / "policy.json").exists()]

@@ -15,16 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import UChainError
+from .. import limits
+from ..errors import UChainError, UnsafeLoadWarning
 from ..sim.observation import OBS_SIZE
 
 #: VecNormalize's defaults, used when no statistics file comes with the zip
 DEFAULT_CLIP_OBS = 10.0
 DEFAULT_EPSILON = 1e-8
-
-
-class UnsafeLoadWarning(UserWarning):
-    """A file was unpickled on the user's explicit request."""
 
 
 def import_sb3_zip(zip_path: str | Path, out: str | Path, vecnormalize_path: str | Path | None = None,
@@ -65,7 +62,8 @@ def import_sb3_zip(zip_path: str | Path, out: str | Path, vecnormalize_path: str
     else:
         obs_rms = _IdentityStats()
         clip_obs, epsilon = DEFAULT_CLIP_OBS, DEFAULT_EPSILON
-    policy = policy_from_model(model, obs_rms, clip_obs, epsilon, name or zip_path.stem,
+    policy = policy_from_model(model, obs_rms, clip_obs, epsilon,
+                               name or limits.safe_name(zip_path.stem, "policy"),
                                training={"imported_from": str(zip_path)})
     return policy.save(out)
 
