@@ -409,8 +409,13 @@ def run_evaluation(
     progress: bool = True,
     figures: bool = True,
     on_record: Callable[[dict], None] | None = None,
+    ray_address: str | None = None,
 ) -> dict:
-    """Run (or finish) an evaluation in ``out``; returns the summary dict."""
+    """Run (or finish) an evaluation in ``out``; returns the summary dict.
+
+    ``ray_address``: run the chunks as Ray tasks there (eval/ray_exec.py; ``"local"``
+    starts Ray on this machine with ``workers`` CPUs) instead of worker processes.
+    """
     out = Path(out)
     workers = default_workers() if workers is None else workers
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
@@ -437,7 +442,7 @@ def run_evaluation(
     ]
     bar = _progress(len(plan), len(records), progress)
     try:
-        for chunk_records in _execute(run_chunk, tasks, workers):
+        for chunk_records in _execute(run_chunk, tasks, workers, ray_address):
             for record in chunk_records:
                 records[record["run_id"]] = record
                 if on_record is not None:
@@ -456,11 +461,23 @@ def _progress(total: int, initial: int, enabled: bool):
                 disable=not enabled, dynamic_ncols=True, smoothing=0.1)
 
 
-def _execute(fn: Callable[[Task], Result], tasks: Sequence[Task], workers: int) -> Iterator[Result]:
+def _chunk_label(task: dict) -> str:
+    """How a failed chunk is named: its first and last runs."""
+    return f"runs {task['runs'][0]['run_id']}..{task['runs'][-1]['run_id']}"
+
+
+def _execute(fn: Callable[[Task], Result], tasks: Sequence[Task], workers: int,
+             ray_address: str | None = None) -> Iterator[Result]:
     """``fn`` over ``tasks``, results yielded in completion order: in this process with one
-    worker (or one task), else in ``workers`` spawned processes that exit if this one dies.
+    worker (or one task), else in ``workers`` spawned processes that exit if this one dies,
+    or as Ray tasks with ``ray_address`` (eval/ray_exec.py).
     A task's exception is raised here; the remaining tasks are cancelled."""
     if not tasks:
+        return
+    if ray_address is not None:
+        from .ray_exec import ray_map
+
+        yield from ray_map(fn, tasks, ray_address, num_cpus=workers, label=_chunk_label)
         return
     if workers == 1 or len(tasks) == 1:
         for task in tasks:
