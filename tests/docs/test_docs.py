@@ -33,10 +33,6 @@ README = ROOT / "README.md"
 PAGES = sorted([README, *ROOT.glob("docs/**/*.md")])
 #: the README stays a manual: what it is, the set-up, a tour, the results, links
 README_MAX_LINES = 250
-#: pages the README and docs link that their own change set adds to the tree; a link to
-#: one of them is checked once the page exists
-PAGES_ADDED_ALONGSIDE = {"docs/limits.md", "docs/ecosystem.md", "docs/deploy-safety.md",
-                         "docs/schedule.md"}
 #: simulated seconds of the README's Python example here (the preset flies 150 s)
 EXAMPLE_DURATION_S = 2.0
 
@@ -78,8 +74,6 @@ def _broken(target: str, base: Path) -> str | None:
         return "leaves the repository"
     page = path
     if page is not None and not page.exists():
-        if page.relative_to(ROOT).as_posix() in PAGES_ADDED_ALONGSIDE:
-            return None
         return "no such file"
     if anchor and page is not None and page.suffix == ".md" and anchor not in _anchors(page):
         return f"no heading with anchor #{anchor}"
