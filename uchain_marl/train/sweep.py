@@ -24,6 +24,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from ..io import write_json_atomic
 from .config import ConfigError, TrainConfig, config_from_dict
 
 SWEEP_FILE = "sweep.json"
@@ -93,8 +94,6 @@ def sweep(base: TrainConfig, settings: Sequence[tuple[str, list[Any]]], out: str
           timesteps: int | None = None, ray_address: str | None = None,
           num_cpus: int | None = None) -> list[dict]:
     """Train every grid point (see the module docstring); returns the trials' results in grid order."""
-    from ..cli import write_json_atomic
-
     out = Path(out)
     trials = trial_configs(base, settings, timesteps)
     tasks = [{"trial": i, "settings": point, "config": config.to_json(), "out": str(out / f"trial_{i:03d}")}
