@@ -37,8 +37,8 @@ def test_onnx_matches_the_network(hidden, observations, tmp_path: Path) -> None:
     out = export_policy(mlp, "onnx", tmp_path / "onnx")
     model = onnx.load(str(out / "policy.onnx"))
     onnx.checker.check_model(model)
-    session = _session(out / "policy.onnx")
-    got = session.run(["action"], {"obs": observations})[0]
+    runtime = _session(out / "policy.onnx")
+    got = runtime.run(["action"], {"obs": observations})[0]
     assert got.shape == (len(observations), 1) and got.dtype == np.float32
     want = mlp.act(observations)
     np.testing.assert_allclose(got[:, 0], want, rtol=0, atol=1e-5)
@@ -100,13 +100,13 @@ def test_onnx_carries_the_drift_integral_as_state(tmp_path: Path) -> None:
     mlp.schedule = ActionSchedule.from_json({"momentum": 0.5, "anneal_s": 3.0, "drift_gain": 0.05,
                                    "drift_sway_mps": 0.12}, "test")
     out = export_policy(mlp, "onnx", tmp_path / "onnx", radio="paper")
-    session = _session(out / "policy.onnx")
-    assert [i.name for i in session.get_inputs()] == ["obs", "drift"]
+    runtime = _session(out / "policy.onnx")
+    assert [i.name for i in runtime.get_inputs()] == ["obs", "drift"]
     mlp.bind(RADIO_PRESETS["paper"]).reset()
     drift = np.zeros((steps.shape[1], 1), np.float32)
     largest = 0.0
     for obs in steps:
-        got, drift = session.run(["action", "drift_next"], {"obs": obs, "drift": drift})
+        got, drift = runtime.run(["action", "drift_next"], {"obs": obs, "drift": drift})
         want = mlp.act(obs)
         np.testing.assert_allclose(got[:, 0], want, rtol=0, atol=1e-5)
         np.testing.assert_allclose(drift[:, 0], mlp._state["drift"], rtol=0, atol=1e-6)

@@ -98,12 +98,12 @@ def _numpy(mlp, steps: np.ndarray) -> Flown:
 
 
 def _onnx(folder: Path, names: tuple[str, ...], steps: np.ndarray) -> Flown:
-    session = ort.InferenceSession(str(folder / "policy.onnx"), providers=["CPUExecutionProvider"])
-    assert [i.name for i in session.get_inputs()] == ["obs", *names]
+    runtime = ort.InferenceSession(str(folder / "policy.onnx"), providers=["CPUExecutionProvider"])
+    assert [i.name for i in runtime.get_inputs()] == ["obs", *names]
     state = {name: np.zeros((RELAYS, 1), np.float32) for name in names}
     actions, states = [], {name: [] for name in names}
     for obs in steps:
-        action, *after = session.run(["action", *map(next_state, names)], {"obs": obs, **state})
+        action, *after = runtime.run(["action", *map(next_state, names)], {"obs": obs, **state})
         state = dict(zip(names, after, strict=True))
         actions.append(action[:, 0])
         for name in names:

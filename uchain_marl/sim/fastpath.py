@@ -778,7 +778,7 @@ RADIO_ARRAYS = ("keys", "step_count", "v_body", "status", "est", "var", "est_slo
                 "noise_var_db2", "packet_loss")
 #: the radio kernel's arrays passed on their own, not in its tuple: with settled_s inside,
 #: traced memory grew by about 200 bytes a call (tests/robust/test_long_flight.py caught
-#: it), the symptom of numba issue 9733 (arguments its dispatcher cannot fingerprint)
+#: it), the symptom of numba bug #9733 (arguments its dispatcher cannot fingerprint)
 RADIO_EXTRA_ARRAYS = ("settled_s", "sway_ms2")
 #: every ChainSim array the kernels read or write
 STATE_ARRAYS = tuple(dict.fromkeys(ADVANCE_ARRAYS + RADIO_ARRAYS + RADIO_EXTRA_ARRAYS))
