@@ -12,6 +12,7 @@ from uchain_marl.eval.metrics import (
     METRIC_KEYS,
     compute_metrics,
 )
+from uchain_marl.runner import run_episode
 from uchain_marl.sim.common import ARMING, FLYING, GROUND
 from uchain_marl.sim.radio import RADIO_PRESETS
 from uchain_marl.trace import Trace
@@ -170,3 +171,24 @@ def test_settling_only_in_the_last_seconds_is_not_convergence():
     steps = 600  # 120 s
     assert compute_metrics(make_trace(settling_links(steps, steps - 10)), oracle=False)["converged"] is False
     assert compute_metrics(make_trace(settling_links(steps, steps - 50)), oracle=False)["converged"] is True
+
+
+@pytest.mark.parametrize(("relay_m", "placement_db"), [(10.0, 0.0), (12.0, 20 * np.log10(12.0 / 10.0))])
+def test_placement_gap_judges_the_centred_chain_and_leaves_the_flown_links_to_the_gap(relay_m, placement_db):
+    # head at 20 m, one relay: the flown links read 62 dB (as off the centerline), the centred
+    # chain reads 60 / 60 dB at 10 m, and 20 log10(12 / 0.01) over the oracle's 60 at 12 m
+    steps = 100
+    pos = np.tile([20.0, relay_m, 0.0], (steps, 1))
+    m = compute_metrics(make_trace(np.full((steps, 2), 62.0), positions_m=pos))
+    assert m["placement_gap_db"] == pytest.approx(placement_db, abs=0.02)
+    assert m["bottleneck_gap_db"] == pytest.approx(2.0, abs=0.02)
+
+
+def test_placement_gap_is_the_gap_in_centerline_flight_and_differs_in_2d():
+    scenario = {"name": "short-l", "tunnel": {"centerline": [[0, 0], [8, 0], [8, 8]], "width_m": 1.2},
+                "head": {"mode": "static", "position_m": 14.0}, "relays": 2, "start": "random",
+                "duration_s": 20, "radio": "paper", "seed": 0}
+    flat = compute_metrics(run_episode(scenario, "uchain-k", seed=3, dynamics="centerline"))
+    assert flat["placement_gap_db"] == pytest.approx(flat["bottleneck_gap_db"], abs=1e-9)
+    flown = compute_metrics(run_episode(scenario, "uchain-k", seed=3, dynamics="2d"))
+    assert flown["placement_gap_db"] != pytest.approx(flown["bottleneck_gap_db"], abs=1e-6)

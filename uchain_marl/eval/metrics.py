@@ -29,6 +29,10 @@ Definitions (beyond docs/model.md#measures, where it leaves a choice):
   its abscissa after convergence, averaged over relays.
 - ``settled_bottleneck_gap_db`` (extension): the gap averaged over the last
   ``SETTLED_WINDOW_S`` of the episode, where a chain that converged sits.
+- ``placement_gap_db`` (extension, oracle): the gap of the chain's centred twin, every
+  drone put on the centerline at its abscissa (the oracle's own assumption), averaged over
+  the episode: what the relays' abscissae cost. ``bottleneck_gap_db - placement_gap_db`` is
+  what their places off the centerline cost in 2-D flight (0 in centerline flight).
 - ``direction_reversals_per_min`` (extension): sign changes of the relays'
   commanded speed after convergence, per relay and minute.
 """
@@ -51,9 +55,9 @@ METRIC_KEYS = (
 )
 #: keys beyond METRIC_KEYS, the contract (appended, so the contract's columns keep their order)
 EXTRA_METRIC_KEYS = ("settled_bottleneck_gap_db", "direction_reversals_per_min",
-                     "noise_triggered_takeoffs")
+                     "noise_triggered_takeoffs", "placement_gap_db")
 #: bumped whenever a metric's definition changes (part of an evaluation's configuration)
-METRICS_VERSION = 3
+METRICS_VERSION = 4
 ALL_METRIC_KEYS = METRIC_KEYS + EXTRA_METRIC_KEYS
 #: spread of the links under which the chain counts as converged, dB (docs/model.md#measures)
 CONVERGENCE_TOLERANCE_DB = 3.0
@@ -135,6 +139,28 @@ def judged_spread_db(trace: Trace, window_s: float = CONVERGENCE_WINDOW_S) -> np
     for lo, hi in zip(change[:-1], change[1:], strict=True):
         out[lo:hi] = centred_average(spread[lo:hi], window)
     return out
+
+
+def back_neighbours(status: np.ndarray) -> np.ndarray:
+    """(T, R + 1): each front slot's back neighbour (slots: head 0, relays 1..R, base R + 1),
+    from the relays' status (T, R); a slot that is not a member gets its own index."""
+    steps, relays = status.shape
+    member = np.ones((steps, relays + 2), dtype=bool)
+    member[:, 1:-1] = status == FLYING
+    slots = np.arange(relays + 2)
+    first_at_or_after = np.minimum.accumulate(np.where(member, slots, relays + 1)[:, ::-1], axis=1)[:, ::-1]
+    back = np.concatenate([first_at_or_after[:, 1:], np.full((steps, 1), relays + 1)], axis=1)[:, :-1]
+    return np.where(member[:, :-1], back, slots[:-1])
+
+
+def centred_links_db(trace: Trace, map_oracle: MapOracle) -> np.ndarray:
+    """The chain's links (T, R + 1, laid out as ``link_true_db``) with every drone on the
+    centerline at its abscissa: the links the oracle's placements are judged on."""
+    pos = trace["position_m"]
+    back = back_neighbours(trace["status"])
+    front = np.broadcast_to(np.arange(back.shape[1]), back.shape)
+    links = map_oracle.link_db(np.take_along_axis(pos, front, 1), np.take_along_axis(pos, back, 1))
+    return np.where(np.isnan(trace["link_true_db"]), np.nan, links)
 
 
 def takeoff_decision_rows(status: np.ndarray) -> np.ndarray:
@@ -252,6 +278,7 @@ def oracle_metrics(trace: Trace, map_oracle: MapOracle, oracle_series_db: np.nda
     t = trace["time_s"]
     links = trace["link_true_db"]
     gap = np.nanmax(links, axis=1) - oracle_series_db
+    placement_gap = np.nanmax(centred_links_db(trace, map_oracle), axis=1) - oracle_series_db
     settled = t >= t[-1] - SETTLED_WINDOW_S
     oracle_relays = map_oracle.min_relays(float(trace["position_m"][-1, 0]))
     status = trace["status"]
@@ -270,6 +297,7 @@ def oracle_metrics(trace: Trace, map_oracle: MapOracle, oracle_series_db: np.nda
         "oracle_bottleneck_rssi_mean": float(np.mean(oracle_series_db)),
         "bottleneck_gap_db": float(np.mean(gap)),
         "settled_bottleneck_gap_db": float(np.mean(gap[settled])),
+        "placement_gap_db": float(np.mean(placement_gap)),
     }
 
 

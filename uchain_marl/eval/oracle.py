@@ -3,7 +3,9 @@
 For a head abscissa ``h``, a relay count ``n`` and a map, the oracle bottleneck
 is the smallest possible worst link ``min over x_1..x_n of max_i RSSI_i`` over
 relay positions on the centerline (drones sit on the centerline, as a perfectly
-centred chain would; the base is at abscissa 0). Method: bisection on the
+centred chain would; the base is at abscissa 0). A 2-D chain's drones sit off it by what
+their ToF centering leaves; the metrics' ``placement_gap_db`` judges the chain's abscissae
+alone against this oracle, so that the lateral part of a 2-D gap is stated apart. Method: bisection on the
 level ``L``; for one level, place each relay greedily from the base at the
 farthest abscissa whose link to the previous drone is at or under ``L``
 (bisection on the abscissa); the level is feasible when the last relay's link

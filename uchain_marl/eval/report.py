@@ -35,6 +35,7 @@ TABLE_COLUMNS = (
     ("direction_reversals_per_min", "reversals /min"),
     ("bottleneck_gap_db", "gap dB"),
     ("settled_bottleneck_gap_db", "settled gap dB"),
+    ("placement_gap_db", "placement gap dB"),
     ("relays_launched", "relays"),
     ("oracle_relays", "oracle relays"),
     ("unneeded_takeoffs", "unneeded take-offs"),
