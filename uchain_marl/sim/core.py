@@ -476,9 +476,12 @@ class ChainSim:
         right_ok = _side_valid(d[..., NE], d[..., SE], prm.wall_invalid_ratio)
         both_lat = ct * (d[..., NW] - d[..., NE])
         both_yaw = cr * (d[..., NW] - d[..., SW]) + cr * (d[..., SE] - d[..., NE])
-        left_lat = ct * (d[..., NW] - prm.wall_follow_m)
+        # one valid wall (Eq. 21): keep the distance held to it, never closer than D; pulling
+        # in to D would move the drone off the middle, where the other wall turns valid again,
+        # a lateral limit cycle at every turn
+        left_lat = ct * np.minimum(d[..., NW] - prm.wall_follow_m, 0.0)
         left_yaw = 2 * cr * (d[..., NW] - d[..., SW])
-        right_lat = -ct * (d[..., NE] - prm.wall_follow_m)
+        right_lat = -ct * np.minimum(d[..., NE] - prm.wall_follow_m, 0.0)
         right_yaw = 2 * cr * (d[..., SE] - d[..., NE])
         # neither wall valid (inside a turn or a room): turn toward the more open
         # front diagonal, the way out of the corner (beyond the paper's Eq. 21)

@@ -544,9 +544,9 @@ def _centering(nw, ne, sw, se, tof_on, prm):
     if left_ok and right_ok:
         lateral, yaw_rate = ct * (nw - ne), cr * (nw - sw) + cr * (se - ne)
     elif left_ok:
-        lateral, yaw_rate = ct * (nw - follow), 2 * cr * (nw - sw)
+        lateral, yaw_rate = ct * min(nw - follow, 0.0), 2 * cr * (nw - sw)
     elif right_ok:
-        lateral, yaw_rate = -ct * (ne - follow), 2 * cr * (se - ne)
+        lateral, yaw_rate = -ct * min(ne - follow, 0.0), 2 * cr * (se - ne)
     else:
         lateral, yaw_rate = 0.0, cr * (nw - ne)
     # the near-wall push: the reference sums over the four rays in order

@@ -147,7 +147,8 @@ class RadioParams:
     centering_ct_mps_per_m: float = 2.0
     #: centering yaw gain Cr, (rad/s) per metre of ToF difference
     centering_cr_radps_per_m: float = 1.0
-    #: wall-following distance D of the ToF reading kept, metres (firmware 20 cm)
+    #: wall-following distance D (Eq. 21), metres (firmware 20 cm): with one valid wall the
+    #: drone keeps the reading it holds of that wall, and is pushed back out to D when closer
     wall_follow_m: float = 0.2
     #: a side whose two readings differ by more than this fraction is ignored
     wall_invalid_ratio: float = 0.4
