@@ -14,7 +14,7 @@ FOUR_TURNS = {
     "name": "four-turns",
     "tunnel": {"centerline": [[0, 0], [5, 0], [5, 5], [10, 5], [10, 10], [15, 10]], "width_m": 1.2},
     "head": {"mode": "static", "position_m": 24.0},
-    "relays": 4, "start": "random", "duration_s": 80, "radio": "paper", "seed": 0,
+    "relays": 4, "start": "random", "duration_s": 120, "radio": "paper", "seed": 0,
 }
 #: the relays' lateral speed std over the last 20 s, m/s, under which they count as still;
 #: pulled in to D at every turn they swayed at 0.15-0.25 m/s

@@ -6,14 +6,12 @@ dynamics, seeds 0-15 of each map, last 20 s of 120 s:
 - the worst link averages 0.6-1.6 dB above the max-min optimum (the equal-link
   configuration, found here by the noiseless centerline run) and the spread of the
   links averages 1.0-3.1 dB;
-- but the spread is under 3 dB at every step of those 20 s for almost no run (its
-  maximum is 2.6-7.4 dB). Causes, each seen in isolation: the equilibrium puts links
-  grazing the inner corners, where RSSI changes by tens of dB per metre, so the relays'
-  noise-driven random walk (the filtered estimate's error over 3k) and the ToF centering's
-  limit cycles at turns and rooms (a wall side toggling valid/invalid, yaw swinging by
-  20-30 degrees) move those links by several dB: without noise in 2-D, paper-b and
-  paper-c still swing by up to 3-4 dB; with noise in centerline mode by 2.5-5 dB; without
-  either the spread is 0;
+- the equilibrium puts links grazing the inner corners, where RSSI changes by tens of dB
+  per metre, so the relays' noise-driven random walk (the filtered estimate's error over
+  3k) moves those links by several dB (with noise in centerline mode by 2.5-5 dB). On the
+  four seeds below the spread still stays under 3 dB through the last 20 s on all three
+  maps: the ToF centering keeps the distance it holds to a single valid wall, so no
+  lateral limit cycle at the turns adds to it (docs/research/corners-2d.md);
 - about one start in sixteen pins a relay for good: started at a corner facing the outer
   wall, it flies nose-first into it (both front ToF read ~0, so no wall side is valid,
   the left and right wall pushes cancel and the open-side yaw rule sees no difference),
@@ -91,16 +89,8 @@ def test_uchain_k_in_2d_keeps_the_links_near_equal_on_average(flights):
     assert np.all(mean_spread < SPREAD_TOLERANCE_DB), f"{name}: mean spread {np.round(mean_spread, 2)}"
 
 
-#: maps where, measured, the instantaneous spread still exceeds 3 dB at some step of the
-#: last 20 s (links grazing corners + the relays' random walk + ToF centering limit
-#: cycles at turns; see the module docstring); paper-a holds since the rock rate is 0.25
-SPREAD_FLICKERS_ON = ("paper-b", "paper-c")
-
-
-def test_uchain_k_in_2d_spread_stays_under_3_db_through_the_last_20_s(flights, request):
+def test_uchain_k_in_2d_spread_stays_under_3_db_through_the_last_20_s(flights):
     name, _, noisy = flights
-    if name in SPREAD_FLICKERS_ON:
-        request.applymarker(pytest.mark.xfail(strict=True, reason=f"{name}: measured flicker"))
     worst = _spread(noisy).max(axis=0)
     assert np.all(worst < SPREAD_TOLERANCE_DB), f"{name}: max spread {np.round(worst, 2)}"
 
