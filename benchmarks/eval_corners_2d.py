@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from uchain_marl.eval.metrics import centred_links_db, compute_metrics, settled_index
-from uchain_marl.eval.oracle import trace_oracle
+from uchain_marl.eval.oracle import oracle_for, trace_oracle
 from uchain_marl.rollout import rollout
 from uchain_marl.sim.common import FLYING
 from uchain_marl.sim.core import ChainSim
@@ -103,7 +103,7 @@ def radio_probe(scenario: str) -> list[dict]:
     """Each relay's worse link at the oracle's placement, moved off and along the centerline."""
     scn = load_scenario(scenario)
     head_m = scn.head.initial_position_m()
-    oracle = trace_oracle(Trace({}, {"tunnel": scn.tunnel.to_json(), "radio": scn.radio.to_json()}))
+    oracle = oracle_for(scn.tunnel, scn.radio)
     level, placement = oracle.solve(head_m, scn.relays)
     chain = np.concatenate([[0.0], placement[0], [head_m]])
     xy, heading = oracle.batch.point_at(chain[None])
@@ -128,7 +128,7 @@ def servo_rows(scenario: str, seeds: list[int], dynamics: str) -> list[dict]:
     """Relays driven by their true abscissa to the oracle's placement: the late gap, its
     lateral part and the late motion, one row per seed."""
     scn = load_scenario(scenario)
-    oracle = trace_oracle(Trace({}, {"tunnel": scn.tunnel.to_json(), "radio": scn.radio.to_json()}))
+    oracle = oracle_for(scn.tunnel, scn.radio)
     level, placement = oracle.solve(scn.head.initial_position_m(), scn.relays)
     target = placement[0][::-1]  # slot order: the relay nearest the head first
     rows = []
