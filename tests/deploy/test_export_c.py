@@ -203,14 +203,14 @@ def test_c_float_literals_round_trip() -> None:
 
 @pytest.fixture(scope="module")
 def recorded_2d() -> list[np.ndarray]:
-    """paper-b flown in 2-D: the relay past the first turn sways (its lateral speed swings)."""
-    ep = record_episode(ChainSim(load_scenario("paper-b")), "uchain-k", seed=1_000_000_000, steps=STEPS)
+    """paper-c flown in 2-D: a relay sways through a turn on its way (its lateral speed swings)."""
+    ep = record_episode(ChainSim(load_scenario("paper-c")), "uchain-k", seed=1_000_000_000, steps=STEPS)
     return [ep.inputs[:, r] for r in range(ep.inputs.shape[1])]
 
 
 def test_c_step_keeps_the_drift_integral_like_the_reference(recorded_2d, tmp_path: Path) -> None:
-    # the default threshold, 0.1 m/s, falls within 3e-7 of one step's sway in this recording, where
-    # the C's float32 and the reference's float64 decide differently: a threshold off that step
+    # a threshold off the default 0.1 m/s, so that no step's sway sits within float32 rounding of
+    # it, where the C's float32 and the reference's float64 could decide differently
     drift = {"momentum": 0.5, "anneal_s": 3.0, "reset_db": 4.0, "drift_gain": 0.05, "drift_sway_mps": 0.12}
     ref = _compare_schedule_option(7, drift, "drift", recorded_2d, tmp_path)
     sway = np.concatenate([r[:, 2 + OBS_INDEX["sway"]] for r in ref])

@@ -93,8 +93,8 @@ def test_analytic_policies_have_no_onnx(policy: str, tmp_path: Path) -> None:
 
 
 def test_onnx_carries_the_drift_integral_as_state(tmp_path: Path) -> None:
-    """paper-b in 2-D, step after step: ``drift`` in, ``drift_next`` out, like MLPPolicy.act."""
-    ep = record_episode(ChainSim(load_scenario("paper-b")), "uchain-k", seed=1_000_000_000, steps=200)
+    """paper-c in 2-D, step after step: ``drift`` in, ``drift_next`` out, like MLPPolicy.act."""
+    ep = record_episode(ChainSim(load_scenario("paper-c")), "uchain-k", seed=1_000_000_000, steps=200)
     steps = ep.observations  # (T, R, OBS_SIZE)
     mlp = random_mlp(np.random.default_rng(8), hidden=(16,))
     mlp.schedule = ActionSchedule.from_json({"momentum": 0.5, "anneal_s": 3.0, "drift_gain": 0.05,
