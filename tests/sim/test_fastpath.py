@@ -62,6 +62,12 @@ CASES = {
     "serpentine-random-2d": ("serpentine-random", {}, 3, 300, 110),
     # the kernels compiled for the slot count (fastpath.slot_tuple) in 2-D, on a small batch
     "specialized-2d": ("random", {"dynamics": "2d"}, 4, 150, 60),
+    # time-correlated fading on every packet, with take-offs (new neighbours restart it) and
+    # masked resets, along the centerline and in 2-D
+    "fading": ("paper-explore", {"dynamics": "centerline",
+                                 "radio": {"preset": "firmware", "fading_std_db": 4.0, "fading_time_s": 3.0}},
+               3, 500, 170),
+    "fading-white-2d": ("paper-b", {"radio": {"fading_std_db": 2.0, "fading_time_s": 0.0}}, 2, 150, 0),
 }
 #: cases run with the kernels compiled for their slot count (many-tunnels gets them by its size)
 SPECIALIZED = {"specialized-2d", "many-tunnels"}
@@ -106,8 +112,10 @@ def test_numba_backend_steps_bit_identical_to_numpy(case, monkeypatch):
             fast.reset(100 + k, mask=mask)
             _assert_same_state(ref, fast, f"reset after step {k}")
     assert np.array_equal(ref.observations(), fast.observations())
-    if case in ("paper-explore", "firmware"):
+    if case in ("paper-explore", "firmware", "fading"):
         assert launched > 0, "the case should exercise take-offs"
+    if case.startswith("fading"):
+        assert np.count_nonzero(ref.fading_db) > 0, "the case should read a fading"
     if case == "many-tunnels":
         assert batch > fastpath.LINK_BLOCK and len(ref.tunnels.length) == batch
     if case == "many-links":

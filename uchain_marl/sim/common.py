@@ -21,7 +21,7 @@ TOF_ANGLES_RAD = np.deg2rad([45.0, -45.0, 135.0, -135.0])
 NW, NE, SW, SE = 0, 1, 2, 3
 
 # counter-based random streams (see rng.py); one id per use keeps them independent
-STREAM_MEAS_NOISE, STREAM_MEAS_LOSS, STREAM_FLOW, STREAM_TOF = 1, 2, 3, 4
+STREAM_MEAS_NOISE, STREAM_MEAS_LOSS, STREAM_FLOW, STREAM_TOF, STREAM_FADING = 1, 2, 3, 4, 5
 #: ToF draws are counted per physics sub-step: step * MAX_SUBSTEPS + sub-step
 MAX_SUBSTEPS = 1024
 #: keep the head and random starts this far from the tunnel's ends, metres

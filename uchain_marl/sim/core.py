@@ -46,6 +46,7 @@ from .common import (
     NE,
     NW,
     SE,
+    STREAM_FADING,
     STREAM_FLOW,
     STREAM_MEAS_LOSS,
     STREAM_MEAS_NOISE,
@@ -66,7 +67,7 @@ from .observation import (
     sway_average,
     sway_field,
 )
-from .radio import RadioModel, RadioParams
+from .radio import RadioModel, RadioParams, fading_weights
 from .rules import lost_flags, onboard_rules
 from .scenario import HeadScript, Scenario
 from .tunnel import Tunnel, TunnelBatch
@@ -167,6 +168,8 @@ class ChainSim:
         self.neigh_speed = np.zeros((b, n, 2))
         self.neighbours = np.zeros((b, n, 2), dtype=np.int64)
         self.raw = np.zeros((b, n, 2))
+        #: the time-correlated fading each member reads on each side (fading_std_db), dB
+        self.fading_db = np.zeros((b, n, 2))
         self.received = np.zeros((b, n, 2), dtype=bool)
         self.flow = np.zeros((b, n))
         self.relay_cmd = np.zeros((b, self.n_relays))
@@ -237,6 +240,7 @@ class ChainSim:
         self.head_cmd[idx] = 0.0
         for arr, value in ((self.est, 0.0), (self.est_slow, 0.0), (self.settled_s, 0.0), (self.sway_ms2, 0.0),
                            (self.unheard_s, 0.0), (self.neigh_speed, 0.0), (self.raw, 0.0), (self.flow, 0.0),
+                           (self.fading_db, 0.0),
                            (self.tof, self.params.tof_range_m)):
             arr[idx] = value
         self.var[idx] = self.params.kalman_p0_db2
@@ -588,6 +592,9 @@ class ChainSim:
         noise = crng.normal(self.keys, self.step_count, STREAM_MEAS_NOISE, (n, 2))
         loss_u = crng.uniform(self.keys, self.step_count, STREAM_MEAS_LOSS, (n, 2))
         safe_true = np.where(has_side, true_side, 0.0)
+        fading = self._fading(has_side)
+        if fading is not None:
+            safe_true = safe_true + fading
         raw = safe_true + noise * np.sqrt(self.noise_var_db2)[:, None, None]
         received = (
             has_side
@@ -624,6 +631,10 @@ class ChainSim:
             neigh_speed = np.where(keep, self.neigh_speed, neigh_speed)
             raw = np.where(keep, self.raw, raw)
             received = np.where(keep, self.received, received)
+            if fading is not None:
+                fading = np.where(keep, self.fading_db, fading)
+        if fading is not None:
+            self.fading_db = fading
         self.est, self.var, self.init = est, var, init
         self.est_slow, self.var_slow = est_slow, var_slow
         near = init.all(-1) & (np.abs(est_slow[..., FRONT] - est_slow[..., BACK]) < prm.settle_band_db)
@@ -633,6 +644,21 @@ class ChainSim:
         self.neigh_speed = neigh_speed
         self.raw = np.where(received, raw, 0.0)
         self.received = received
+
+    def _fading(self, has_side: np.ndarray) -> np.ndarray | None:
+        """This step's fading of every (member, side), (B, slots, 2), or None when off.
+
+        A Gauss-Markov step (radio.fading_weights) where the side's filter holds an estimate;
+        a side whose filter is empty (a new neighbour, a reset) starts from the stationary
+        N(0, fading_std_db^2); a side without a link reads none.
+        """
+        prm = self.params
+        if prm.fading_std_db <= 0:
+            return None
+        keep, innovation_db = fading_weights(prm)
+        draw = crng.normal(self.keys, self.step_count, STREAM_FADING, (self.n_slots, 2))
+        moved = np.where(self.init, keep * self.fading_db + innovation_db * draw, prm.fading_std_db * draw)
+        return np.where(has_side, moved, 0.0)
 
     # ------------------------------------------------------------ observation
     def observations(self) -> np.ndarray:

@@ -67,6 +67,7 @@ from .common import (
     NE,
     NW,
     SE,
+    STREAM_FADING,
     STREAM_FLOW,
     STREAM_MEAS_LOSS,
     STREAM_MEAS_NOISE,
@@ -85,7 +86,7 @@ from .observation import (
     VAR_SCALE_DB2,
     sway_weights,
 )
-from .radio import RadioParams
+from .radio import RadioParams, fading_weights
 from .rules import TIMER_SLACK_S
 from .scenario import HeadScript
 from .tunnel import INSIDE_RAY_DIRECTION, INSIDE_RAY_LENGTH_M, RAY_PARALLEL_EPS
@@ -129,7 +130,9 @@ nrt_free_kernel = njit(cache=True, error_model="numpy", _nrt=False)
  # the sway average (observation.sway_weights)
  P_SWAY_KEEP, P_SWAY_GAIN,
  # multiwall shadowing
- P_WALL_LOSS, P_SIZE) = range(43)
+ P_WALL_LOSS,
+ # the time-correlated fading (radio.fading_weights)
+ P_FADING_SD, P_FADING_KEEP, P_FADING_INNOVATION, P_SIZE) = range(46)
 HEAD_STATIC, HEAD_EXPLORE, HEAD_BACK_AND_FORTH = 0, 1, 2
 #: the radio's shadowing modes (RadioParams.shadowing), as the kernels' switch
 SHADOW_CONTINUOUS, SHADOW_WALLS, SHADOW_MULTIWALL = 0, 1, 2
@@ -214,6 +217,8 @@ def param_vector(params: RadioParams, head: HeadScript) -> np.ndarray:
     vec[P_MAX_YAW_RATE] = prm.max_yaw_rate_radps
     vec[P_TOF_RANGE] = prm.tof_range_m
     vec[P_TOF_NOISE] = prm.tof_noise_m
+    vec[P_FADING_SD] = prm.fading_std_db
+    vec[P_FADING_KEEP], vec[P_FADING_INNOVATION] = fading_weights(prm)
     return vec
 
 
@@ -779,7 +784,7 @@ RADIO_ARRAYS = ("keys", "step_count", "v_body", "status", "est", "var", "est_slo
 #: the radio kernel's arrays passed on their own, not in its tuple: with settled_s inside,
 #: traced memory grew by about 200 bytes a call (tests/robust/test_long_flight.py caught
 #: it), the symptom of numba bug #9733 (arguments its dispatcher cannot fingerprint)
-RADIO_EXTRA_ARRAYS = ("settled_s", "sway_ms2")
+RADIO_EXTRA_ARRAYS = ("settled_s", "sway_ms2", "fading_db")
 #: every ChainSim array the kernels read or write
 STATE_ARRAYS = tuple(dict.fromkeys(ADVANCE_ARRAYS + RADIO_ARRAYS + RADIO_EXTRA_ARRAYS))
 
@@ -1065,12 +1070,13 @@ def _advance_range_2d(first, stop, slots, action, state, geometry, prm, config, 
 
 
 @nrt_free_kernel
-def _radio_range(first, stop, slots, state, settled_s, sway_ms2, prm, ten_alpha, wall_db, log10_ratio,
-                 normals, link_true, bottleneck, connected):
+def _radio_range(first, stop, slots, state, settled_s, sway_ms2, fading_db, prm, ten_alpha, wall_db,
+                 log10_ratio, normals, fading_normals, link_true, bottleneck, connected):
     """The rest of ChainSim.step for environments first..stop-1: optic flow, packets, Kalman filters.
 
     Takes log10_into's log10(d / d0) and the step's normals (normals_into), and
-    finishes the RSSI with the reference's own operations.
+    finishes the RSSI with the reference's own operations. ``fading_normals`` (B, slots, 2)
+    are the fading's draws (stream STREAM_FADING), read only when the fading is on.
     """
     (keys, step_count, v_body, status, est, var, est_slow, var_slow, init, unheard_s, neigh_speed,
      neighbours, raw, received, flow, flow_ok, blackout, noise_var, packet_loss) = state
@@ -1102,6 +1108,7 @@ def _radio_range(first, stop, slots, state, settled_s, sway_ms2, prm, ten_alpha,
         loss_base = stream_base(keys[b], step_count[b], STREAM_MEAS_LOSS)
         kalman_a, dt, r_db2, p0_db2 = prm[P_KALMAN_A], prm[P_DT], prm[P_KALMAN_R], prm[P_KALMAN_P0]
         q_db2, slow_q_db2, lost_db = prm[P_KALMAN_Q], prm[P_KALMAN_SLOW_Q], prm[P_LOST]
+        fading_on = prm[P_FADING_SD] > 0
         # the helpers below take scalars only: an array handed to a numba function costs
         # reference-count updates on every call, more than the arithmetic here
         for j in range(n):
@@ -1115,12 +1122,24 @@ def _radio_range(first, stop, slots, state, settled_s, sway_ms2, prm, ten_alpha,
                     est[b, j, side], var[b, j, side] = 0.0, p0_db2
                     est_slow[b, j, side], var_slow[b, j, side] = 0.0, p0_db2
                     unheard_s[b, j, side], raw[b, j, side], received[b, j, side] = 0.0, 0.0, False
+                    if fading_on:
+                        fading_db[b, j, side] = 0.0
                 settled_s[b, j] = 0.0
                 continue
             front, back = neighbours[b, j, FRONT], neighbours[b, j, BACK]
             # packets first (each one updates its sender's reported speed), then the filters
             true_front = link_true[b, min(front, n - 2)] if has_front else 0.0
             true_back = link_true[b, j] if has_back else 0.0
+            if fading_on:
+                # ChainSim._fading: what this drone reads on each side is the link plus its fading
+                for side in range(2):
+                    has_side = has_front if side == FRONT else has_back
+                    fading = _fading_step(has_side, init[b, j, side], fading_db[b, j, side],
+                                          fading_normals[b, j, side], prm[P_FADING_SD], prm[P_FADING_KEEP],
+                                          prm[P_FADING_INNOVATION])
+                    fading_db[b, j, side] = fading
+                true_front = true_front + fading_db[b, j, FRONT]
+                true_back = true_back + fading_db[b, j, BACK]
             # the reference draws (slots, 2) arrays, flattened in C order: element 2 slot + side;
             # a side without a link never reads its loss draw or its noise, and a packet lost at
             # random or to a blackout never reads its noise (no value of a lost packet is kept)
@@ -1286,6 +1305,16 @@ def _packet(has_side, true_db, noise_db, loss_u, packet_loss, lost_db, blacked_o
 
 
 @inline_kernel
+def _fading_step(has_side, initialised, fading_db, draw, std_db, keep, innovation_db):
+    """ChainSim._fading of one side: the next fading, dB."""
+    if not has_side:
+        return 0.0
+    if initialised:
+        return keep * fading_db + innovation_db * draw
+    return std_db * draw
+
+
+@inline_kernel
 def _kalman(estimate, variance, initialised, ok, measurement, separation, kalman_a, dt, q_db2, r_db2,
             p0_db2):
     """kalman.kalman_step of one filter: (estimate, variance)."""
@@ -1321,13 +1350,14 @@ def _advance_parallel(slots, action, state, geometry, prm, config, ratio, ten_al
 
 
 @parallel_kernel
-def _radio_parallel(slots, state, settled_s, sway_ms2, prm, ten_alpha, wall_db, log10_ratio, normals,
-                    link_true, bottleneck, connected):
+def _radio_parallel(slots, state, settled_s, sway_ms2, fading_db, prm, ten_alpha, wall_db, log10_ratio,
+                    normals, fading_normals, link_true, bottleneck, connected):
     size = link_true.shape[0]
     for chunk in prange((size + PARALLEL_CHUNK - 1) // PARALLEL_CHUNK):
         first = np.int64(chunk) * PARALLEL_CHUNK
-        _radio_range(first, min(first + PARALLEL_CHUNK, size), slots, state, settled_s, sway_ms2, prm,
-                     ten_alpha, wall_db, log10_ratio, normals, link_true, bottleneck, connected)
+        _radio_range(first, min(first + PARALLEL_CHUNK, size), slots, state, settled_s, sway_ms2, fading_db,
+                     prm, ten_alpha, wall_db, log10_ratio, normals, fading_normals, link_true, bottleneck,
+                     connected)
 
 
 # ------------------------------------------------------------------ observation
@@ -1483,6 +1513,8 @@ class FastPath:
         self._exponents = np.empty(max(self._scratch[3].size, self._tof_noise[0].size))
         #: threads that step a batch of at least PARALLEL_MIN_BATCH environments
         self.threads = _threads_from_env()
+        #: the fading draws' stand-in while the fading is off (the kernel reads none)
+        self._no_fading = np.zeros((1, 1, 2))
 
     def _geometry(self, tunnels) -> tuple:
         """The kernels' ``geometry`` tuple, kept while the tunnels are: TunnelBatch's
@@ -1541,8 +1573,11 @@ class FastPath:
         bottleneck = np.empty(b)
         connected = np.empty(b, dtype=bool)
         normals = phase
-        args = (self.slots, self._radio_state(sim), sim.settled_s, sim.sway_ms2, self.prm, ten_alpha,
-                wall_db, ratio, normals, link_true, bottleneck, connected)
+        # the fading's draws as the reference makes them (none read while it is off)
+        fading_normals = (crng.normal(sim.keys, sim.step_count, STREAM_FADING, (n, 2))
+                          if sim.params.fading_std_db > 0 else self._no_fading)
+        args = (self.slots, self._radio_state(sim), sim.settled_s, sim.sway_ms2, sim.fading_db, self.prm,
+                ten_alpha, wall_db, ratio, normals, fading_normals, link_true, bottleneck, connected)
         if parallel:
             _radio_parallel(*args)
         else:

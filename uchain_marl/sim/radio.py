@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -97,6 +98,15 @@ class RadioParams:
     shadowing_corr_m: float = 2.0
     #: yaw-dependent antenna loss amplitude, dB (peaks when the path crosses the motors)
     antenna_loss_db: float = 0.0
+    #: standard deviation of the time-correlated fading each drone reads on each link, dB: a
+    #: Gauss-Markov process (exponential autocorrelation) added to every packet's RSSI on top
+    #: of the white noise. In flight the signal wanders with the drone's hovering, yaw and
+    #: motors over times longer than one packet, which the onboard filter cannot average out
+    #: (docs/research/real-flights.md). It moves what the drones read, not the true link
+    fading_std_db: float = 0.0
+    #: the fading's decorrelation time: its correlation over one control step is
+    #: exp(-control_dt_s / this) (0: white), seconds
+    fading_time_s: float = 1.0
     # --- onboard Kalman filter (paper Eq. 16-19) ---
     # A, Q and P0 chosen by `uchain tune-kalman` (uchain_marl/eval/tuning.py): the
     # smallest RMSE of the estimate against the true RSSI when the filter is replayed
@@ -244,6 +254,13 @@ RADIO_PRESETS: dict[str, RadioParams] = {
         flow_noise_mps=0.03,
     ),
 }
+
+
+def fading_weights(params: RadioParams) -> tuple[float, float]:
+    """The fading's AR(1) step, ``f <- keep * f + innovation_db * n`` with n ~ N(0, 1):
+    (keep, innovation_db), so that f stays N(0, fading_std_db^2). Both backends read these."""
+    keep = math.exp(-params.control_dt_s / params.fading_time_s) if params.fading_time_s > 0 else 0.0
+    return keep, params.fading_std_db * math.sqrt(1.0 - keep * keep)
 
 
 def radio_preset(spec: str | dict | RadioParams | None) -> RadioParams:
