@@ -9,7 +9,7 @@ import pytest
 
 from uchain_marl.sim.common import BACK, FRONT
 from uchain_marl.sim.core import ChainSim
-from uchain_marl.sim.radio import RADIO_PRESETS, RadioModel, RadioParams, radio_preset
+from uchain_marl.sim.radio import RADIO_PRESETS, RadioModel, RadioParams, fading_weights, radio_preset
 from uchain_marl.sim.scenario import parse_scenario
 from uchain_marl.sim.tunnel import Tunnel, TunnelBatch
 
@@ -196,6 +196,39 @@ def test_chain_link_above_the_lost_threshold_is_never_heard():
     assert not sim.init[:, 0, BACK].any()
 
 
+def test_fading_is_a_gauss_markov_term_with_the_preset_std_and_correlation(monkeypatch):
+    """What a drone reads is the link plus its fading; the fading is N(0, std^2) with a
+    correlation exp(-dt / time) from one step to the next (white noise and loss off)."""
+    monkeypatch.setenv("UCHAIN_SIM_SPECIALIZE", "0")
+    std_db, time_s = 4.0, 1.0
+    sim = _static_link_sim(head_m=5.0, batch=400, noise_var_db2=0.0, packet_loss=0.0,
+                           fading_std_db=std_db, fading_time_s=time_s)
+    sim.reset(seed=7)
+    fading = []
+    for _ in range(60):
+        result = sim.step(np.zeros((sim.batch_size, 0)))
+        got = sim.received[:, 0, BACK]  # a fading past the lost threshold loses the packet
+        assert got.mean() > 0.9
+        np.testing.assert_allclose(sim.raw[got, 0, BACK] - sim.fading_db[got, 0, BACK],
+                                   result.link_true_db[got, 0], atol=1e-9)
+        fading.append(sim.fading_db[:, [0, -1], [BACK, FRONT]].copy())
+    f = np.stack(fading)  # (steps, envs, the two ends' readings)
+    keep, innovation_db = fading_weights(sim.params)
+    assert keep == pytest.approx(math.exp(-sim.params.control_dt_s / time_s))
+    assert keep ** 2 * std_db ** 2 + innovation_db ** 2 == pytest.approx(std_db ** 2)
+    assert abs(f.std() - std_db) < 0.05 * std_db
+    lag1 = np.mean(f[1:] * f[:-1]) / np.mean(f * f)
+    assert abs(lag1 - keep) < 0.02
+    # the two ends of the link read fadings of their own
+    assert abs(np.corrcoef(f[..., 0].ravel(), f[..., 1].ravel())[0, 1]) < 0.05
+
+
+def test_fading_time_zero_is_white():
+    keep, innovation_db = fading_weights(PAPER.replace(fading_std_db=2.0, fading_time_s=0.0))
+    assert (keep, innovation_db) == (0.0, 2.0)
+    assert fading_weights(PAPER) == (math.exp(-PAPER.control_dt_s / PAPER.fading_time_s), 0.0)
+
+
 def test_per_environment_noise_and_loss_overrides():
     sim = _static_link_sim(head_m=5.0, batch=4)
     sim.reset(seed=0)
@@ -211,6 +244,8 @@ def test_per_environment_noise_and_loss_overrides():
 @pytest.mark.parametrize(
     ("overrides", "field"),
     [({"noise_var_db2": -1.0}, "radio.noise_var_db2"),
+     ({"fading_std_db": -1.0}, "radio.fading_std_db"),
+     ({"fading_time_s": float("inf")}, "radio.fading_time_s"),
      ({"packet_loss": 1.5}, "radio.packet_loss"),
      ({"packet_loss": float("nan")}, "radio.packet_loss"),
      ({"control_dt_s": 0.0}, "radio.control_dt_s"),

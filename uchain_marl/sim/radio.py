@@ -14,11 +14,13 @@ plus a fixed ``wall_loss_db`` per wall crossed, a wall being one stretch of rock
 the segment passes through. A link through a thin wall then reads better than a
 longer one around it, so RSSI need not grow along the tunnel. Optional extensions beyond the paper (off in the
 paper preset): corner loss per wall pair, a two-slope model, log-normal
-correlated shadowing along the tunnel, and a yaw-dependent antenna term.
+correlated shadowing along the tunnel, a yaw-dependent antenna term, and a
+time-correlated fading of what the drones read.
 
 Every parameter lives in one validated :class:`RadioParams`; presets are
-``paper`` (5 Hz loop) and ``firmware`` (the authors' Crazyflie firmware: 10 Hz,
-thresholds 40 / 60 / 65).
+``paper`` (5 Hz loop), ``firmware`` (the authors' Crazyflie firmware: 10 Hz,
+thresholds 40 / 60 / 65) and ``firmware-flight`` (the firmware preset with the in-flight
+fading of the authors' real flights).
 """
 
 from __future__ import annotations
@@ -254,6 +256,11 @@ RADIO_PRESETS: dict[str, RadioParams] = {
         flow_noise_mps=0.03,
     ),
 }
+#: the firmware preset with the fading that the authors' real flights show: a 6 dB fading
+#: decorrelating in 0.8 s brings the filtered links' std and step-to-step std, measured as
+#: the flights' logs were (eval/flights.py), to the flights' means (docs/research/real-flights.md)
+RADIO_PRESETS["firmware-flight"] = RADIO_PRESETS["firmware"].replace(
+    name="firmware-flight", fading_std_db=6.0, fading_time_s=0.8)
 
 
 def fading_weights(params: RadioParams) -> tuple[float, float]:

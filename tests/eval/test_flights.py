@@ -1,0 +1,72 @@
+"""The real-flight statistics: how they are computed, and the calibrated preset against them."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uchain_marl.eval.flights import (
+    PING_PERIOD_S,
+    REAL_FLIGHTS,
+    WINDOW_S,
+    link_statistics,
+    ping_samples,
+    simulated_statistics,
+)
+from uchain_marl.sim.scenario import load_scenario
+
+#: the real flights' ranges over their links: (lowest, highest)
+REAL_STD_DB = (min(v for f in REAL_FLIGHTS.values() for v in f.link_std_db),
+               max(v for f in REAL_FLIGHTS.values() for v in f.link_std_db))
+REAL_STEP_DB = (min(v for f in REAL_FLIGHTS.values() for v in f.step_std_db),
+                max(v for f in REAL_FLIGHTS.values() for v in f.step_std_db))
+REAL_WORST_DB = (min(f.worst_mean_db for f in REAL_FLIGHTS.values()),
+                 max(f.worst_mean_db for f in REAL_FLIGHTS.values()))
+#: seeds of the calibration check (the validation split)
+SEEDS = range(1_000_000_000, 1_000_000_006)
+#: how far the simulated worst link's mean may sit from the real flights' (the head's distance
+#: in the real flights is the operator's, not in the logs), dB
+WORST_TOLERANCE_DB = 1.0
+
+
+def test_link_statistics_window_ends_at_the_last_full_ping():
+    t = np.arange(0.0, 40.0, 0.5)
+    links = np.stack([50 + (t % 3), 55 - (t % 2), np.full_like(t, 57.0)], axis=1)
+    links[-3:, 1] = np.nan  # the flight's end: a link no longer reported
+    links[10, 2] = np.nan  # a ping short of a link inside the window is left out
+    got = link_statistics(t, links)
+    end = t[-4]
+    rows = links[(t > end - WINDOW_S) & (t <= end) & np.all(np.isfinite(links), axis=1)]
+    assert got.pings == len(rows)
+    assert got.worst_mean_db == pytest.approx(rows.max(axis=1).mean())
+    np.testing.assert_allclose(got.link_mean_db, rows.mean(axis=0))
+    np.testing.assert_allclose(got.link_std_db, rows.std(axis=0))
+    np.testing.assert_allclose(got.step_std_db, np.diff(rows, axis=0).std(axis=0))
+    with pytest.raises(ValueError, match="fewer than two pings"):
+        link_statistics(t[:1], links[:1])
+
+
+def test_pings_sample_every_period_and_truncate_like_a_uint8():
+    dt = 0.1
+    t = np.arange(1, 21) * dt
+    est = np.stack([np.linspace(55.0, 58.9, 20), np.full(20, np.nan)], axis=1)
+    pt, pings = ping_samples(t, est, dt)
+    every = round(PING_PERIOD_S / dt)
+    np.testing.assert_allclose(pt, t[every - 1::every])
+    np.testing.assert_array_equal(pings[:, 0], np.trunc(est[every - 1::every, 0]))
+    assert np.isnan(pings[:, 1]).all()
+
+
+def test_firmware_flight_preset_matches_the_real_flights_and_firmware_does_not():
+    """Averaged over 6 seeded flights and their 3 links, measured like the logs."""
+    scenario = load_scenario("real-flight")
+    flight = simulated_statistics(scenario, "uchain-firmware", SEEDS)
+    smooth = simulated_statistics(scenario.with_overrides(radio="firmware"), "uchain-firmware", SEEDS)
+    for stats, inside in ((flight, True), (smooth, False)):
+        std = np.mean([s.link_std_db for s in stats])
+        step = np.mean([s.step_std_db for s in stats])
+        assert bool(REAL_STD_DB[0] <= std <= REAL_STD_DB[1]) is inside, std
+        assert bool(REAL_STEP_DB[0] <= step <= REAL_STEP_DB[1]) is inside, step
+    worst = np.mean([s.worst_mean_db for s in flight])
+    assert REAL_WORST_DB[0] - WORST_TOLERANCE_DB <= worst <= REAL_WORST_DB[1] + WORST_TOLERANCE_DB
+    assert all(s.pings > WINDOW_S / PING_PERIOD_S - 2 for s in flight)
