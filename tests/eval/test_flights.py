@@ -70,3 +70,16 @@ def test_firmware_flight_preset_matches_the_real_flights_and_firmware_does_not()
     worst = np.mean([s.worst_mean_db for s in flight])
     assert REAL_WORST_DB[0] - WORST_TOLERANCE_DB <= worst <= REAL_WORST_DB[1] + WORST_TOLERANCE_DB
     assert all(s.pings > WINDOW_S / PING_PERIOD_S - 2 for s in flight)
+
+
+def test_report_section_sets_each_preset_beside_the_real_flights():
+    from uchain_marl.eval.flights import LinkStatistics
+    from uchain_marl.eval.reproduce import flights_markdown
+
+    smooth = LinkStatistics(60, 56.8, (56.0, 56.2, 56.4), (0.7, 0.8, 0.9), (0.9, 1.0, 1.1))
+    rough = LinkStatistics(60, 58.9, (54.0, 56.0, 58.0), (3.5, 4.0, 4.5), (2.5, 2.7, 2.9))
+    text = "\n".join(flights_markdown({"firmware": [smooth], "firmware-flight": [rough, rough]}, 2))
+    assert "| real flights (4drones_S_good_novideo, 4drones_mid_good) | 59.12-59.20 |" in text
+    assert "| `firmware` preset | 56.80-56.80 | 56.0-56.4 | 0.70-0.90 (0.80) |" in text
+    assert "- `firmware`: mean link std 0.80 dB and step std 1.00 dB" in text
+    assert text.count("**does not hold**") == 1 and text.count("**holds**") == 1

@@ -8,6 +8,10 @@ Two evaluations (each resumable in its own folder):
   (Fig. 4D-F: T0 launches an unneeded relay on a noise spike; K converges faster
   than T5 and oscillates less than T0).
 
+and the real flights (Fig. 6B): the authors' firmware law on ``real-flight``, ``replicates``
+seeds under each radio preset, its links measured as the authors' logs measured theirs
+(eval/flights.py).
+
 The report (``OUT/reproduction.md``) sets each claim of the paper
 (docs/model.md#what-the-paper-reports) beside the measured figure and says whether it holds.
 """
@@ -20,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io import write_text_atomic
+from .flights import PING_PERIOD_S, REAL_FLIGHTS, WINDOW_S, LinkStatistics, simulated_statistics
 from .harness import EvalConfig, run_evaluation
 
 STATIC_SCENARIOS = ("paper-a", "paper-b", "paper-c")
@@ -29,6 +34,10 @@ EXPLORE_POLICIES = ("uchain-t0", "uchain-t5", "uchain-k")
 TURN_RADIUS_M = 1.5
 #: the project's goal for uchain-k's settled gap to the oracle on the static maps, dB
 GAP_GOAL_DB = 0.5
+#: the real flights in simulation: the map, the law the authors' drones flew, the presets compared
+FLIGHT_SCENARIO = "real-flight"
+FLIGHT_POLICY = "uchain-firmware"
+FLIGHT_PRESETS = ("paper", "firmware", "firmware-flight")
 
 
 def reproduce(out: Path, replicates: int = 30, workers: int | None = None, progress: bool = True,
@@ -47,10 +56,21 @@ def reproduce(out: Path, replicates: int = 30, workers: int | None = None, progr
     explore_records = _records(out / "explore",
                                EvalConfig((EXPLORE_SCENARIO,), EXPLORE_POLICIES, replicates),
                                load_finished)
-    text = report_markdown(static, explore, static_records, explore_records, replicates)
+    flights = flight_statistics(replicates)
+    text = report_markdown(static, explore, static_records, explore_records, replicates, flights)
     path = Path(report_path) if report_path else out / "reproduction.md"
     write_text_atomic(path, text)
     return path
+
+
+def flight_statistics(replicates: int) -> dict[str, list[LinkStatistics]]:
+    """Each preset's simulated real flights, seeds 0..replicates-1."""
+    from ..sim.scenario import load_scenario
+
+    scenario = load_scenario(FLIGHT_SCENARIO)
+    return {preset: simulated_statistics(scenario.with_overrides(radio=preset), FLIGHT_POLICY,
+                                         range(replicates))
+            for preset in FLIGHT_PRESETS}
 
 
 def _records(folder: Path, config: EvalConfig, load_finished) -> list[dict]:
@@ -100,7 +120,8 @@ def _turns(records: list[dict], scenario: str) -> tuple[list[float], float]:
 
 
 def report_markdown(static: dict, explore: dict, static_records: list[dict],
-                    explore_records: list[dict], replicates: int) -> str:
+                    explore_records: list[dict], replicates: int,
+                    flights: dict[str, list[LinkStatistics]]) -> str:
     from ..sim.scenario import load_scenario
     from .oracle import exact_below_db
 
@@ -206,7 +227,54 @@ def report_markdown(static: dict, explore: dict, static_records: list[dict],
               + (", ".join(f"{t:.0f}" for t in sorted(late)[:40]) or "none") + " s: "
               + _holds(bool(t0_unneeded["mean"] and t0_unneeded["mean"] > (k_unneeded["mean"] or 0)))
               + ".", ""]
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines + flights_markdown(flights, replicates)) + "\n"
+
+
+def _span(values: list[float], digits: int = 2) -> str:
+    return f"{min(values):.{digits}f}-{max(values):.{digits}f}"
+
+
+def _range_of(stats: list[LinkStatistics], key: str) -> list[float]:
+    return [v for s in stats for v in np.atleast_1d(getattr(s, key))]
+
+
+def flights_markdown(flights: dict[str, list[LinkStatistics]], replicates: int) -> list[str]:
+    """The real-flight section: the logs' statistics beside each preset's, computed alike."""
+    real = list(REAL_FLIGHTS.values())
+    lines = ["## Fig. 6B: the real flights (4 drones, 3 links)", "",
+             f"The authors' two logged flights against `{FLIGHT_POLICY}` (their firmware's law) on "
+             f"`{FLIGHT_SCENARIO}`, {replicates} seeds per radio preset. Both are measured the same "
+             f"way (`uchain_marl/eval/flights.py`): each link's RSSI as its back drone's Kalman "
+             f"filter holds it, one sample every {PING_PERIOD_S:g} s (the logs' ping interval), "
+             f"truncated to an integer (the firmware sends a `uint8`), over the last {WINDOW_S:g} s "
+             "(ending at the last sample with every link), samples with every link only. Std: "
+             "each link's standard deviation; step: that of its change from one sample to the "
+             "next; ranges are over flights (or seeds) and links, means in brackets.", "",
+             "| source | worst link mean dB | link means dB | link std dB | step std dB | step / std |",
+             "|---|---|---|---|---|---|"]
+
+    def row(name: str, stats: list[LinkStatistics]) -> str:
+        std, step = _range_of(stats, "link_std_db"), _range_of(stats, "step_std_db")
+        ratio = [b / a for a, b in zip(std, step, strict=True) if a > 0]
+        return (f"| {name} | {_span(_range_of(stats, 'worst_mean_db'))} | "
+                f"{_span(_range_of(stats, 'link_mean_db'), 1)} | {_span(std)} ({np.mean(std):.2f}) | "
+                f"{_span(step)} ({np.mean(step):.2f}) | "
+                + (f"{np.mean(ratio):.2f}" if ratio else "-") + " |")
+
+    lines.append(row("real flights (" + ", ".join(REAL_FLIGHTS) + ")", real))
+    for preset, stats in flights.items():
+        lines.append(row(f"`{preset}` preset", stats))
+    real_std, real_step = _range_of(real, "link_std_db"), _range_of(real, "step_std_db")
+    lines.append("")
+    for preset, stats in flights.items():
+        std = float(np.mean(_range_of(stats, "link_std_db")))
+        step = float(np.mean(_range_of(stats, "step_std_db")))
+        inside = min(real_std) <= std <= max(real_std) and min(real_step) <= step <= max(real_step)
+        lines.append(f"- `{preset}`: mean link std {std:.2f} dB and step std {step:.2f} dB against the "
+                     f"real {min(real_std):.2f}-{max(real_std):.2f} and {min(real_step):.2f}-"
+                     f"{max(real_step):.2f}: in the real ranges {_holds(inside)}.")
+    lines.append("")
+    return lines
 
 
 def _instant_fraction(records: list[dict], scenario: str, policy: str) -> float:
