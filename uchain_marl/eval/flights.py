@@ -6,8 +6,8 @@ cavemod, folder ``tunnel/``: ``4drones_S_good_novideo`` and ``4drones_mid_good``
 of a log is one chain ping as the host received it: its time and, for every link from the
 head's, the RSSI that the link's back drone holds, that is its Kalman estimate of its front
 link (the firmware's ``tunnelGetSignal``), sent as a ``uint8``, so truncated to an integer.
-Pings leave the head every 1/3 s; the logs hold one every 0.4 s (median), a fifth of them
-short of a link or more (a packet lost on the way).
+Pings leave the head every 1/3 s; the logs hold one every 0.4 s (median), and in the last
+25 s a fifth of them are short of a link or more (a packet lost on the way).
 
 The statistics (:data:`REAL_FLIGHTS`, computed from those logs as :func:`link_statistics`
 does): over the last ``WINDOW_S`` seconds of the flight, ending at the last ping that carries
