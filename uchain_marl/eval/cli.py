@@ -100,7 +100,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_eval)
 
-    p = sub.add_parser("reproduce", help="the paper's Fig. 4 experiment and a report on its claims")
+    p = sub.add_parser("reproduce", help="the paper's Fig. 4 experiment, its real flights (Fig. 6B) "
+                                          "against each radio preset, and a report on its claims")
     p.add_argument("--replicates", type=positive_int, default=30, help="runs per map and policy")
     p.add_argument("--workers", type=workers, default=None, help="parallel processes")
     p.add_argument("--out", type=output_folder,

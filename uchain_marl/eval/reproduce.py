@@ -1,4 +1,4 @@
-"""``uchain reproduce``: the paper's Fig. 4 experiment and a report on its claims.
+"""``uchain reproduce``: the paper's Fig. 4 experiment, its real flights, and a report on its claims.
 
 Two evaluations (each resumable in its own folder):
 
