@@ -243,7 +243,8 @@ def flights_markdown(flights: dict[str, list[LinkStatistics]], replicates: int) 
     real = list(REAL_FLIGHTS.values())
     lines = ["## Fig. 6B: the real flights (4 drones, 3 links)", "",
              f"The authors' two logged flights against `{FLIGHT_POLICY}` (their firmware's law) on "
-             f"`{FLIGHT_SCENARIO}`, {replicates} seeds per radio preset. Both are measured the same "
+             f"`{FLIGHT_SCENARIO}`, {replicates} seeds per radio preset (0..{replicates - 1}, as above). "
+             "Both are measured the same "
              f"way (`uchain_marl/eval/flights.py`): each link's RSSI as its back drone's Kalman "
              f"filter holds it, one sample every {PING_PERIOD_S:g} s (the logs' ping interval), "
              f"truncated to an integer (the firmware sends a `uint8`), over the last {WINDOW_S:g} s "
