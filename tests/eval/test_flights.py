@@ -83,3 +83,22 @@ def test_report_section_sets_each_preset_beside_the_real_flights():
     assert "| `firmware` preset | 56.80-56.80 | 56.0-56.4 | 0.70-0.90 (0.80) |" in text
     assert "- `firmware`: mean link std 0.80 dB and step std 1.00 dB" in text
     assert text.count("**does not hold**") == 1 and text.count("**holds**") == 1
+
+
+def test_report_section_sets_the_relay_laws_side_by_side():
+    from uchain_marl.eval.reproduce import FLIGHT_SCENARIO, flight_policies_markdown
+
+    keys = ("bottleneck_gap_db", "converged", "relays_launched", "oracle_relays", "unneeded_takeoffs",
+            "connected_fraction")
+
+    def metrics(value: float) -> dict:
+        return {"metrics": {key: {"mean": value, "ci95": 0.1} for key in keys}}
+
+    summary = {"reference": "uchain-k", "scenarios": {FLIGHT_SCENARIO: {
+        "policies": {"uchain-k": metrics(1.0), "ppo": metrics(0.5)},
+        "paired_vs_uchain-k": {"ppo": {"bottleneck_gap_db": {"mean": -0.5, "ci95": 0.2}}}}}}
+    rows = [line for line in flight_policies_markdown(summary) if line.startswith("| uchain-k |")
+            or line.startswith("| ppo |")]
+    assert rows == [
+        "| uchain-k | 1.00 ± 0.10 | - | 100 | 1.0 ± 0.1 (1.0 ± 0.1) | 1.0 ± 0.1 | 1.000 ± 0.100 |",
+        "| ppo | 0.50 ± 0.10 | -0.50 ± 0.20 | 50 | 0.5 ± 0.1 (0.5 ± 0.1) | 0.5 ± 0.1 | 0.500 ± 0.100 |"]

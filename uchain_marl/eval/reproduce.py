@@ -6,7 +6,9 @@ Two evaluations (each resumable in its own folder):
   (paper Fig. 4A-C: 100 % converge to equal links; relays settle at the turns);
 - ``OUT/explore``: uchain-t0, -t5 and -k, ``replicates`` seeds of paper-explore
   (Fig. 4D-F: T0 launches an unneeded relay on a noise spike; K converges faster
-  than T5 and oscillates less than T0).
+  than T5 and oscillates less than T0);
+- ``OUT/flight``: uchain-k, -t0 and ``ppo``, ``replicates`` seeds of ``real-flight`` (its
+  radio, ``firmware-flight``, calibrated on the authors' real flights);
 
 and the real flights (Fig. 6B): the authors' firmware law on ``real-flight``, ``replicates``
 seeds under each radio preset, its links measured as the authors' logs measured theirs
@@ -38,11 +40,13 @@ GAP_GOAL_DB = 0.5
 FLIGHT_SCENARIO = "real-flight"
 FLIGHT_POLICY = "uchain-firmware"
 FLIGHT_PRESETS = ("paper", "firmware", "firmware-flight")
+#: the relay laws compared on the real-flight map (its radio: the calibrated firmware-flight)
+FLIGHT_POLICIES = ("uchain-k", "uchain-t0", "ppo")
 
 
 def reproduce(out: Path, replicates: int = 30, workers: int | None = None, progress: bool = True,
               report_path: Path | None = None) -> Path:
-    """Run both evaluations and write the report; returns the report's path."""
+    """Run the evaluations and write the report; returns the report's path."""
     out = Path(out)
     static = run_evaluation(EvalConfig(STATIC_SCENARIOS, ("uchain-k",), replicates), out / "static",
                             workers=workers, progress=progress)
@@ -57,7 +61,10 @@ def reproduce(out: Path, replicates: int = 30, workers: int | None = None, progr
                                EvalConfig((EXPLORE_SCENARIO,), EXPLORE_POLICIES, replicates),
                                load_finished)
     flights = flight_statistics(replicates)
-    text = report_markdown(static, explore, static_records, explore_records, replicates, flights)
+    flight_eval = run_evaluation(EvalConfig((FLIGHT_SCENARIO,), FLIGHT_POLICIES, replicates), out / "flight",
+                                 workers=workers, reference="uchain-k", progress=progress)
+    text = report_markdown(static, explore, static_records, explore_records, replicates, flights,
+                           flight_eval)
     path = Path(report_path) if report_path else out / "reproduction.md"
     write_text_atomic(path, text)
     return path
@@ -121,7 +128,7 @@ def _turns(records: list[dict], scenario: str) -> tuple[list[float], float]:
 
 def report_markdown(static: dict, explore: dict, static_records: list[dict],
                     explore_records: list[dict], replicates: int,
-                    flights: dict[str, list[LinkStatistics]]) -> str:
+                    flights: dict[str, list[LinkStatistics]], flight_eval: dict) -> str:
     from ..sim.scenario import load_scenario
     from .oracle import exact_below_db
 
@@ -227,7 +234,8 @@ def report_markdown(static: dict, explore: dict, static_records: list[dict],
               + (", ".join(f"{t:.0f}" for t in sorted(late)[:40]) or "none") + " s: "
               + _holds(bool(t0_unneeded["mean"] and t0_unneeded["mean"] > (k_unneeded["mean"] or 0)))
               + ".", ""]
-    return "\n".join(lines + flights_markdown(flights, replicates)) + "\n"
+    lines += flights_markdown(flights, replicates) + flight_policies_markdown(flight_eval)
+    return "\n".join(lines) + "\n"
 
 
 def _span(values: list[float], digits: int = 2) -> str:
@@ -274,6 +282,28 @@ def flights_markdown(flights: dict[str, list[LinkStatistics]], replicates: int) 
         lines.append(f"- `{preset}`: mean link std {std:.2f} dB and step std {step:.2f} dB against the "
                      f"real {min(real_std):.2f}-{max(real_std):.2f} and {min(real_step):.2f}-"
                      f"{max(real_step):.2f}: in the real ranges {_holds(inside)}.")
+    lines.append("")
+    return lines
+
+
+def flight_policies_markdown(summary: dict) -> list[str]:
+    """The relay laws on the calibrated preset: ``uchain eval``'s summary of FLIGHT_SCENARIO."""
+    sc, ref = FLIGHT_SCENARIO, summary["reference"]
+    lines = [f"### The relay laws under `firmware-flight` (`{sc}`)", "",
+             f"Whole-episode bottleneck gap to the oracle, and its paired difference to {ref} on the "
+             "same seeds; converged: runs whose true spread stays under 3 dB; relays launched "
+             "(the oracle's count); unneeded take-offs; connected fraction "
+             "(docs/research/real-flights.md).", "",
+             f"| policy | gap dB | gap - {ref} dB | converged % | relays (oracle) | unneeded take-offs | "
+             "connected |", "|---|---|---|---|---|---|---|"]
+    for policy in summary["scenarios"][sc]["policies"]:
+        paired = "-" if policy == ref else _ci(_paired(summary, sc, policy, "bottleneck_gap_db"))
+        conv = _stat(summary, sc, policy, "converged")
+        lines.append(f"| {policy} | {_ci(_stat(summary, sc, policy, 'bottleneck_gap_db'))} | {paired} | "
+                     f"{100 * conv['mean']:.0f} | {_ci(_stat(summary, sc, policy, 'relays_launched'), 1)} "
+                     f"({_ci(_stat(summary, sc, policy, 'oracle_relays'), 1)}) | "
+                     f"{_ci(_stat(summary, sc, policy, 'unneeded_takeoffs'), 1)} | "
+                     f"{_ci(_stat(summary, sc, policy, 'connected_fraction'), 3)} |")
     lines.append("")
     return lines
 
