@@ -75,8 +75,9 @@ def main(argv: list[str] | None = None) -> int:
         fp.normals_into(one_minus_u1.reshape(-1), phase.reshape(-1), f._exponents[:phase.size])
         t3 = clock()
         link_true, bottleneck, connected = np.empty((b, n - 1)), np.empty(b), np.empty(b, dtype=bool)
-        fp._radio_range(0, b, f.slots, f._radio_state(sim), sim.settled_s, sim.sway_ms2, f.prm, ten_alpha,
-                        wall_db, ratio, phase, link_true, bottleneck, connected)
+        fp._radio_range(0, b, f.slots, f._radio_state(sim), sim.settled_s, sim.sway_ms2, sim.fading_db, f.prm,
+                        ten_alpha, wall_db, ratio, phase, f.fading_normals(sim), link_true, bottleneck,
+                        connected)
         sim._link_true = link_true
         t4 = clock()
         sim.observations()

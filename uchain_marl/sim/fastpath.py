@@ -1573,17 +1573,22 @@ class FastPath:
         bottleneck = np.empty(b)
         connected = np.empty(b, dtype=bool)
         normals = phase
-        # the fading's draws as the reference makes them (none read while it is off)
-        fading_normals = (crng.normal(sim.keys, sim.step_count, STREAM_FADING, (n, 2))
-                          if sim.params.fading_std_db > 0 else self._no_fading)
         args = (self.slots, self._radio_state(sim), sim.settled_s, sim.sway_ms2, sim.fading_db, self.prm,
-                ten_alpha, wall_db, ratio, normals, fading_normals, link_true, bottleneck, connected)
+                ten_alpha, wall_db, ratio, normals, self.fading_normals(sim), link_true, bottleneck,
+                connected)
         if parallel:
             _radio_parallel(*args)
         else:
             _radio_range(0, b, *args)
         sim._link_true = link_true
         return StepResult(link_true, bottleneck, connected, joined)
+
+    def fading_normals(self, sim) -> np.ndarray:
+        """The radio kernel's fading draws for this step, as the reference makes them
+        (ChainSim._fading), or a stand-in while the fading is off (the kernel reads none)."""
+        if sim.params.fading_std_db > 0:
+            return crng.normal(sim.keys, sim.step_count, STREAM_FADING, (sim.n_slots, 2))
+        return self._no_fading
 
     def observations(self, sim) -> np.ndarray:
         """ChainSim.observations: (B, R, OBS_SIZE) float32."""
