@@ -26,17 +26,51 @@ def _names(text: str) -> tuple[str, ...]:
     return names
 
 
+#: replicates and first seed of ``uchain eval --scenarios`` unless given
+DEFAULT_REPLICATES = 30
+DEFAULT_FIRST_SEED = 0
+
+
+def _run_suite(args: argparse.Namespace) -> tuple[dict, Path, str]:
+    """``uchain eval --suite``: the suite's split; returns the summary, the folder and what
+    was written besides the harness's files."""
+    from ..errors import UChainError
+    from ..sim.suite import SUITE_POLICIES
+    from .suites import SUITE_TABLE, run_suite
+
+    for flag, value in (("--first-seed", args.first_seed), ("--reference", args.reference)):
+        if value is not None:
+            raise UChainError(f"{flag}: not used with --suite (the split sets the seeds, "
+                              f"and the reference is uchain-k)")
+    out = Path(args.out) if args.out else Path("out") / "suite" / \
+        f"{Path(args.suite).stem}-{args.split}-{args.dynamics or 'own'}"
+    summary, _ = run_suite(args.suite, out, split=args.split, replicates=args.replicates,
+                           policies=args.policies or SUITE_POLICIES, dynamics=args.dynamics,
+                           workers=args.workers, progress=not args.no_progress,
+                           figures=not args.no_figures, ray_address=args.ray)
+    return summary, out, f", {SUITE_TABLE}"
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
+    from ..errors import UChainError
     from .harness import EvalConfig, run_evaluation
 
     _interrupt_on_sigterm()
-    check_seed_span(args.first_seed, args.replicates, "--first-seed")
-    config = EvalConfig(args.scenarios, args.policies, args.replicates, args.first_seed, args.dynamics)
-    out = Path(args.out) if args.out else Path("out") / "eval"
     started = time.perf_counter()
-    summary = run_evaluation(config, out, workers=args.workers, reference=args.reference,
-                             progress=not args.no_progress, figures=not args.no_figures,
-                             ray_address=args.ray)
+    if args.suite is not None:
+        summary, out, extra = _run_suite(args)
+    else:
+        if args.policies is None:
+            raise UChainError("--policies: required with --scenarios")
+        replicates = args.replicates or DEFAULT_REPLICATES
+        first_seed = DEFAULT_FIRST_SEED if args.first_seed is None else args.first_seed
+        check_seed_span(first_seed, replicates, "--first-seed")
+        config = EvalConfig(args.scenarios, args.policies, replicates, first_seed, args.dynamics)
+        out = Path(args.out) if args.out else Path("out") / "eval"
+        summary = run_evaluation(config, out, workers=args.workers, reference=args.reference,
+                                 progress=not args.no_progress, figures=not args.no_figures,
+                                 ray_address=args.ray)
+        extra = ""
     wall = time.perf_counter() - started
     for scenario, block in summary["scenarios"].items():
         for policy, stats in block["policies"].items():
@@ -48,7 +82,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
                   f"{100 * conv:5.1f} %  conv. time median "
                   + (f"{ct['median']:6.1f} s" if ct["median"] is not None else "     - ")
                   + "  gap " + (f"{gap['mean']:5.2f} dB" if gap["mean"] is not None else "-"))
-    print(f"wrote {out}/runs.csv, summary.json, summary.md"
+    print(f"wrote {out}/runs.csv, summary.json, summary.md{extra}"
           + (", figures" if not args.no_figures else "") + f" ({wall:.0f} s)")
     return 0
 
@@ -81,11 +115,22 @@ def cmd_tune_kalman(args: argparse.Namespace) -> int:
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    from ..sim.suite import EVAL_SPLITS, SUITE_POLICIES
+
     p = sub.add_parser("eval", help="scenarios x policies x seeds: metrics, summaries, figures")
-    p.add_argument("--scenarios", type=_names, required=True, help="comma-separated names or files")
-    p.add_argument("--policies", type=_names, required=True, help="comma-separated policy names")
-    p.add_argument("--replicates", type=positive_int, default=30, help="seeds per pair (default 30)")
-    p.add_argument("--first-seed", type=seed, default=0, help="seed of replicate 0 (default 0)")
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--scenarios", type=_names, help="comma-separated names or files")
+    what.add_argument("--suite", help="a benchmark suite's name or file: its families on a split's "
+                      "seeds, and a per-family table against uchain-k (docs/suites.md)")
+    p.add_argument("--split", choices=EVAL_SPLITS, default="test",
+                   help="with --suite: the seed split (default test)")
+    p.add_argument("--policies", type=_names, default=None,
+                   help="comma-separated policy names (with --suite default: "
+                   + ",".join(SUITE_POLICIES) + ")")
+    p.add_argument("--replicates", type=positive_int, default=None,
+                   help=f"seeds per pair (default {DEFAULT_REPLICATES}; with --suite, its test_seeds)")
+    p.add_argument("--first-seed", type=seed, default=None,
+                   help=f"seed of replicate 0 (default {DEFAULT_FIRST_SEED}; not with --suite)")
     p.add_argument("--workers", type=workers, default=None,
                    help="parallel processes (default: all cores); with --ray, the CPUs of a local Ray")
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",

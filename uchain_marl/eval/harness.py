@@ -196,11 +196,17 @@ def run_label(text: str) -> str:
 
 
 def scenario_sources(spec: str) -> list[Path]:
-    """The file a scenario spec reads (a preset's own file in the package)."""
+    """The files a scenario spec reads (a preset's own file in the package; a suite family's
+    suite file, and the file of the preset it names)."""
     from importlib import resources
 
     from ..sim.scenario import preset_names
+    from ..sim.suite import is_family_reference, parse_reference
 
+    if is_family_reference(spec):
+        suite, family = parse_reference(spec)
+        named = suite.family(family)
+        return [suite.path] + (scenario_sources(named) if isinstance(named, str) else [])
     if spec in preset_names():
         return [Path(str(resources.files("uchain_marl") / "scenarios" / f"{spec}.json"))]
     return [Path(spec)]

@@ -100,15 +100,23 @@ def summarise(records: Sequence[dict], reference: str) -> dict:
         for policy in policies:
             if policy == reference:
                 continue
-            diffs = {}
-            for key in measure_keys:
-                pairs = [(_num(m.get(key)), _num(ref_rows[s].get(key)))
-                         for s, m in by_seed[policy].items() if s in ref_rows]
-                values = [a - b for a, b in pairs if a is not None and b is not None]
-                diffs[key] = describe(values)
-            paired[policy] = diffs
+            paired[policy] = {key: paired_difference(by_seed[policy], ref_rows, key)
+                              for key in measure_keys}
         out["scenarios"][scenario] = {"policies": per_policy, f"paired_vs_{reference}": paired}
     return out
+
+
+def paired_difference(rows: dict[int, dict], reference_rows: dict[int, dict], key: str,
+                      reference_scale: float = 1.0) -> dict:
+    """:func:`describe` of ``rows[seed][key] - reference_scale * reference_rows[seed][key]`` over
+    the seeds where both define the metric (the paired comparison of the same seeds).
+
+    ``rows`` and ``reference_rows`` map a seed to its run's metrics; a scale other than 1
+    compares against a multiple of the reference (e.g. 0.7 of its position std).
+    """
+    pairs = [(_num(m.get(key)), _num(reference_rows[seed].get(key)))
+             for seed, m in rows.items() if seed in reference_rows]
+    return describe([a - reference_scale * b for a, b in pairs if a is not None and b is not None])
 
 
 def _num(value):

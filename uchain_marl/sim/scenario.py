@@ -17,6 +17,7 @@ import copy
 import difflib
 import inspect
 import json
+import re
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -30,7 +31,8 @@ from ..limits import MAX_RELAYS
 from .common import END_CLEARANCE_M
 from .faults import parse_faults
 from .radio import RadioParams, radio_preset
-from .tunnel import Tunnel, TunnelError, random_tunnel, serpentine_tunnel
+from .suite import is_family_reference, parse_reference
+from .tunnel import TURN_SIGNS, Tunnel, TunnelError, random_tunnel, serpentine_tunnel
 
 SCENARIO_KEYS = {
     "name", "description", "tunnel", "head", "relays", "start", "duration_s", "radio",
@@ -41,7 +43,7 @@ TUNNEL_KEYS = {"centerline", "width_m", "procedural"}
 #: ``layout`` and ``min_length_m``)
 PROCEDURAL_LAYOUTS = {
     "corridor": (random_tunnel, {"n_segments", "segment_m", "width_m", "max_turn_deg", "room_probability",
-                                 "room_width_m"}),
+                                 "room_width_m", "turns", "n_turns", "turn_deg", "width_sd_m"}),
     "serpentine": (serpentine_tunnel, {"legs", "leg_m", "width_m", "rock_m", "room_probability",
                                        "room_width_m", "room_m"}),
 }
@@ -53,6 +55,13 @@ DYNAMICS_MODES = ("2d", "centerline")
 #: procedural recipes: [low, high] ranges, and the most segments a recipe may ask for
 PROCEDURAL_RANGES = ("segment_m", "width_m", "room_width_m", "leg_m", "rock_m", "room_m")
 MAX_PROCEDURAL_SEGMENTS = 64
+#: a corridor's turn pattern (``turns``): letters of tunnel.TURN_SIGNS; the largest turn of
+#: one, degrees (a turn of 180 degrees doubles back)
+TURN_PATTERN = re.compile(f"[{''.join(TURN_SIGNS)}]{{1,{MAX_PROCEDURAL_SEGMENTS - 1}}}")
+MAX_TURN_DEG = 179.0
+#: the corridor keys a turn pattern replaces, and those that only apply with one
+PATTERN_REPLACES = ("n_segments", "max_turn_deg")
+PATTERN_ONLY = ("n_turns", "turn_deg")
 #: second word of a procedural tunnel's random seed, ``[episode seed, TUNNEL_STREAM]``: the
 #: tunnel's draws stay apart from every other use of the episode seed
 TUNNEL_STREAM = 7
@@ -200,8 +209,14 @@ def _check_procedural(recipe: dict, source: str) -> float:
                             f"(its keys: {', '.join(sorted(layout_keys))})")
     # the segments (legs) and their lengths bound the tunnel's length
     count_key, length_key = ("n_segments", "segment_m") if layout == "corridor" else ("legs", "leg_m")
-    _, most = _range(recipe.get(count_key, _layout_default(layout, count_key)), where + count_key,
-                     source, MAX_PROCEDURAL_SEGMENTS, integer=True)
+    if "turns" in recipe:
+        most = _check_turn_pattern(recipe, source) + 1
+    else:
+        for key in PATTERN_ONLY:
+            if key in recipe:
+                raise ScenarioError(f"{source}: {where}{key}: only used with a turn pattern (turns)")
+        _, most = _range(recipe.get(count_key, _layout_default(layout, count_key)), where + count_key,
+                         source, MAX_PROCEDURAL_SEGMENTS, integer=True)
     _, longest_m = _range(recipe.get(length_key, _layout_default(layout, length_key)), where + length_key,
                           source, limits.MAX_COORDINATE_M / MAX_PROCEDURAL_SEGMENTS)
     reach_m = most * longest_m
@@ -215,6 +230,8 @@ def _check_procedural(recipe: dict, source: str) -> float:
         _, thickest_m = _range(recipe.get("rock_m", _layout_default(layout, "rock_m")), where + "rock_m",
                                source, limits.MAX_WIDTH_M)
         reach_m += most * 2.0 * (widest_m + thickest_m)
+    if "width_sd_m" in recipe:
+        _number(recipe["width_sd_m"], where + "width_sd_m", source, 0.0, maximum=limits.MAX_WIDTH_M)
     if "max_turn_deg" in recipe:
         _number(recipe["max_turn_deg"], where + "max_turn_deg", source, 0.0, maximum=180.0)
     if "room_probability" in recipe:
@@ -223,6 +240,25 @@ def _check_procedural(recipe: dict, source: str) -> float:
         _number(recipe["min_length_m"], where + "min_length_m", source, 0.0, strict=True,
                 maximum=reach_m)
     return reach_m
+
+
+def _check_turn_pattern(recipe: dict, source: str) -> int:
+    """Validate a corridor's turn pattern (``turns``, ``n_turns``, ``turn_deg``); returns the
+    most turns it draws."""
+    where = "tunnel.procedural."
+    pattern = recipe["turns"]
+    if not isinstance(pattern, str) or not TURN_PATTERN.fullmatch(pattern):
+        raise ScenarioError(f"{source}: {where}turns: must be 1 to {MAX_PROCEDURAL_SEGMENTS - 1} letters "
+                            f"{' or '.join(TURN_SIGNS)} (left, right), got {limits.shown(pattern)}")
+    for key in PATTERN_REPLACES:
+        if key in recipe:
+            raise ScenarioError(f"{source}: {where}{key}: not used with a turn pattern (turns sets the "
+                                f"turns; use n_turns and turn_deg)")
+    _, most = _range(recipe.get("n_turns", [len(pattern)] * 2), where + "n_turns", source,
+                     MAX_PROCEDURAL_SEGMENTS - 1, integer=True)
+    if "turn_deg" in recipe:
+        _range(recipe["turn_deg"], where + "turn_deg", source, MAX_TURN_DEG)
+    return int(most)
 
 
 def _centerline(spec: Any, source: str) -> list:
@@ -357,13 +393,26 @@ def preset_names() -> list[str]:
     return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".json"))
 
 
+def _family_scenario(reference: str) -> Scenario:
+    """The scenario of a suite family, ``suite:SUITE/FAMILY``, named after the family."""
+    suite, family = parse_reference(reference)
+    spec = suite.family(family)
+    raw = load_scenario(spec).raw if isinstance(spec, str) else spec
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"{suite.family_source(family)}: a scenario must be a JSON object")
+    return parse_scenario({**raw, "name": family}, suite.family_source(family))
+
+
 def load_scenario(spec: str | Path | dict | Scenario) -> Scenario:
-    """A preset name, a path to a scenario JSON file, a dict, or a Scenario."""
+    """A preset name, a suite family (``suite:SUITE/FAMILY``), a path to a scenario JSON
+    file, a dict, or a Scenario."""
     if isinstance(spec, Scenario):
         return spec
     if isinstance(spec, dict):
         return parse_scenario(spec)
     text_spec = str(spec)
+    if is_family_reference(text_spec):
+        return _family_scenario(text_spec)
     if text_spec in preset_names():
         path = resources.files("uchain_marl") / "scenarios" / f"{text_spec}.json"
         return parse_scenario(json.loads(path.read_text()), f"{text_spec}")

@@ -40,6 +40,9 @@ INSIDE_RAY_DIRECTION = (0.6, 0.8)
 INSIDE_RAY_LENGTH_M = 1e6
 #: A ray whose direction's cross product with a wall is below this is parallel to it.
 RAY_PARALLEL_EPS = 1e-12
+#: The turn directions of a procedural pattern (``random_tunnel``'s ``turns``): the sign
+#: of the heading change, counter-clockwise positive.
+TURN_SIGNS = {"L": 1.0, "R": -1.0}
 #: Slack of the enclosure check's sweep across the parity ray, metres: edges within it of a
 #: probe's line stay candidates (far above the rounding of the exact test).
 ENCLOSURE_MARGIN_M = 1e-6
@@ -528,30 +531,49 @@ def random_tunnel(
     max_turn_deg: float = 90.0,
     room_probability: float = 0.2,
     room_width_m: tuple[float, float] = (2.5, 4.0),
+    turns: str = "",
+    n_turns: tuple[int, int] | None = None,
+    turn_deg: tuple[float, float] = (90.0, 90.0),
+    width_sd_m: float = 0.2,
     max_tries: int = 100,
 ) -> Tunnel:
     """A seeded procedural tunnel: straight runs, turns, width changes, rooms.
 
-    The heading stays within +-80 degrees of the entrance direction, so the
-    centerline never doubles back; candidates whose walls cross are redrawn.
+    Without ``turns``: ``n_segments`` runs, each turning by up to ``max_turn_deg``
+    from the last, the heading held within +-80 degrees of the entrance
+    direction, so the centerline never doubles back. With ``turns``, a pattern
+    of turn directions (``L`` left, ``R`` right) repeated over ``n_turns``
+    turns (default: the pattern's length) of ``turn_deg`` degrees each, and a
+    run before, between and after them: an L (``"L"``), a U (``"LL"``), an S
+    (``"LLRR"``) or a zigzag with a set number of turns (``"LR"``); the heading
+    then goes where the pattern takes it. Runs keep the tunnel's base width
+    changed by a normal draw of ``width_sd_m`` (within ``width_m``), or are rooms
+    with ``room_probability``. Candidates whose walls cross are redrawn.
     """
-    max_heading = np.deg2rad(80.0)
+    max_heading = np.deg2rad(80.0) if not turns else np.inf
+    turn_counts = n_turns if n_turns is not None else (len(turns), len(turns))
     for _ in range(max_tries):
-        n = int(rng.integers(n_segments[0], n_segments[1] + 1))
+        if turns:
+            n = int(rng.integers(turn_counts[0], turn_counts[1] + 1)) + 1
+        else:
+            n = int(rng.integers(n_segments[0], n_segments[1] + 1))
         heading = 0.0
         points = [np.zeros(2)]
         widths = []
         base_width = rng.uniform(*width_m)
         for k in range(n):
             length = rng.uniform(*segment_m)
-            if k > 0:
+            if k > 0 and turns:
+                turn = TURN_SIGNS[turns[(k - 1) % len(turns)]] * np.deg2rad(rng.uniform(*turn_deg))
+                heading += float(turn)
+            elif k > 0:
                 turn = np.deg2rad(rng.uniform(-max_turn_deg, max_turn_deg))
                 heading = float(np.clip(heading + turn, -max_heading, max_heading))
             if k > 0 and rng.random() < room_probability:
                 width = rng.uniform(*room_width_m)
                 length = min(length, 2.5 * width)
             else:
-                width = float(np.clip(base_width + rng.normal(0.0, 0.2), *width_m))
+                width = float(np.clip(base_width + rng.normal(0.0, width_sd_m), *width_m))
             points.append(points[-1] + length * np.array([np.cos(heading), np.sin(heading)]))
             widths.append(width)
         try:
