@@ -255,8 +255,8 @@ def _span(value: Any, name: str, maximum: float | None) -> None:
         raise ConfigError(f"{name}: low {low:g} is above high {high:g}")
 
 
-def _scenario(spec: Any, overrides: Any, name: str) -> None:
-    """A training or evaluation scenario that loads (with its overrides)."""
+def _scenario(spec: Any, overrides: Any, name: str):
+    """A training or evaluation scenario that loads (with its overrides); returns it."""
     from ..sim.scenario import ScenarioError, load_scenario
 
     if not isinstance(spec, str | dict):
@@ -265,10 +265,31 @@ def _scenario(spec: Any, overrides: Any, name: str) -> None:
         raise ConfigError(f"{name}: overrides: must be an object, got {limits.shown(overrides)}")
     try:
         scenario = load_scenario(spec)
-        if overrides:
-            scenario.with_overrides(**overrides)
+        return scenario.with_overrides(**overrides) if overrides else scenario
     except ScenarioError as exc:
         raise ConfigError(f"{name}: {exc}") from None
+
+
+def _check_seed_splits(config: TrainConfig, scenarios: list) -> None:
+    """Training chains draw their episodes' seeds (and so their procedural tunnels) from the
+    train split only, and the periodic evaluation from the validation split
+    (uchain_marl.sim.suite.SPLITS). Chain j's episode e has seed ``seed + j + e * chains``
+    (envs/vec_env.py); a bound on the episodes a chain begins: the vector steps of PPO's
+    rollouts (whole rollouts of ``ppo.n_steps``) and of the teacher's rounds, over the
+    shortest episode, plus the one in progress."""
+    from ..sim.suite import check_in_split
+
+    check_in_split(config.eval.seed_offset, config.eval.episodes, "validation", "eval.seed_offset",
+                   ConfigError)
+    chains = sum(group.n_envs for group in config.groups)
+    slots = max(sum(group.n_envs * scn.relays
+                    for group, scn in zip(config.groups, scenarios, strict=True)), 1)
+    rollout_steps = config.ppo.n_steps
+    steps = -(-config.total_timesteps // (slots * rollout_steps)) * rollout_steps
+    if config.teacher.policy:
+        steps += config.teacher.rounds * config.teacher.steps_per_round
+    episodes = -(-steps // max(min(scn.n_steps for scn in scenarios), 1)) + 1
+    check_in_split(config.seed, chains * episodes, "train", "seed", ConfigError)
 
 
 def _check_ppo(ppo: PPOConfig) -> None:
@@ -338,15 +359,17 @@ def _check(config: TrainConfig) -> TrainConfig:
     _integer(config.torch_threads, "torch_threads", 0, MAX_TORCH_THREADS)
     if len(config.groups) > MAX_GROUPS:
         raise ConfigError(f"groups: at most {MAX_GROUPS} groups, got {len(config.groups)}")
+    scenarios = []
     for i, group in enumerate(config.groups):
         _integer(group.n_envs, f"groups[{i}].n_envs", 1, MAX_GROUP_ENVS)
         _span(group.noise_var_db2, f"groups[{i}].noise_var_db2", None)
         _span(group.packet_loss, f"groups[{i}].packet_loss", 1.0)
-        _scenario(group.scenario, group.overrides, f"groups[{i}].scenario")
+        scenarios.append(_scenario(group.scenario, group.overrides, f"groups[{i}].scenario"))
     _check_ppo(config.ppo)
     _check_eval(config.eval)
     teacher = config.teacher
     _check_teacher(teacher)
+    _check_seed_splits(config, scenarios)
     if config.action_schedule and teacher.policy:
         raise ConfigError("action_schedule and teacher.policy: the teacher's labels are actions after any "
                           "schedule, which the network before the schedule cannot be fitted to; use one")
