@@ -22,12 +22,14 @@ subclass, or ``ValueError`` for library dataclasses), with a message
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import json
 import math
 import os
 import re
 import stat
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -247,3 +249,29 @@ def read_json(path: str | Path, error: type[UChainError], problem: str = "") -> 
     if json_depth_exceeds(data):
         raise error(f"{where}objects and lists nest deeper than {MAX_JSON_DEPTH} levels")
     return data
+
+
+def packaged_names(folder: str) -> list[str]:
+    """Names of the JSON files shipped in the package folder ``uchain_marl/FOLDER``."""
+    files = resources.files("uchain_marl") / folder
+    return sorted(p.name[:-5] for p in files.iterdir() if p.name.endswith(".json"))
+
+
+def read_named_json(spec: str, folder: str, kind: str, error: type[UChainError]) -> tuple[Any, Path, bool]:
+    """The JSON of a shipped file named ``spec`` (``uchain_marl/FOLDER/SPEC.json``) or else of
+    the file at path ``spec``, with its path and whether it was shipped. A spec that is
+    neither is one ``error``: ``SPEC: no such KIND or file``, with the closest shipped name."""
+    names = packaged_names(folder)
+    if spec in names:
+        path = Path(str(resources.files("uchain_marl") / folder / f"{spec}.json"))
+        return json.loads(path.read_text()), path, True
+    path = Path(spec)
+    try:
+        found = path.exists()
+    except (OSError, ValueError) as exc:  # a name too long, a NUL byte
+        raise error(f"{shown(spec)}: not a usable path ({exc})") from None
+    if not found:
+        close = difflib.get_close_matches(spec, names, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise error(f"{spec}: no such {kind} or file{hint}; {kind}s: {', '.join(names)}")
+    return read_json(path, error), path, False

@@ -188,7 +188,7 @@ def test_eval_suite_runs_the_split_and_writes_the_table(tiny_suite, tmp_path, ca
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--suite", "heldot"], "'heldot': no such suite or suite file (did you mean 'heldout'?)"),
+    (["--suite", "heldot"], "heldot: no such suite or file (did you mean 'heldout'?)"),
     (["--suite", "heldout", "--split", "train"], "argument --split: invalid choice"),
     (["--suite", "heldout", "--first-seed", "5"], "--first-seed: not used with --suite"),
     (["--scenarios", "paper-a"], "--policies: required with --scenarios"),

@@ -16,10 +16,8 @@ from __future__ import annotations
 import copy
 import difflib
 import inspect
-import json
 import re
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -65,6 +63,8 @@ PATTERN_ONLY = ("n_turns", "turn_deg")
 #: second word of a procedural tunnel's random seed, ``[episode seed, TUNNEL_STREAM]``: the
 #: tunnel's draws stay apart from every other use of the episode seed
 TUNNEL_STREAM = 7
+#: the folder of the presets, inside the package
+PRESETS_FOLDER = "scenarios"
 
 
 @dataclass(frozen=True)
@@ -389,8 +389,7 @@ def parse_scenario(data: Any, source: str = "<dict>") -> Scenario:
 
 def preset_names() -> list[str]:
     """Names of the scenario presets shipped in the package."""
-    folder = resources.files("uchain_marl") / "scenarios"
-    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".json"))
+    return limits.packaged_names(PRESETS_FOLDER)
 
 
 def _family_scenario(reference: str) -> Scenario:
@@ -413,18 +412,5 @@ def load_scenario(spec: str | Path | dict | Scenario) -> Scenario:
     text_spec = str(spec)
     if is_family_reference(text_spec):
         return _family_scenario(text_spec)
-    if text_spec in preset_names():
-        path = resources.files("uchain_marl") / "scenarios" / f"{text_spec}.json"
-        return parse_scenario(json.loads(path.read_text()), f"{text_spec}")
-    path = Path(text_spec)
-    try:
-        found = path.exists()
-    except (OSError, ValueError) as exc:  # a name too long, a NUL byte
-        raise ScenarioError(f"{limits.shown(text_spec)}: not a usable path ({exc})") from None
-    if not found:
-        names = preset_names()
-        close = difflib.get_close_matches(text_spec, names, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise ScenarioError(f"{text_spec}: no such scenario preset or file{hint}; "
-                            f"presets: {', '.join(names)}")
-    return parse_scenario(limits.read_json(path, ScenarioError), str(path))
+    data, path, shipped = limits.read_named_json(text_spec, PRESETS_FOLDER, "scenario preset", ScenarioError)
+    return parse_scenario(data, text_spec if shipped else str(path))

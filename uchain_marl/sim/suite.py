@@ -24,9 +24,7 @@ scenario is the scenario loader's (it imports this module, not the reverse).
 from __future__ import annotations
 
 import difflib
-import json
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -91,8 +89,7 @@ class Suite:
 
 def suite_names() -> list[str]:
     """Names of the suites shipped in the package."""
-    folder = resources.files("uchain_marl") / SUITES_FOLDER
-    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".json"))
+    return limits.packaged_names(SUITES_FOLDER)
 
 
 def split_seeds(split: str, count: int, first: int | None = None) -> list[int]:
@@ -135,21 +132,8 @@ def parse_reference(spec: str) -> tuple[Suite, str]:
 def load_suite(spec: str | Path) -> Suite:
     """A shipped suite by name, or a suite file by path."""
     text_spec = str(spec)
-    if text_spec in suite_names():
-        path = Path(str(resources.files("uchain_marl") / SUITES_FOLDER / f"{text_spec}.json"))
-        return parse_suite(json.loads(path.read_text()), path, text_spec)
-    path = Path(text_spec)
-    try:
-        found = path.is_file()
-    except (OSError, ValueError) as exc:  # a name too long, a NUL byte
-        raise SuiteError(f"{limits.shown(text_spec)}: not a usable path ({exc})") from None
-    if not found:
-        names = suite_names()
-        close = difflib.get_close_matches(text_spec, names, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise SuiteError(f"{limits.shown(text_spec)}: no such suite or suite file{hint}; "
-                         f"suites: {', '.join(names)}")
-    return parse_suite(limits.read_json(path, SuiteError), path, text_spec)
+    data, path, _ = limits.read_named_json(text_spec, SUITES_FOLDER, "suite", SuiteError)
+    return parse_suite(data, path, text_spec)
 
 
 def parse_suite(data: Any, path: Path, spec: str) -> Suite:
