@@ -192,6 +192,7 @@ def test_eval_suite_runs_the_split_and_writes_the_table(tiny_suite, tmp_path, ca
     (["--suite", "heldout", "--split", "train"], "argument --split: invalid choice"),
     (["--suite", "heldout", "--first-seed", "5"], "--first-seed: not used with --suite"),
     (["--scenarios", "paper-a"], "--policies: required with --scenarios"),
+    (["--scenarios", "paper-a", "--policies", "uchain-k", "--split", "test"], "--split: only with --suite"),
     (["--scenarios", "suite:heldout/zigzag-9", "--policies", "uchain-k"],
      "heldout: families.zigzag-9: no such family"),
 ])

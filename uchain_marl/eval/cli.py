@@ -35,16 +35,17 @@ def _run_suite(args: argparse.Namespace) -> tuple[dict, Path, str]:
     """``uchain eval --suite``: the suite's split; returns the summary, the folder and what
     was written besides the harness's files."""
     from ..errors import UChainError
-    from ..sim.suite import SUITE_POLICIES
+    from ..sim.suite import EVAL_SPLITS, SUITE_POLICIES
     from .suites import SUITE_TABLE, run_suite
 
+    split = args.split or EVAL_SPLITS[0]
     for flag, value in (("--first-seed", args.first_seed), ("--reference", args.reference)):
         if value is not None:
             raise UChainError(f"{flag}: not used with --suite (the split sets the seeds, "
                               f"and the reference is uchain-k)")
     out = Path(args.out) if args.out else Path("out") / "suite" / \
-        f"{Path(args.suite).stem}-{args.split}-{args.dynamics or 'own'}"
-    summary, _ = run_suite(args.suite, out, split=args.split, replicates=args.replicates,
+        f"{Path(args.suite).stem}-{split}-{args.dynamics or 'own'}"
+    summary, _ = run_suite(args.suite, out, split=split, replicates=args.replicates,
                            policies=args.policies or SUITE_POLICIES, dynamics=args.dynamics,
                            workers=args.workers, progress=not args.no_progress,
                            figures=not args.no_figures, ray_address=args.ray)
@@ -62,6 +63,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     else:
         if args.policies is None:
             raise UChainError("--policies: required with --scenarios")
+        if args.split is not None:
+            raise UChainError("--split: only with --suite (--first-seed sets the seeds of --scenarios)")
         replicates = args.replicates or DEFAULT_REPLICATES
         first_seed = DEFAULT_FIRST_SEED if args.first_seed is None else args.first_seed
         check_seed_span(first_seed, replicates, "--first-seed")
@@ -122,8 +125,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     what.add_argument("--scenarios", type=_names, help="comma-separated names or files")
     what.add_argument("--suite", help="a benchmark suite's name or file: its families on a split's "
                       "seeds, and a per-family table against uchain-k (docs/suites.md)")
-    p.add_argument("--split", choices=EVAL_SPLITS, default="test",
-                   help="with --suite: the seed split (default test)")
+    p.add_argument("--split", choices=EVAL_SPLITS, default=None,
+                   help=f"with --suite: the seed split (default {EVAL_SPLITS[0]})")
     p.add_argument("--policies", type=_names, default=None,
                    help="comma-separated policy names (with --suite default: "
                    + ",".join(SUITE_POLICIES) + ")")
