@@ -7,6 +7,7 @@ import signal
 import time
 from pathlib import Path
 
+from .. import limits
 from ..cliargs import check_seed_span, output_folder, positive_int, seed, workers
 
 
@@ -43,8 +44,8 @@ def _run_suite(args: argparse.Namespace) -> tuple[dict, Path, str]:
         if value is not None:
             raise UChainError(f"{flag}: not used with --suite (the split sets the seeds, "
                               f"and the reference is uchain-k)")
-    out = Path(args.out) if args.out else Path("out") / "suite" / \
-        f"{Path(args.suite).stem}-{split}-{args.dynamics or 'own'}"
+    out = Path(args.out) if args.out else Path("out") / "suite" / limits.path_component(
+        f"{Path(args.suite).stem}-{split}-{args.dynamics or 'own'}")
     summary, _ = run_suite(args.suite, out, split=split, replicates=args.replicates,
                            policies=args.policies or SUITE_POLICIES, dynamics=args.dynamics,
                            workers=args.workers, progress=not args.no_progress,

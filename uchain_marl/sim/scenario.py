@@ -397,8 +397,6 @@ def _family_scenario(reference: str) -> Scenario:
     suite, family = parse_reference(reference)
     spec = suite.family(family)
     raw = load_scenario(spec).raw if isinstance(spec, str) else spec
-    if not isinstance(raw, dict):
-        raise ScenarioError(f"{suite.family_source(family)}: a scenario must be a JSON object")
     return parse_scenario({**raw, "name": family}, suite.family_source(family))
 
 

@@ -92,13 +92,12 @@ def suite_names() -> list[str]:
     return limits.packaged_names(SUITES_FOLDER)
 
 
-def split_seeds(split: str, count: int, first: int | None = None) -> list[int]:
-    """``count`` seeds of ``split`` from its start (or from ``first``), raising
-    :class:`SuiteError` when the split is unknown or the seeds would leave it."""
+def split_seeds(split: str, count: int) -> list[int]:
+    """The first ``count`` seeds of ``split``, raising :class:`SuiteError` when the split is
+    unknown or the seeds would leave it."""
     if split not in SPLITS:
         raise SuiteError(f"split: must be one of {', '.join(SPLITS)}, got {limits.shown(split)}")
-    low, high = SPLITS[split]
-    start = low if first is None else first
+    start = SPLITS[split][0]
     check_in_split(start, count, split, "seeds", SuiteError)
     return list(range(start, start + count))
 
