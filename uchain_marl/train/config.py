@@ -2,7 +2,7 @@
 
 ``uchain train --config FILE`` reads a JSON object whose keys are the fields
 of :class:`TrainConfig` (nested ``ppo``, ``reward``, ``groups``, ``eval`` and
-``teacher`` objects, and ``action_schedule``, an object or null); missing keys keep their
+``teacher`` and ``init`` objects, and ``action_schedule``, an object or null); missing keys keep their
 defaults, unknown keys are an error naming the closest valid key.
 ``TrainConfig().to_json()`` is a complete example; ``configs/ppo-train.json`` holds the
 shipped ``ppo``'s settings (docs/training.md#the-shipped-ppo: its network was trained with
@@ -158,6 +158,25 @@ class TeacherConfig:
 
 
 @dataclass
+class InitConfig:
+    """Start PPO's actor from a saved policy's network (off with ``policy`` "").
+
+    The actor's layers take the saved network's weights and VecNormalize's observation
+    statistics its normalisation (weighing as one rollout's samples, so the flown states
+    update them from the first rollout on): PPO starts from exactly the policy the file
+    flies, before the action schedule. The network's hidden widths must be ``ppo.net_arch``
+    (tanh, then a linear output). The critic starts untrained, so the actor stays frozen
+    for ``critic_warmup_timesteps`` while it fits the returns of the policy it starts from.
+    The config's ``action_schedule`` is the one trained and saved, not the file's.
+    """
+
+    #: a policy name (``uchain policies``) or a policy file; "" = a freshly drawn network
+    policy: str = ""
+    #: the first timesteps of PPO during which only the critic learns
+    critic_warmup_timesteps: int = 1_000_000
+
+
+@dataclass
 class TrainConfig:
     """Everything ``uchain train`` needs (see the module docstring)."""
 
@@ -173,6 +192,8 @@ class TrainConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
     #: the actor's warm start from a teacher policy (off by default)
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
+    #: the actor's start from a saved policy's network (off by default)
+    init: InitConfig = field(default_factory=InitConfig)
     #: the action schedule around the network, in the training loop and in the saved policy
     #: (uchain_marl.schedule; in JSON the flat object of its stages' keys, e.g.
     #: {"momentum": 0.5, "anneal_s": 3.0}; null = none, the default)
@@ -202,7 +223,7 @@ def _build(cls: type, data: Any, where: str) -> Any:
             raise ConfigError(f"{where}{limits.key_text(key)}: unknown key{hint}")
     kwargs = {}
     nested = {"groups": GroupConfig, "ppo": PPOConfig, "reward": RewardWeights, "eval": EvalConfig,
-              "teacher": TeacherConfig}
+              "teacher": TeacherConfig, "init": InitConfig}
     for key, value in data.items():
         if cls is TrainConfig and key == "groups":
             if not isinstance(value, list) or not value:
@@ -328,6 +349,29 @@ def _check_teacher(teacher: TeacherConfig) -> None:
         raise ConfigError(f"teacher.policy: {exc}") from None
 
 
+def _check_init(init: InitConfig, ppo: PPOConfig) -> None:
+    if not isinstance(init.policy, str):
+        raise ConfigError(f"init.policy: must be a policy name or path, got {limits.shown(init.policy)}")
+    _integer(init.critic_warmup_timesteps, "init.critic_warmup_timesteps", 0, limits.MAX_TIMESTEPS)
+    if not init.policy:
+        return
+    from ..policies.learned import MLPPolicy
+    from ..policies.registry import PolicyError, make_policy
+    try:
+        policy = make_policy(init.policy)
+    except PolicyError as exc:
+        raise ConfigError(f"init.policy: {exc}") from None
+    if not isinstance(policy, MLPPolicy):
+        raise ConfigError(f"init.policy: {init.policy} is not a learned (MLP) policy")
+    widths = [w.shape[0] for w, _, _ in policy.layers]
+    activations = [act for _, _, act in policy.layers]
+    wanted = [*ppo.net_arch, 1]
+    if widths != wanted or activations != ["tanh"] * len(ppo.net_arch) + ["linear"]:
+        shape = ", ".join(f"{w} {a}" for w, a in zip(widths, activations, strict=True))
+        raise ConfigError(f"init.policy: {init.policy}'s layers ({shape}) are not ppo.net_arch "
+                          f"{ppo.net_arch} (tanh) and a linear output")
+
+
 def _check(config: TrainConfig) -> TrainConfig:
     """Every value of the config: JSON types (a bool or a string is not a number), ranges and
     the limits of :mod:`uchain_marl.limits`, and the scenarios and policies it names."""
@@ -347,6 +391,9 @@ def _check(config: TrainConfig) -> TrainConfig:
     _check_eval(config.eval)
     teacher = config.teacher
     _check_teacher(teacher)
+    _check_init(config.init, config.ppo)
+    if config.init.policy and teacher.policy:
+        raise ConfigError("init.policy and teacher.policy: both set the actor's start; use one")
     if config.action_schedule and teacher.policy:
         raise ConfigError("action_schedule and teacher.policy: the teacher's labels are actions after any "
                           "schedule, which the network before the schedule cannot be fitted to; use one")

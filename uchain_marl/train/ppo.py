@@ -149,6 +149,24 @@ def clone_teacher(model, venv, base_env: UChainVecEnv, teacher_config, log=print
     return {"policy": tc.policy, "rounds": tc.rounds, "labels": int(row * n_slots), "mse": losses}
 
 
+def start_from_policy(model, venv, policy: MLPPolicy) -> None:
+    """``model``'s actor mean and ``venv``'s observation statistics set to ``policy``'s network
+    and normalisation (the config's ``init``; its check matched the layer shapes): the
+    deterministic actor then acts as the policy's network does. The statistics weigh as one
+    rollout's samples."""
+    import torch
+
+    linears = [m for m in model.policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
+    with torch.no_grad():
+        for module, (weight, bias, _) in zip([*linears, model.policy.action_net], policy.layers, strict=True):
+            module.weight.copy_(torch.as_tensor(weight))
+            module.bias.copy_(torch.as_tensor(bias))
+    venv.obs_rms.mean = policy.obs_mean.astype(float)
+    venv.obs_rms.var = policy.obs_var.astype(float)
+    venv.obs_rms.count = float(model.n_steps * venv.num_envs)
+    venv.epsilon, venv.clip_obs = policy.obs_epsilon, policy.obs_clip
+
+
 def set_actor_trainable(model, trainable: bool) -> None:
     """Freeze or free the actor (mean network and log std); the critic always learns."""
     policy = model.policy
@@ -444,7 +462,12 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
         policy_from_model(model, venv.obs_rms, venv.clip_obs, venv.epsilon, "cloned",
                           training={"timesteps": 0, "seed": config.seed, "teacher": config.teacher.policy}
                           ).save(out / "cloned" / "policy")
-    warmup_end = config.teacher.critic_warmup_timesteps if config.teacher.policy else 0
+    if config.init.policy and latest is None:
+        from ..policies.registry import make_policy
+
+        start_from_policy(model, venv, make_policy(config.init.policy))
+    warmup_end = (config.teacher.critic_warmup_timesteps if config.teacher.policy
+                  else config.init.critic_warmup_timesteps if config.init.policy else 0)
     remaining = config.total_timesteps - done_before
     if remaining <= 0:
         raise UChainError(f"nothing to do: the checkpoint has {done_before} timesteps, "
@@ -457,7 +480,8 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
     def current_policy(name: str) -> MLPPolicy:
         return policy_from_model(model, venv.obs_rms, venv.clip_obs, venv.epsilon, name,
                                  training={"timesteps": int(model.num_timesteps), "seed": config.seed,
-                                           "teacher": config.teacher.policy or None},
+                                           "teacher": config.teacher.policy or None,
+                                           "init": config.init.policy or None},
                                  schedule=config.action_schedule)
 
     best = {"score": None, "evaluation": None, "timesteps": None}
