@@ -48,7 +48,7 @@ def test_the_actor_starts_as_the_saved_network():
             action, _ = model.predict(venv.normalize_obs(raw), deterministic=True)
         return np.asarray(action).reshape(-1)
 
-    want = saved.mean_action(obs)
+    want = np.clip(saved.mean_action(obs), -1.0, 1.0)  # predict clips to the action space
     assert np.abs(actor(obs) - want).max() > 0.1  # a fresh network acts otherwise
     start_from_policy(model, venv, saved)
     np.testing.assert_allclose(actor(obs), want, atol=1e-5)
