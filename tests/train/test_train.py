@@ -10,6 +10,7 @@ import pytest
 
 from uchain_marl.cli import main
 from uchain_marl.envs.vec_env import ChainGroup, UChainVecEnv
+from uchain_marl.errors import UChainError
 from uchain_marl.policies.learned import load_policy, shipped_policy_path
 from uchain_marl.policies.registry import PolicyError, make_policy
 from uchain_marl.sim.observation import OBS_INDEX, OBS_SIZE
@@ -123,6 +124,28 @@ def test_resume_continues_from_the_latest_checkpoint(trained, tmp_path):
     assert summary["resumed_from"] is not None
     assert summary["timesteps"] >= more["total_timesteps"]
     assert 0 < summary["timesteps_this_run"] <= 8_192
+
+
+def test_a_resumed_run_keeps_the_best_policy_of_the_whole_run(tmp_path):
+    """The best policy's score survives a resume: a later evaluation that scores worse
+    does not replace it."""
+    config = dict(TINY, total_timesteps=8_192, eval={"scenarios": [TINY_SCENARIO], "episodes": 1,
+                                                    "every_timesteps": 0})
+    train(config_from_dict(config), tmp_path, progress=False, verbose=False)
+    record = tmp_path / "best" / "evaluation.json"
+    first = json.loads(record.read_text())
+    assert first["timesteps"] == 8_192 and np.isfinite(first["score"])
+    # a best no evaluation can beat: the resumed run must keep it
+    record.write_text(json.dumps({**first, "score": -1e9}))
+    saved = (tmp_path / "best" / "policy.npz").read_bytes()
+    summary = train(config_from_dict(dict(config, total_timesteps=16_384)), tmp_path, resume=True,
+                    progress=False, verbose=False)
+    assert summary["best"]["timesteps"] == 8_192 and summary["best"]["score"] == -1e9
+    assert (tmp_path / "best" / "policy.npz").read_bytes() == saved
+    record.write_text(json.dumps({"score": "high"}))
+    with pytest.raises(UChainError, match="evaluation.json: score"):
+        train(config_from_dict(dict(config, total_timesteps=24_576)), tmp_path, resume=True,
+              progress=False, verbose=False)
 
 
 def test_unknown_config_key_names_the_closest_valid_key():

@@ -13,7 +13,8 @@
    ``chain/*``: episode bottleneck, relays launched, connected fraction;
    ``eval/*``: the harness's metrics on held-out seeds; ``time/steps_per_second``),
    with a progress bar, a checkpoint every ``checkpoint_every`` timesteps,
-   a periodic evaluation that keeps the best policy in ``out/best``;
+   a periodic evaluation that keeps the best policy in ``out/best`` (its score in
+   ``out/best/evaluation.json``, which a resumed run reads to keep the best of the whole run);
 4. writes the final policy to ``out/final`` and ``out/summary.json``
    (timesteps, wall time, evaluation figures); with a teacher, the cloned
    actor before any PPO update is ``out/cloned``.
@@ -48,6 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import limits
 from ..envs.vec_env import ChainGroup, UChainVecEnv
 from ..errors import UChainError, UnsafeLoadWarning
 from ..io import open_atomic, write_json_atomic
@@ -397,6 +399,23 @@ def rounding_note(requested: int, planned: int, n_steps: int, slots: int) -> str
             f"{n_steps * slots:,} timesteps: {requested:,} requested, training to {planned:,}")
 
 
+#: what ``out/best`` records of its policy's evaluation (score, timesteps, figures), so that
+#: a resumed run keeps the best policy of the whole run rather than of its own part
+BEST_FILE = "evaluation.json"
+
+
+def _best_so_far(path: Path) -> dict:
+    """The best evaluation recorded in ``path`` (none recorded: no best yet)."""
+    if not path.exists():
+        return {"score": None, "evaluation": None, "timesteps": None}
+    best = limits.read_json(path, UChainError, "not a best-policy record: ")
+    score = best.get("score") if isinstance(best, dict) else None
+    if isinstance(score, bool) or not isinstance(score, int | float) or not np.isfinite(score):
+        raise UChainError(f"{path}: score: not a best-policy record (expected a finite number, "
+                          f"got {limits.shown(score)})")
+    return {"score": float(score), "evaluation": best.get("evaluation"), "timesteps": best.get("timesteps")}
+
+
 def _load_sb3_checkpoint(path: Path, venv, trust_file: bool):
     """A bare SB3 zip checkpoint, unpickled only on the user's say-so."""
     from stable_baselines3 import PPO
@@ -484,7 +503,8 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
                                            "init": config.init.policy or None},
                                  schedule=config.action_schedule)
 
-    best = {"score": None, "evaluation": None, "timesteps": None}
+    best = _best_so_far(out / "best" / BEST_FILE) if latest is not None else \
+        {"score": None, "evaluation": None, "timesteps": None}
     history: list[dict] = []
 
     def run_evaluation() -> dict:
@@ -501,6 +521,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
             best.update(score=result["score"], evaluation=result, timesteps=int(model.num_timesteps))
             policy.save(out / "best" / "policy")
             model.save(out / "best" / "sb3_model.zip")
+            write_json_atomic(out / "best" / BEST_FILE, best)
         return result
 
     class TrainingCallback(BaseCallback):
