@@ -103,3 +103,13 @@ def test_bad_init_settings_exit_2_naming_the_key(init, extra, named, tmp_path):
     config.write_text(json.dumps({"init": init, **extra}))
     assert main(["train", "--config", str(config), "--out", str(tmp_path / "out")]) == 2
     assert not (tmp_path / "out").exists()
+
+
+def test_the_2d_fine_tuning_config_loads_and_starts_from_the_shipped_policy():
+    from pathlib import Path
+
+    from uchain_marl.train.config import load_config
+
+    config = load_config(Path(__file__).resolve().parents[2] / "configs" / "ppo-train-2d.json")
+    assert config.init.policy == START and config.dynamics == "2d" and config.eval.dynamics == "2d"
+    assert config.eval.seed_offset >= 10 ** 9  # model selection on the validation seeds
