@@ -391,12 +391,12 @@ def _check(config: TrainConfig) -> TrainConfig:
     _check_eval(config.eval)
     teacher = config.teacher
     _check_teacher(teacher)
-    _check_init(config.init, config.ppo)
-    if config.init.policy and teacher.policy:
-        raise ConfigError("init.policy and teacher.policy: both set the actor's start; use one")
     if config.action_schedule and teacher.policy:
         raise ConfigError("action_schedule and teacher.policy: the teacher's labels are actions after any "
                           "schedule, which the network before the schedule cannot be fitted to; use one")
+    _check_init(config.init, config.ppo)
+    if config.init.policy and teacher.policy:
+        raise ConfigError("init.policy and teacher.policy: both set the actor's start; use one")
     # the reward weights are checked here, before ``uchain train`` writes anything
     try:
         reward_weights(config.reward)
