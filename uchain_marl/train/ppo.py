@@ -153,9 +153,9 @@ def clone_teacher(model, venv, base_env: UChainVecEnv, teacher_config, log=print
 
 def start_from_policy(model, venv, policy: MLPPolicy) -> None:
     """``model``'s actor mean and ``venv``'s observation statistics set to ``policy``'s network
-    and normalisation (the config's ``init``; its check matched the layer shapes): the
-    deterministic actor then acts as the policy's network does. The statistics weigh as one
-    rollout's samples."""
+    and normalisation (the config's ``init``; its check matched the layer shapes; ``venv``
+    normalises with the policy's epsilon and clip): the deterministic actor then acts as the
+    policy's network does. The statistics weigh as one rollout's samples."""
     import torch
 
     linears = [m for m in model.policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
@@ -166,7 +166,6 @@ def start_from_policy(model, venv, policy: MLPPolicy) -> None:
     venv.obs_rms.mean = policy.obs_mean.astype(float)
     venv.obs_rms.var = policy.obs_var.astype(float)
     venv.obs_rms.count = float(model.n_steps * venv.num_envs)
-    venv.epsilon, venv.clip_obs = policy.obs_epsilon, policy.obs_clip
 
 
 def set_actor_trainable(model, trainable: bool) -> None:
@@ -404,9 +403,9 @@ def rounding_note(requested: int, planned: int, n_steps: int, slots: int) -> str
 BEST_FILE = "evaluation.json"
 
 
-def _best_so_far(path: Path) -> dict:
-    """The best evaluation recorded in ``path`` (none recorded: no best yet)."""
-    if not path.exists():
+def _best_so_far(path: Path | None) -> dict:
+    """The best evaluation recorded in ``path`` (None or none recorded: no best yet)."""
+    if path is None or not path.exists():
         return {"score": None, "evaluation": None, "timesteps": None}
     best = limits.read_json(path, UChainError, "not a best-policy record: ")
     score = best.get("score") if isinstance(best, dict) else None
@@ -454,7 +453,14 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
 
     base_env = make_vec_env(config)
     flown = schedule_wrapper(base_env, config.action_schedule) if config.action_schedule else base_env
-    venv = VecNormalize(flown, norm_obs=True, norm_reward=ppo.norm_reward, gamma=ppo.gamma)
+    init_policy = None
+    normalisation = {}
+    if config.init.policy:
+        from ..policies.registry import make_policy
+
+        init_policy = make_policy(config.init.policy)
+        normalisation = {"clip_obs": init_policy.obs_clip, "epsilon": init_policy.obs_epsilon}
+    venv = VecNormalize(flown, norm_obs=True, norm_reward=ppo.norm_reward, gamma=ppo.gamma, **normalisation)
     latest = _latest_checkpoint(ckpt_dir) if resume else None
     if resume and latest is None:
         raise UChainError(f"--resume: no checkpoint in {ckpt_dir}")
@@ -481,10 +487,8 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
         policy_from_model(model, venv.obs_rms, venv.clip_obs, venv.epsilon, "cloned",
                           training={"timesteps": 0, "seed": config.seed, "teacher": config.teacher.policy}
                           ).save(out / "cloned" / "policy")
-    if config.init.policy and latest is None:
-        from ..policies.registry import make_policy
-
-        start_from_policy(model, venv, make_policy(config.init.policy))
+    if init_policy is not None and latest is None:
+        start_from_policy(model, venv, init_policy)
     warmup_end = (config.teacher.critic_warmup_timesteps if config.teacher.policy
                   else config.init.critic_warmup_timesteps if config.init.policy else 0)
     remaining = config.total_timesteps - done_before
@@ -503,8 +507,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
                                            "init": config.init.policy or None},
                                  schedule=config.action_schedule)
 
-    best = _best_so_far(out / "best" / BEST_FILE) if latest is not None else \
-        {"score": None, "evaluation": None, "timesteps": None}
+    best = _best_so_far(out / "best" / BEST_FILE if latest is not None else None)
     history: list[dict] = []
 
     def run_evaluation() -> dict:
