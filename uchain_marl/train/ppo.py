@@ -13,7 +13,8 @@
    ``chain/*``: episode bottleneck, relays launched, connected fraction;
    ``eval/*``: the harness's metrics on held-out seeds; ``time/steps_per_second``),
    with a progress bar, a checkpoint every ``checkpoint_every`` timesteps,
-   a periodic evaluation that keeps the best policy in ``out/best``;
+   a periodic evaluation that keeps the best policy in ``out/best`` (its score in
+   ``out/best/evaluation.json``, which a resumed run reads to keep the best of the whole run);
 4. writes the final policy to ``out/final`` and ``out/summary.json``
    (timesteps, wall time, evaluation figures); with a teacher, the cloned
    actor before any PPO update is ``out/cloned``.
@@ -48,6 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import limits
 from ..envs.vec_env import ChainGroup, UChainVecEnv
 from ..errors import UChainError, UnsafeLoadWarning
 from ..io import open_atomic, write_json_atomic
@@ -147,6 +149,23 @@ def clone_teacher(model, venv, base_env: UChainVecEnv, teacher_config, log=print
     with torch.no_grad():
         policy.log_std.fill_(tc.log_std)
     return {"policy": tc.policy, "rounds": tc.rounds, "labels": int(row * n_slots), "mse": losses}
+
+
+def start_from_policy(model, venv, policy: MLPPolicy) -> None:
+    """``model``'s actor mean and ``venv``'s observation statistics set to ``policy``'s network
+    and normalisation (the config's ``init``; its check matched the layer shapes; ``venv``
+    normalises with the policy's epsilon and clip): the deterministic actor then acts as the
+    policy's network does. The statistics weigh as one rollout's samples."""
+    import torch
+
+    linears = [m for m in model.policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
+    with torch.no_grad():
+        for module, (weight, bias, _) in zip([*linears, model.policy.action_net], policy.layers, strict=True):
+            module.weight.copy_(torch.as_tensor(weight))
+            module.bias.copy_(torch.as_tensor(bias))
+    venv.obs_rms.mean = policy.obs_mean.astype(float)
+    venv.obs_rms.var = policy.obs_var.astype(float)
+    venv.obs_rms.count = float(model.n_steps * venv.num_envs)
 
 
 def set_actor_trainable(model, trainable: bool) -> None:
@@ -379,6 +398,23 @@ def rounding_note(requested: int, planned: int, n_steps: int, slots: int) -> str
             f"{n_steps * slots:,} timesteps: {requested:,} requested, training to {planned:,}")
 
 
+#: what ``out/best`` records of its policy's evaluation (score, timesteps, figures), so that
+#: a resumed run keeps the best policy of the whole run rather than of its own part
+BEST_FILE = "evaluation.json"
+
+
+def _best_so_far(path: Path | None) -> dict:
+    """The best evaluation recorded in ``path`` (None or none recorded: no best yet)."""
+    if path is None or not path.exists():
+        return {"score": None, "evaluation": None, "timesteps": None}
+    best = limits.read_json(path, UChainError, "not a best-policy record: ")
+    score = best.get("score") if isinstance(best, dict) else None
+    if isinstance(score, bool) or not isinstance(score, int | float) or not np.isfinite(score):
+        raise UChainError(f"{path}: score: not a best-policy record (expected a finite number, "
+                          f"got {limits.shown(score)})")
+    return {"score": float(score), "evaluation": best.get("evaluation"), "timesteps": best.get("timesteps")}
+
+
 def _load_sb3_checkpoint(path: Path, venv, trust_file: bool):
     """A bare SB3 zip checkpoint, unpickled only on the user's say-so."""
     from stable_baselines3 import PPO
@@ -417,7 +453,14 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
 
     base_env = make_vec_env(config)
     flown = schedule_wrapper(base_env, config.action_schedule) if config.action_schedule else base_env
-    venv = VecNormalize(flown, norm_obs=True, norm_reward=ppo.norm_reward, gamma=ppo.gamma)
+    init_policy = None
+    normalisation = {}
+    if config.init.policy:
+        from ..policies.registry import make_policy
+
+        init_policy = make_policy(config.init.policy)
+        normalisation = {"clip_obs": init_policy.obs_clip, "epsilon": init_policy.obs_epsilon}
+    venv = VecNormalize(flown, norm_obs=True, norm_reward=ppo.norm_reward, gamma=ppo.gamma, **normalisation)
     latest = _latest_checkpoint(ckpt_dir) if resume else None
     if resume and latest is None:
         raise UChainError(f"--resume: no checkpoint in {ckpt_dir}")
@@ -444,7 +487,10 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
         policy_from_model(model, venv.obs_rms, venv.clip_obs, venv.epsilon, "cloned",
                           training={"timesteps": 0, "seed": config.seed, "teacher": config.teacher.policy}
                           ).save(out / "cloned" / "policy")
-    warmup_end = config.teacher.critic_warmup_timesteps if config.teacher.policy else 0
+    if init_policy is not None and latest is None:
+        start_from_policy(model, venv, init_policy)
+    warmup_end = (config.teacher.critic_warmup_timesteps if config.teacher.policy
+                  else config.init.critic_warmup_timesteps if config.init.policy else 0)
     remaining = config.total_timesteps - done_before
     if remaining <= 0:
         raise UChainError(f"nothing to do: the checkpoint has {done_before} timesteps, "
@@ -457,10 +503,11 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
     def current_policy(name: str) -> MLPPolicy:
         return policy_from_model(model, venv.obs_rms, venv.clip_obs, venv.epsilon, name,
                                  training={"timesteps": int(model.num_timesteps), "seed": config.seed,
-                                           "teacher": config.teacher.policy or None},
+                                           "teacher": config.teacher.policy or None,
+                                           "init": config.init.policy or None},
                                  schedule=config.action_schedule)
 
-    best = {"score": None, "evaluation": None, "timesteps": None}
+    best = _best_so_far(out / "best" / BEST_FILE if latest is not None else None)
     history: list[dict] = []
 
     def run_evaluation() -> dict:
@@ -477,6 +524,7 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
             best.update(score=result["score"], evaluation=result, timesteps=int(model.num_timesteps))
             policy.save(out / "best" / "policy")
             model.save(out / "best" / "sb3_model.zip")
+            write_json_atomic(out / "best" / BEST_FILE, best)
         return result
 
     class TrainingCallback(BaseCallback):
