@@ -16,15 +16,16 @@ link and says:
 - ``head_rolling``: the head was rolling back (its back link lost).
 
 It prints, per pair, the connected fraction, the relays launched, the head's final
-abscissa (exploration distance reached) and the share of lost steps with each flag.
-``--out`` also writes the rows as JSON.
+abscissa (exploration distance reached) and the share of lost steps with each flag;
+``--gap`` adds the evaluation's ``bottleneck_gap_db`` and ``excess_relays`` (the oracle's
+metrics, slower). ``--out`` also writes the rows as JSON.
 
 The scenarios are names or files; ``long-l`` is this study's long L exploration with a
 6-relay pool (``link_holding_long_l.json``, beside this script).
 
     .venv/bin/python benchmarks/link_holding_study.py [--scenarios random,paper-explore,long-l]
         [--policies uchain-k,ppo] [--seeds 30] [--first-seed 1000000000] [--dynamics 2d]
-        [--radio JSON] [--out FILE]
+        [--radio JSON] [--gap] [--out FILE]
 """
 
 from __future__ import annotations
@@ -132,8 +133,10 @@ def load(scenario: str, radio: dict):
     return load_scenario(data)
 
 
-def study(scenario: str, policy: str, seeds: np.ndarray, dynamics: str, radio: dict | None = None) -> dict:
+def study(scenario: str, policy: str, seeds: np.ndarray, dynamics: str, radio: dict | None = None,
+          gap: bool = False) -> dict:
     """One row: the pair's connected fraction, costs and where its lost steps are."""
+    from uchain_marl.eval.metrics import compute_metrics
     from uchain_marl.rollout import rollout
 
     scn = load(scenario, radio or {})
@@ -155,6 +158,11 @@ def study(scenario: str, policy: str, seeds: np.ndarray, dynamics: str, radio: d
         fraction = 1.0 - lost.mean()
         if fraction < worst_seed[0]:
             worst_seed = (float(fraction), int(seed))
+    oracle = {}
+    if gap:
+        metrics = [compute_metrics(trace) for trace in traces]
+        oracle = {key: float(np.mean([m[key] for m in metrics]))
+                  for key in ("bottleneck_gap_db", "excess_relays")}
     counts = {**by_link, **by_flag}
     share = {name: count / lost_total if lost_total else 0.0 for name, count in counts.items()}
     return {
@@ -164,6 +172,7 @@ def study(scenario: str, policy: str, seeds: np.ndarray, dynamics: str, radio: d
         "worst_run": {"connected_fraction": worst_seed[0], "seed": worst_seed[1]},
         "relays_launched_mean": float(np.mean(launched)),
         "head_reach_m_mean": float(np.mean(reach)),
+        **oracle,
         "lost_steps": lost_total,
         "lost_share": share,
     }
@@ -178,6 +187,7 @@ def main() -> None:
     parser.add_argument("--dynamics", choices=("2d", "centerline"), default="2d")
     parser.add_argument("--radio", type=json.loads, default={},
                         help="radio overrides on every scenario, as JSON: '{\"head_stop_margin_db\": 6}'")
+    parser.add_argument("--gap", action="store_true", help="also the oracle's gap and excess relays")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     seeds = np.arange(args.first_seed, args.first_seed + args.seeds)
@@ -187,9 +197,11 @@ def main() -> None:
     print(header)
     for scenario in args.scenarios.split(","):
         for policy in args.policies.split(","):
-            row = study(scenario, policy, seeds, args.dynamics, args.radio)
+            row = study(scenario, policy, seeds, args.dynamics, args.radio, args.gap)
             rows.append(row)
             share = " ".join(f"{row['lost_share'][k]:6.2f}" for k in LINKS + FLAGS)
+            if args.gap:
+                share += f"  gap {row['bottleneck_gap_db']:.3f} dB  excess {row['excess_relays']:.2f}"
             print(f"{scenario:15s} {policy:11s} {row['connected_fraction']:9.5f}  "
                   f"{row['runs_fully_connected']:4d}/{len(seeds):<4d}  {row['relays_launched_mean']:6.2f}  "
                   f"{row['head_reach_m_mean']:7.2f}  {row['lost_steps']:5d} {share}", flush=True)

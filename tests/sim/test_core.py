@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from uchain_marl.policies.registry import make_policy
+from uchain_marl.rollout import rollout
 from uchain_marl.sim.common import ARMING, BACK, FLYING, FRONT, GROUND
 from uchain_marl.sim.core import ChainSim
 from uchain_marl.sim.observation import OBS_INDEX
@@ -209,6 +210,52 @@ def test_head_stops_before_its_back_link_is_lost():
     assert sim.s[0, 0] > 15.0
     assert result.link_true_db[0, 0] < stop_db + 0.5
     assert sim.s[0, 0] < prm.d0_m * 10 ** (prm.rssi_lost_db / (10 * prm.alpha_los))
+
+
+def test_head_waits_for_the_chain_while_the_base_can_still_launch():
+    # a long arming delay: the head's link passes the wait level before the relay joins
+    spec = _straight(head={"mode": "explore", "speed_mps": 0.3, "travel_s": 190.0}, relays=1,
+                     start="base", takeoff_delay_s=20.0, **QUIET)
+    sim = _sim(spec)
+    prm = sim.params
+    policy = make_policy("uchain-k").bind(prm)
+    wait_db = prm.rssi_takeoff_db + prm.head_wait_margin_db
+    waited = 0
+    for _ in range(1000):
+        relay_left = bool(np.isin(sim.status[0], (GROUND, ARMING)).any())
+        wait = relay_left and sim.init[0, 0, BACK] and sim.est[0, 0, BACK] > wait_db
+        result = sim.step(policy.act(sim.observations()))
+        assert result.connected[0]
+        if wait:
+            waited += 1
+            assert sim.head_cmd[0] <= 0.0
+    assert waited > 0, "the head should have waited while the relay armed"
+    # with the pool spent, the head went on past the wait level, up to the back-off level
+    assert sim.status[0, 0] == FLYING
+    assert result.link_true_db[0, 0] > wait_db + 1.0
+
+
+def test_head_backs_off_on_a_silent_back_link_before_it_times_out():
+    spec = _straight(head={"mode": "explore", "speed_mps": 0.3, "travel_s": 190.0}, relays=0,
+                     start="base", **QUIET)
+    sim = _sim(spec)
+    prm = sim.params
+    # 40 m from the base reads 72 dB, above lost: no packet ever arrives
+    _place(sim, [40.0])
+    silence_steps = round(prm.head_silence_s / prm.control_dt_s)
+    assert silence_steps < round(prm.link_timeout_s / prm.control_dt_s)
+    for step in range(silence_steps + 2):
+        sim.step(np.zeros((1, 0)))
+        # without a back estimate the head holds; once silent for head_silence_s it backs off
+        expected = 0.0 if step < silence_steps else -prm.rollback_speed_mps
+        assert sim.head_cmd[0] == expected, f"step {step}"
+
+
+def test_exploring_chain_keeps_its_link_past_paper_explores_bend():
+    """The head passes the bend while the relay is still near the base: the link through
+    the corner's rock passed lost on most seeds before the head waited for the chain."""
+    flown = rollout("paper-explore", "uchain-k", np.arange(8) + 1_000_000_000, dynamics="centerline")
+    assert all(trace["connected"].all() for trace in flown.traces)
 
 
 # -------------------------------------------------------------------- batch invariance

@@ -213,7 +213,7 @@ class OnboardStep:
         prm, st = self.params, self.state
         cmd = np.clip(action, -1.0, 1.0) * prm.max_speed_mps
         out = onboard_rules(prm, np.array(cmd), st.estimate_db, st.initialised, st.unheard_s,
-                            np.array(False))
+                            np.array(False), np.array(False))
         return float(out) if active else 0.0
 
 

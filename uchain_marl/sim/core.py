@@ -9,7 +9,8 @@ a step has no per-drone or per-environment Python loop.
 
 One control step (``control_dt_s``):
 
-1. the head's script speed, cut by the head override;
+1. the head's script speed, cut by the head override (it backs off near lost or on a
+   silent back link, and waits for the chain while a relay is left to launch);
 2. the relays' commanded forward speeds (actions in [-1, 1] x top speed),
    replaced by the onboard safety rules (lost back link: roll back toward the
    base; lost front link: hover; too close: push apart);
@@ -398,7 +399,8 @@ class ChainSim:
         """The onboard safety rules (see :func:`uchain_marl.sim.rules.onboard_rules`)."""
         is_head = np.zeros(cmd.shape, dtype=bool)
         is_head[:, 0] = True
-        return onboard_rules(self.params, cmd, self.est, self.init, self.unheard_s, is_head)
+        relays_left = ((self.status == GROUND) | (self.status == ARMING)).any(axis=1)[:, None]
+        return onboard_rules(self.params, cmd, self.est, self.init, self.unheard_s, is_head, relays_left)
 
     def _physics(self, cmd: np.ndarray, moving: np.ndarray, dt: float, sub: int) -> None:
         prm = self.params

@@ -120,16 +120,16 @@ nrt_free_kernel = njit(cache=True, error_model="numpy", _nrt=False)
 #: indices into the parameter vector the kernels read (derived values computed in
 #: Python with the reference's expressions, so they round the same way)
 (P_DT, P_SUB_DT, P_MAX_DV, P_MAX_SPEED, P_LOST, P_TOO_CLOSE, P_TAKEOFF, P_TIMEOUT, P_HEAD_STOP,
- P_PUSH, P_ROLLBACK, P_JOIN_M, P_COOLDOWN, P_DELAY, P_FLOW_NOISE, P_D0, P_ALPHA_LOS, P_ALPHA_MAX,
- P_ALPHA_PER_WALL, P_ALPHA_PER_ROCK, P_KALMAN_A, P_KALMAN_Q, P_KALMAN_SLOW_Q, P_KALMAN_R, P_KALMAN_P0,
- P_HEAD_SPEED, P_HEAD_TRAVEL, P_SETTLE_BAND, P_SETTLE_SCALE,
+ P_HEAD_SILENCE, P_HEAD_WAIT, P_PUSH, P_ROLLBACK, P_JOIN_M, P_COOLDOWN, P_DELAY, P_FLOW_NOISE, P_D0,
+ P_ALPHA_LOS, P_ALPHA_MAX, P_ALPHA_PER_WALL, P_ALPHA_PER_ROCK, P_KALMAN_A, P_KALMAN_Q, P_KALMAN_SLOW_Q,
+ P_KALMAN_R, P_KALMAN_P0, P_HEAD_SPEED, P_HEAD_TRAVEL, P_SETTLE_BAND, P_SETTLE_SCALE,
  # 2-D dynamics
  P_MAX_LATERAL, P_CT, P_CR, P_WALL_FOLLOW, P_WALL_RATIO, P_WALL_PUSH_M, P_WALL_PUSH_SPEED, P_MAX_YAW_RATE,
  P_TOF_RANGE, P_TOF_NOISE,
  # the sway average (observation.sway_weights)
  P_SWAY_KEEP, P_SWAY_GAIN,
  # multiwall shadowing
- P_WALL_LOSS, P_SIZE) = range(43)
+ P_WALL_LOSS, P_SIZE) = range(45)
 HEAD_STATIC, HEAD_EXPLORE, HEAD_BACK_AND_FORTH = 0, 1, 2
 #: the radio's shadowing modes (RadioParams.shadowing), as the kernels' switch
 SHADOW_CONTINUOUS, SHADOW_WALLS, SHADOW_MULTIWALL = 0, 1, 2
@@ -182,6 +182,8 @@ def param_vector(params: RadioParams, head: HeadScript) -> np.ndarray:
     vec[P_TAKEOFF] = prm.rssi_takeoff_db
     vec[P_TIMEOUT] = prm.link_timeout_s - TIMER_SLACK_S
     vec[P_HEAD_STOP] = prm.rssi_lost_db - prm.head_stop_margin_db
+    vec[P_HEAD_SILENCE] = prm.head_silence_s - TIMER_SLACK_S
+    vec[P_HEAD_WAIT] = prm.rssi_takeoff_db + prm.head_wait_margin_db
     vec[P_PUSH] = prm.push_speed_mps
     vec[P_ROLLBACK] = prm.rollback_speed_mps
     vec[P_JOIN_M] = prm.takeoff_join_m
@@ -743,8 +745,8 @@ def _tof_draws(keys, step_count, substeps, n_slots, out):
 
 
 @inline_kernel
-def _onboard_rules(cmd, is_head, init_front, init_back, est_front, est_back, unheard_front, unheard_back,
-                   prm):
+def _onboard_rules(cmd, is_head, relays_left, init_front, init_back, est_front, est_back, unheard_front,
+                   unheard_back, prm):
     """rules.onboard_rules for one drone: its commanded forward speed after the rules."""
     lost_front = unheard_front >= prm[P_TIMEOUT] or (init_front and est_front > prm[P_LOST])
     lost_back = unheard_back >= prm[P_TIMEOUT] or (init_back and est_back > prm[P_LOST])
@@ -759,9 +761,10 @@ def _onboard_rules(cmd, is_head, init_front, init_back, est_front, est_back, unh
         out = 0.0
     if lost_front and not is_head:
         out = 0.0
-    if is_head and init_back and est_back > prm[P_HEAD_STOP]:
+    if is_head and (not init_back or (relays_left and est_back > prm[P_HEAD_WAIT])):
         out = min(out, 0.0)
-    if lost_back:
+    near_lost = init_back and est_back > prm[P_HEAD_STOP]
+    if (is_head and (near_lost or unheard_back >= prm[P_HEAD_SILENCE])) or lost_back:
         out = -prm[P_ROLLBACK]
     return out
 
@@ -922,6 +925,10 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
                 head_speed = 0.0
             # a static head holds its position unless a fault or the bridge drives it
             head_held = head_mode == HEAD_STATIC and np.isnan(head_override[b]) and np.isnan(external_head[b])
+            # the base can still launch a relay (the head waits for the chain while it can)
+            relays_left = False
+            for i in range(r):
+                relays_left |= status[b, i] == GROUND or status[b, i] == ARMING
             # every slot on its own: command, onboard rules, physics sub-steps, centerline point
             # (slots do not interact within a step's motion, so this is the reference's order per slot)
             for j in range(n):
@@ -931,8 +938,9 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
                 else:
                     cmd = head_speed if j == 0 else _clip(action[b, j - 1], -1.0, 1.0) * prm[P_MAX_SPEED]
                     # 2. the onboard rules (rules.onboard_rules)
-                    cmd = _onboard_rules(cmd, j == 0, init[b, j, FRONT], init[b, j, BACK], est[b, j, FRONT],
-                                         est[b, j, BACK], unheard_s[b, j, FRONT], unheard_s[b, j, BACK], prm)
+                    cmd = _onboard_rules(cmd, j == 0, relays_left, init[b, j, FRONT], init[b, j, BACK],
+                                         est[b, j, FRONT], est[b, j, BACK], unheard_s[b, j, FRONT],
+                                         unheard_s[b, j, BACK], prm)
                     if j == 0 and head_held:
                         cmd = 0.0
                 if j == 0:

@@ -82,8 +82,16 @@ class RadioParams:
     rssi_too_close_db: float = 40.0
     #: a side not heard from for this long counts as lost, seconds
     link_timeout_s: float = 1.0
-    #: head override: the head stops advancing when its back link is within this of lost, dB
+    #: head override: the head backs off when its back link is within this of lost, dB
     head_stop_margin_db: float = 3.0
+    #: head override: the head backs off when its back link has been silent this long, s
+    #: (three control periods at 5 Hz: 0.8 % of the time with 20 % packet loss)
+    head_silence_s: float = 0.6
+    #: head override: while the base can still launch a relay, the head waits when its back
+    #: link is more than this above the take-off threshold, dB. It must exceed how much
+    #: weaker than its front link a balanced relay keeps its link to the base (the shipped
+    #: ppo's base lean, 1.2 dB), or the base's link never passes the threshold
+    head_wait_margin_db: float = 2.0
     # --- extensions beyond the paper (0 = off) ---
     #: extra loss per pair of walls crossed (corner loss), dB
     corner_loss_db: float = 0.0
@@ -192,7 +200,7 @@ class RadioParams:
                              f"got {limits.shown(self.shadowing)}")
         positive = ("control_dt_s", "d0_m", "alpha_los", "kalman_r_db2", "max_speed_mps",
                     "lipschitz_k_db_per_m", "max_accel_mps2", "shadowing_corr_m", "settle_time_scale_s",
-                    "sway_time_s")
+                    "sway_time_s", "head_silence_s")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"radio.{name}: must be > 0, got {getattr(self, name)!r}")
