@@ -138,10 +138,10 @@ def test_infos_hold_numbers_of_one_type_per_key_inf_where_undefined():
     """Every info value is a float, the same keys for every relay at every step."""
     from uchain_marl.envs.state import INFO_KEYS
 
-    env = uchain_v0.parallel_env(scenario="paper-explore", max_cycles=220)  # relay_1 leaves at ~200
+    env = uchain_v0.parallel_env(scenario="paper-explore", max_cycles=260)  # relay_1 joins at ~220
     _, info = env.reset(seed=2)
     seen_flying = False
-    for _ in range(219):
+    for _ in range(259):
         for agent in env.possible_agents:
             assert tuple(info[agent]) == INFO_KEYS
             assert all(type(v) is float for v in info[agent].values()), info[agent]
