@@ -169,6 +169,11 @@ def main() -> None:
                         help="comma-separated batch sizes")
     parser.add_argument("--threads", type=int, default=2,
                         help="threads of the multi-threaded rows (default 2)")
+    parser.add_argument("--dynamics", default="centerline,2d",
+                        help="comma-separated dynamics of the batched-core rows (default centerline,2d)")
+    parser.add_argument("--backends", default="numpy,numba",
+                        help="comma-separated backends of the 1-thread core rows (default numpy,numba)")
+    parser.add_argument("--no-env", action="store_true", help="skip the PettingZoo rows")
     parser.add_argument("--rounds", type=int, default=3,
                         help="timed windows per figure, alternating between simulators; the best counts "
                         "(default 3)")
@@ -176,6 +181,10 @@ def main() -> None:
     if args.rounds < 1 or args.seconds <= 0:
         parser.error("--rounds must be >= 1 and --seconds > 0")
     batches = [int(b) for b in args.batches.split(",")]
+    dynamics_modes = args.dynamics.split(",")
+    backends = args.backends.split(",")
+    if not set(dynamics_modes) <= {"centerline", "2d"} or not set(backends) <= {"numpy", "numba"}:
+        parser.error("--dynamics takes centerline and 2d, --backends numpy and numba")
     from uchain_marl.sim.fastpath import PARALLEL_MIN_BATCH
 
     load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
@@ -190,8 +199,8 @@ def main() -> None:
     for batch in batches:
         rows = {("vmas", 1): partial(bench_vmas, batch, args.seconds, 1),
                 ("vmas", t): partial(bench_vmas, batch, args.seconds, t)}
-        for dynamics in ("centerline", "2d"):
-            for backend, threads in [("numpy", 1), ("numba", 1)] + (
+        for dynamics in dynamics_modes:
+            for backend, threads in [(backend, 1) for backend in backends] + (
                     [("numba", t)] if t > 1 and batch >= PARALLEL_MIN_BATCH else []):
                 rows[(dynamics, backend, threads)] = partial(bench_core, args.scenario, batch, args.seconds,
                                                              dynamics, backend, threads)
@@ -205,19 +214,25 @@ def main() -> None:
             print(f"{'core ' + dynamics:18s} {batch:5d} {backend:>7s} {threads:7d} {_fmt(ours):>11s} "
                   f"{_fmt(vmas[0]):>11s} {_ratio(ours, vmas[0]):>7s} "
                   f"{_fmt(vmas[1]):>11s} {_ratio(ours, vmas[1]):>7s}")
+    if vmas_missing:
+        print("VMAS is not installed (pip install -e '.[bench]'): uchain figures only")
+    if not args.no_env:
+        _bench_envs(args.scenario, args.seconds, args.rounds)
+
+
+def _bench_envs(scenario: str, seconds: float, rounds: int) -> None:
+    """The PettingZoo rows: uchain_v0 against MPE2's simple_spread, one environment."""
     print(f"{'PettingZoo env':18s} {'':5s} {'backend':>7s} {'threads':>7s} {'uchain_v0':>11s} "
           f"{'MPE2':>11s} {'ratio':>7s}")
-    rows = {("mpe2",): partial(bench_mpe2, args.seconds)}
+    rows = {("mpe2",): partial(bench_mpe2, seconds)}
     for dynamics, backend in (("centerline", "numpy"), ("centerline", "numba"), ("2d", "numpy"),
                               ("2d", "numba")):
-        rows[(dynamics, backend)] = partial(bench_pettingzoo, args.scenario, args.seconds, dynamics, backend)
-    best = _best_of(rows, args.rounds)
+        rows[(dynamics, backend)] = partial(bench_pettingzoo, scenario, seconds, dynamics, backend)
+    best = _best_of(rows, rounds)
     mpe = best.pop(("mpe2",))
     for (dynamics, backend), ours in best.items():
         print(f"{'uchain_v0 ' + dynamics:18s} {1:5d} {backend:>7s} {1:7d} {_fmt(ours):>11s} "
               f"{_fmt(mpe):>11s} {_ratio(ours, mpe):>7s}")
-    if vmas_missing:
-        print("VMAS is not installed (pip install -e '.[bench]'): uchain figures only")
     if mpe is None:
         print("MPE2 is not installed (pip install -e '.[bench]'): uchain figures only")
 
