@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from uchain_marl.policies.registry import make_policy
-from uchain_marl.sim import core, fastpath
+from uchain_marl.sim import common, core, fastpath
 from uchain_marl.sim.core import ChainSim
 from uchain_marl.sim.scenario import load_scenario
 
@@ -192,14 +192,14 @@ def test_tof_rays_match_ray_cast_on_vertices_and_grazing_rays(name):
     cases = []
     for origin in origins:
         to_corners = np.arctan2(corners[:, 1] - origin[1], corners[:, 0] - origin[0])
-        aimed = (to_corners[:, None] - core.TOF_ANGLES_RAD).ravel()
-        parallel = (wall_headings[:, None] - core.TOF_ANGLES_RAD).ravel()
+        aimed = (to_corners[:, None] - common.TOF_ANGLES_RAD).ravel()
+        parallel = (wall_headings[:, None] - common.TOF_ANGLES_RAD).ravel()
         for heading in np.concatenate([aimed, parallel, rng.uniform(-np.pi, np.pi, 8)]):
             cases.append((origin, heading))
     xy = np.array([c[0] for c in cases])[None]
     yaw = np.array([c[1] for c in cases])[None]
-    angles = yaw[..., None] + core.TOF_ANGLES_RAD
-    expected = tunnels.ray_cast(xy, np.stack([np.cos(angles), np.sin(angles)], axis=-1), range_m)[0]
-    got = np.array([fastpath._tof_rays(tunnels.edges, 0, x, y, h, range_m) for (x, y), h in cases])
+    expected = tunnels.ray_cast(xy, common.tof_directions(np.cos(yaw), np.sin(yaw)), range_m)[0]
+    got = np.array([fastpath._tof_rays(tunnels.edges, 0, x, y, np.cos(h), np.sin(h), range_m)
+                    for (x, y), h in cases])
     assert np.array_equal(got, expected)
     assert (expected < range_m).any() and (expected == range_m).any()

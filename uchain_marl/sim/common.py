@@ -19,6 +19,8 @@ FRONT, BACK = 0, 1
 #: ToF sensor directions relative to the body x axis: NW, NE, SW, SE
 TOF_ANGLES_RAD = np.deg2rad([45.0, -45.0, 135.0, -135.0])
 NW, NE, SW, SE = 0, 1, 2, 3
+#: the ToF directions' cosines and sines in the body frame
+TOF_COS, TOF_SIN = np.cos(TOF_ANGLES_RAD), np.sin(TOF_ANGLES_RAD)
 
 # counter-based random streams (see rng.py); one id per use keeps them independent
 STREAM_MEAS_NOISE, STREAM_MEAS_LOSS, STREAM_FLOW, STREAM_TOF = 1, 2, 3, 4
@@ -46,3 +48,13 @@ class StepResult:
     connected: np.ndarray
     #: relays that joined the chain this step, (B, R)
     joined: np.ndarray
+
+
+def tof_directions(cos_yaw: np.ndarray, sin_yaw: np.ndarray) -> np.ndarray:
+    """The four ToF rays' unit directions in the world frame, (..., 4, 2), from the heading's
+    cosine and sine: the body-frame directions rotated by the heading. A rotation, not the
+    sine and cosine of heading + angle: the heading's pair is computed for the motion anyway,
+    so the rays cost four multiplications each instead of two more C library calls (the fast
+    path's kernels do the same operations on scalars)."""
+    c, s = np.asarray(cos_yaw)[..., None], np.asarray(sin_yaw)[..., None]
+    return np.stack([c * TOF_COS - s * TOF_SIN, s * TOF_COS + c * TOF_SIN], axis=-1)

@@ -51,8 +51,10 @@ from .common import (
     STREAM_MEAS_NOISE,
     STREAM_TOF,
     SW,
-    TOF_ANGLES_RAD,
+    TOF_COS,
+    TOF_SIN,
     StepResult,
+    tof_directions,
 )
 from .faults import FaultInjector
 from .kalman import kalman_step
@@ -459,8 +461,7 @@ class ChainSim:
 
     def _read_tof(self, counter: np.ndarray) -> None:
         prm = self.params
-        angles = self.yaw[..., None] + TOF_ANGLES_RAD
-        dirs = np.stack([np.cos(angles), np.sin(angles)], axis=-1)
+        dirs = tof_directions(np.cos(self.yaw), np.sin(self.yaw))
         dist = self.tunnels.ray_cast(self.xy, dirs, prm.tof_range_m)
         noise = crng.normal(self.keys, counter, STREAM_TOF, dist.shape[1:])
         dist = np.clip(dist + noise * prm.tof_noise_m, 0.0, prm.tof_range_m)
@@ -491,8 +492,8 @@ class ChainSim:
         # and across the body axis: facing a wall, the two front pushes add up to a
         # push back instead of cancelling sideways
         near = d < prm.wall_push_m
-        push_x = -(near * np.cos(TOF_ANGLES_RAD)).sum(-1) * prm.wall_push_speed_mps
-        push_y = -(near * np.sin(TOF_ANGLES_RAD)).sum(-1) * prm.wall_push_speed_mps
+        push_x = -(near * TOF_COS).sum(-1) * prm.wall_push_speed_mps
+        push_y = -(near * TOF_SIN).sum(-1) * prm.wall_push_speed_mps
         lateral = np.where(self.tof_ok, lateral + push_y, 0.0)
         push_x = np.where(self.tof_ok, push_x, 0.0)
         yaw = np.where(self.tof_ok, yaw, 0.0)

@@ -28,9 +28,10 @@ advance and radio kernels (numpy's own float64 log10 and log1p are the C library
 scalar routines on AVX2 machines, 12-18 ns per
 element, and SVML on AVX-512 ones, which round differently). The Box-Muller cosine
 is rng.cos_2pi, a polynomial of additions and multiplications (the C library's
-scalar cos cost about a fifth of a step). ``sin`` and ``cos`` of the 2-D headings and
-ToF rays are the C library's, which is what numpy's float64 sin/cos compute on x86-64
-(tests/sim/test_fastpath.py would show a machine where they do not).
+scalar cos cost about a fifth of a step). ``sin`` and ``cos`` of the 2-D headings are
+the C library's, which is what numpy's float64 sin/cos compute on x86-64
+(tests/sim/test_fastpath.py would show a machine where they do not); the ToF rays'
+directions are that pair rotated (common.tof_directions), four multiplications a ray.
 The link pass tests the polygon edges (as padded columns, edge_columns) without
 branches: against a whole block of links when all environments share one tunnel
 (_block_crossings, links on SIMD lanes), one link at a time over its tunnel's columns
@@ -72,7 +73,8 @@ from .common import (
     STREAM_MEAS_NOISE,
     STREAM_TOF,
     SW,
-    TOF_ANGLES_RAD,
+    TOF_COS,
+    TOF_SIN,
     StepResult,
 )
 from .observation import (
@@ -152,9 +154,8 @@ _INV_LN10, _LOG10_2_HI, _LOG10_2_LO = crng.INV_LN10, crng.LOG10_2_HI, crng.LOG10
 #: a float64's fraction bits, and the exponent field of [0.5, 1)
 _FRACTION_BITS = np.uint64(0x000FFFFFFFFFFFFF)
 _HALF_EXPONENT_BITS = np.uint64(1022 << 52)
-#: the ToF rays' body-frame directions, as ChainSim._centering computes them
-_TOF_COS = np.cos(TOF_ANGLES_RAD)
-_TOF_SIN = np.sin(TOF_ANGLES_RAD)
+#: the ToF rays' body-frame directions (common.tof_directions, ChainSim._centering)
+_TOF_COS, _TOF_SIN = TOF_COS, TOF_SIN
 #: the far end of TunnelBatch.inside's parity ray, relative to the point, metres
 _INSIDE_RAY_X_M = INSIDE_RAY_DIRECTION[0] * INSIDE_RAY_LENGTH_M
 _INSIDE_RAY_Y_M = INSIDE_RAY_DIRECTION[1] * INSIDE_RAY_LENGTH_M
@@ -566,13 +567,19 @@ def _centering(nw, ne, sw, se, tof_on, prm):
 
 
 @inline_kernel
-def _tof_rays(edges, g, ox, oy, heading, max_range_m):
-    """TunnelBatch.ray_cast of a drone's four ToF rays: the distances to the first wall,
-    capped. Edge by edge, the ray-independent terms computed once."""
-    dir_x = (math.cos(heading + TOF_ANGLES_RAD[0]), math.cos(heading + TOF_ANGLES_RAD[1]),
-             math.cos(heading + TOF_ANGLES_RAD[2]), math.cos(heading + TOF_ANGLES_RAD[3]))
-    dir_y = (math.sin(heading + TOF_ANGLES_RAD[0]), math.sin(heading + TOF_ANGLES_RAD[1]),
-             math.sin(heading + TOF_ANGLES_RAD[2]), math.sin(heading + TOF_ANGLES_RAD[3]))
+def _tof_direction(cos_yaw, sin_yaw, k):
+    """common.tof_directions of ray k: its world direction (x, y)."""
+    return cos_yaw * _TOF_COS[k] - sin_yaw * _TOF_SIN[k], sin_yaw * _TOF_COS[k] + cos_yaw * _TOF_SIN[k]
+
+
+@inline_kernel
+def _tof_rays(edges, g, ox, oy, cos_yaw, sin_yaw, max_range_m):
+    """TunnelBatch.ray_cast of a drone's four ToF rays (common.tof_directions of the heading's
+    cosine and sine): the distances to the first wall, capped. Edge by edge, the
+    ray-independent terms computed once."""
+    (x0, y0), (x1, y1) = _tof_direction(cos_yaw, sin_yaw, 0), _tof_direction(cos_yaw, sin_yaw, 1)
+    (x2, y2), (x3, y3) = _tof_direction(cos_yaw, sin_yaw, 2), _tof_direction(cos_yaw, sin_yaw, 3)
+    dir_x, dir_y = (x0, x1, x2, x3), (y0, y1, y2, y3)
     # four scalars, not a list (which numba would allocate)
     near_nw, near_ne, near_sw, near_se = np.inf, np.inf, np.inf, np.inf
     for e in range(edges.shape[1]):
@@ -712,15 +719,14 @@ def _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, to
         x, y = tx, ty
         if not (_same_bits(x, cached_x) and _same_bits(y, cached_y) and _same_bits(heading, cached_heading)):
             seg, pos = _project(seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, g, x, y)
-            ray_nw, ray_ne, ray_sw, ray_se = _tof_rays(edges, g, x, y, heading, prm[P_TOF_RANGE])
+            ray_nw, ray_ne, ray_sw, ray_se = _tof_rays(edges, g, x, y, c, sn, prm[P_TOF_RANGE])
             cached_x, cached_y, cached_heading = x, y, heading
         along_speed = moved_x * seg_cos[g, seg] + moved_y * seg_sin[g, seg]
         if not moving and sub < substeps - 1:
             continue  # only the last sub-step's readings outlive the step
         rays = (ray_nw, ray_ne, ray_sw, ray_se)
         for k in range(4):
-            noise = _box_muller(tof_noise[0, b, sub, 4 * j + k], tof_noise[1, b, sub, 4 * j + k])
-            dist = _clip(rays[k] + noise * prm[P_TOF_NOISE], 0.0, prm[P_TOF_RANGE])
+            dist = _clip(rays[k] + tof_noise[b, sub, 4 * j + k] * prm[P_TOF_NOISE], 0.0, prm[P_TOF_RANGE])
             # a failed sensor deck reads its maximum range on every ray
             tof[b, j, k] = dist if tof_on else prm[P_TOF_RANGE]
     xy[b, j, 0], xy[b, j, 1], yaw[b, j] = x, y, heading
@@ -1477,7 +1483,8 @@ class FastPath:
         #: environments; see _block_draws)
         self._scratch = (np.empty((b, n - 1)), np.empty((b, n - 1)), np.empty((b, n - 1)),
                          np.empty((3 * n - 3, b)), np.empty((3 * n - 3, b)))
-        #: the ToF noise's 1 - u1 (then its log) and phases, per sub-step (2-D only)
+        #: the ToF noise's 1 - u1 and phases (then its normals, over the phases), per sub-step
+        #: (2-D only)
         self._tof_noise = np.empty((2, b, self.substeps, 4 * n) if self.two_d else (2, 1, 1, 1))
         #: the exponents of the logarithm passes (ln_into, log10_into), as long as the largest
         self._exponents = np.empty(max(self._scratch[3].size, self._tof_noise[0].size))
@@ -1524,9 +1531,11 @@ class FastPath:
         tof_noise = self._tof_noise
         if self.two_d:
             _tof_draws(sim.keys, sim.step_count, self.substeps, n, tof_noise)
-            ln_into(tof_noise[0].reshape(-1), self._exponents[:tof_noise[0].size])
+            # in place: tof_noise[1] holds the normals (on SIMD lanes, as the radio's)
+            normals_into(tof_noise[0].reshape(-1), tof_noise[1].reshape(-1),
+                         self._exponents[:tof_noise[0].size])
         args = (self.slots, action, self._advance_state(sim), geometry, self.prm, self.config, ratio,
-                ten_alpha, wall_db, one_minus_u1, phase, tof_noise, joined)
+                ten_alpha, wall_db, one_minus_u1, phase, tof_noise[1], joined)
         if parallel:
             _advance_parallel(*args)
         elif self.two_d:
