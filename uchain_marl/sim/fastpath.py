@@ -678,9 +678,10 @@ def _project(seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, g, x, y)
 
 @inline_kernel
 def _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, tof_on, limit, tof_noise,
-            seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, seg_cos, seg_sin, edges, prm):
+            tof_at, seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, seg_cos, seg_sin, edges, prm):
     """ChainSim._physics' 2-D branch for slot j, every sub-step (a slot's flight only
-    reads its own state), with the wall slide, the projection and the ToF readings."""
+    reads its own state), with the wall slide, the projection and the ToF readings (their
+    noise from tof_noise[b, tof_at:], laid out by tof_normals)."""
     sub_dt, max_dv, max_lateral = prm[P_SUB_DT], prm[P_MAX_DV], prm[P_MAX_LATERAL]
     x, y, heading = xy[b, j, 0], xy[b, j, 1], yaw[b, j]
     vx, vy = v_body[b, j, 0], v_body[b, j, 1]
@@ -726,7 +727,8 @@ def _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, to
             continue  # only the last sub-step's readings outlive the step
         rays = (ray_nw, ray_ne, ray_sw, ray_se)
         for k in range(4):
-            dist = _clip(rays[k] + tof_noise[b, sub, 4 * j + k] * prm[P_TOF_NOISE], 0.0, prm[P_TOF_RANGE])
+            noise = tof_noise[b, tof_at + 4 * (sub if moving else 0) + k]
+            dist = _clip(rays[k] + noise * prm[P_TOF_NOISE], 0.0, prm[P_TOF_RANGE])
             # a failed sensor deck reads its maximum range on every ray
             tof[b, j, k] = dist if tof_on else prm[P_TOF_RANGE]
     xy[b, j, 0], xy[b, j, 1], yaw[b, j] = x, y, heading
@@ -734,18 +736,36 @@ def _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, to
     v_along[b, j], s[b, j] = along_speed, pos
 
 
+@inline_kernel
+def _moves(status, b, j, n):
+    """Whether slot j of environment b flies this step: the head and the flying relays."""
+    return j == 0 or (j < n - 1 and status[b, j - 1] == FLYING)
+
+
 @kernel
-def _tof_draws(keys, step_count, substeps, n_slots, out):
-    """The uniforms of this step's ToF noise (rng.normal, stream STREAM_TOF, counted per
-    sub-step): out[0] = 1 - u1 (exact), out[1] = u2, (B, sub-steps, 4 slots) each."""
+def tof_normals(keys, step_count, substeps, status, one_minus_u1, normals, exponent):
+    """This step's ToF noise (rng.normal, stream STREAM_TOF, counted per sub-step, element
+    4 slot + ray), only where a reading uses it: every sub-step's of a drone that moves, the
+    last sub-step's of one that does not (_fly_2d reads no other). Row b of ``normals``
+    (B, 4 sub-steps slots) gets environment b's slot by slot, a moving slot's sub-step by
+    sub-step, four rays each; one_minus_u1 (the same shape) and exponent (a row's length)
+    are scratch. Each row's uniforms are drawn, then made normals on SIMD lanes
+    (_normals_range)."""
+    n = status.shape[1] + 2
+    bases = np.empty((2, substeps), dtype=np.uint64)
     for b in range(keys.shape[0]):
         for sub in range(substeps):
             counter = step_count[b] * MAX_SUBSTEPS + sub + 1
-            base1 = stream_base(keys[b], counter, _NORMAL_BASE + 2 * STREAM_TOF)
-            base2 = stream_base(keys[b], counter, _NORMAL_BASE + 2 * STREAM_TOF + 1)
-            for e in range(4 * n_slots):
-                out[0, b, sub, e] = 1.0 - uniform_at(base1, e)
-                out[1, b, sub, e] = uniform_at(base2, e)
+            bases[0, sub] = stream_base(keys[b], counter, _NORMAL_BASE + 2 * STREAM_TOF)
+            bases[1, sub] = stream_base(keys[b], counter, _NORMAL_BASE + 2 * STREAM_TOF + 1)
+        count = 0
+        for j in range(n):
+            for sub in range(0 if _moves(status, b, j, n) else substeps - 1, substeps):
+                for k in range(4):
+                    one_minus_u1[b, count + k] = 1.0 - uniform_at(bases[0, sub], 4 * j + k)
+                    normals[b, count + k] = uniform_at(bases[1, sub], 4 * j + k)
+                count += 4
+        _normals_range(one_minus_u1[b], normals[b], exponent, count)
 
 
 @inline_kernel
@@ -930,8 +950,9 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
             head_held = head_mode == HEAD_STATIC and np.isnan(head_override[b]) and np.isnan(external_head[b])
             # every slot on its own: command, onboard rules, physics sub-steps, centerline point
             # (slots do not interact within a step's motion, so this is the reference's order per slot)
+            tof_at = 0  # where slot j's ToF noise starts in tof_noise[b] (tof_normals)
             for j in range(n):
-                moving = j == 0 or (j < n - 1 and status[b, j - 1] == FLYING)
+                moving = _moves(status, b, j, n)
                 if not moving:
                     cmd = 0.0  # whatever the rules say (a pure function, so not evaluated)
                 else:
@@ -948,8 +969,9 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
                 if two_d:
                     # 3. physics sub-steps in the plane, with the ToF centering
                     _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, tof_ok[b, j],
-                            speed_limit[b, j], tof_noise, seg_start, seg_tangent, seg_length, seg_mask, cum_s,
-                            nseg, seg_cos, seg_sin, edges, prm)
+                            speed_limit[b, j], tof_noise, tof_at, seg_start, seg_tangent, seg_length,
+                            seg_mask, cum_s, nseg, seg_cos, seg_sin, edges, prm)
+                    tof_at += 4 * (substeps if moving else 1)
                     continue
                 # 3. the centerline physics of the chunk's slots in one pass, below (the base never moves)
                 lane = (b - chunk) * n + j
@@ -1270,7 +1292,12 @@ def normals_into(one_minus_u1, u2, exponent):
     A serial call of its own, in the parallel path too: inlined into the radio kernel, or
     spread over numba's thread pool, it makes a step slower (by about 150 and 50 us at
     1,024 environments on two cores)."""
-    n = u2.shape[0]
+    _normals_range(one_minus_u1, u2, exponent, u2.shape[0])
+
+
+@inline_kernel
+def _normals_range(one_minus_u1, u2, exponent, n):
+    """normals_into of the first n elements."""
     _split_range(one_minus_u1, exponent, 0, n)
     for i in range(n):
         u2[i] = _box_muller(_ln_of(one_minus_u1[i], exponent[i]), u2[i])
@@ -1483,11 +1510,12 @@ class FastPath:
         #: environments; see _block_draws)
         self._scratch = (np.empty((b, n - 1)), np.empty((b, n - 1)), np.empty((b, n - 1)),
                          np.empty((3 * n - 3, b)), np.empty((3 * n - 3, b)))
-        #: the ToF noise's 1 - u1 and phases (then its normals, over the phases), per sub-step
-        #: (2-D only)
-        self._tof_noise = np.empty((2, b, self.substeps, 4 * n) if self.two_d else (2, 1, 1, 1))
-        #: the exponents of the logarithm passes (ln_into, log10_into), as long as the largest
-        self._exponents = np.empty(max(self._scratch[3].size, self._tof_noise[0].size))
+        #: the ToF noise's 1 - u1 and normals, per environment as many as it reads (2-D only,
+        #: see tof_normals)
+        self._tof_noise = np.empty((2, b, 4 * self.substeps * n) if self.two_d else (2, 1, 1))
+        #: the exponents of the logarithm passes (ln_into, log10_into, tof_normals), as long as
+        #: the largest
+        self._exponents = np.empty(max(self._scratch[3].size, self._tof_noise.shape[2]))
         #: threads that step a batch of at least PARALLEL_MIN_BATCH environments
         self.threads = _threads_from_env()
 
@@ -1530,10 +1558,8 @@ class FastPath:
         joined = np.empty((b, n - 2), dtype=bool)
         tof_noise = self._tof_noise
         if self.two_d:
-            _tof_draws(sim.keys, sim.step_count, self.substeps, n, tof_noise)
-            # in place: tof_noise[1] holds the normals (on SIMD lanes, as the radio's)
-            normals_into(tof_noise[0].reshape(-1), tof_noise[1].reshape(-1),
-                         self._exponents[:tof_noise[0].size])
+            tof_normals(sim.keys, sim.step_count, self.substeps, sim.status, tof_noise[0], tof_noise[1],
+                        self._exponents)
         args = (self.slots, action, self._advance_state(sim), geometry, self.prm, self.config, ratio,
                 ten_alpha, wall_db, one_minus_u1, phase, tof_noise[1], joined)
         if parallel:
