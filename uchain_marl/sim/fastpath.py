@@ -680,18 +680,17 @@ def _project(seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, g, x, y)
 def _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, tof_on, limit, tof_noise,
             tof_at, seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, seg_cos, seg_sin, edges, prm):
     """ChainSim._physics' 2-D branch for slot j, every sub-step (a slot's flight only
-    reads its own state), with the wall slide, the projection and the ToF readings (their
-    noise from tof_noise[b, tof_at:], laid out by tof_normals)."""
+    reads its own state), with the wall slide and the ToF readings (their noise from
+    tof_noise[b, tof_at:], laid out by tof_normals), then the projection."""
     sub_dt, max_dv, max_lateral = prm[P_SUB_DT], prm[P_MAX_DV], prm[P_MAX_LATERAL]
     x, y, heading = xy[b, j, 0], xy[b, j, 1], yaw[b, j]
     vx, vy = v_body[b, j, 0], v_body[b, j, 1]
-    along_speed, pos = v_along[b, j], s[b, j]
-    # the projection and the noiseless ray casts are functions of the position and heading
-    # alone: a drone that has not moved since the last sub-step (one on the ground, the
-    # base) reuses them (NaN: nothing cached yet)
+    # the noiseless ray casts are functions of the position and heading alone: a drone
+    # that has not moved since the last sub-step (one on the ground, the base) reuses them
+    # (NaN: nothing cached yet)
     cached_x, cached_y, cached_heading = np.nan, np.nan, np.nan
-    seg, ray_nw, ray_ne, ray_sw, ray_se = 0, 0.0, 0.0, 0.0, 0.0
-    trig_heading, c, sn = np.nan, 0.0, 0.0
+    ray_nw, ray_ne, ray_sw, ray_se = 0.0, 0.0, 0.0, 0.0
+    trig_heading, c, sn, moved_x, moved_y = np.nan, 0.0, 0.0, 0.0, 0.0
     for sub in range(substeps):
         # a drone that does not move ignores its centering (its speeds are zeroed, its
         # yaw rate unused), so neither that nor its sub-step ToF readings are computed
@@ -719,10 +718,8 @@ def _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, to
         vx, vy = c * moved_x + sn * moved_y, -sn * moved_x + c * moved_y
         x, y = tx, ty
         if not (_same_bits(x, cached_x) and _same_bits(y, cached_y) and _same_bits(heading, cached_heading)):
-            seg, pos = _project(seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, g, x, y)
             ray_nw, ray_ne, ray_sw, ray_se = _tof_rays(edges, g, x, y, c, sn, prm[P_TOF_RANGE])
             cached_x, cached_y, cached_heading = x, y, heading
-        along_speed = moved_x * seg_cos[g, seg] + moved_y * seg_sin[g, seg]
         if not moving and sub < substeps - 1:
             continue  # only the last sub-step's readings outlive the step
         rays = (ray_nw, ray_ne, ray_sw, ray_se)
@@ -731,9 +728,12 @@ def _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, to
             dist = _clip(rays[k] + noise * prm[P_TOF_NOISE], 0.0, prm[P_TOF_RANGE])
             # a failed sensor deck reads its maximum range on every ray
             tof[b, j, k] = dist if tof_on else prm[P_TOF_RANGE]
+    # the sub-steps read neither the abscissa nor the speed along the centerline: the last
+    # sub-step's (physics_substeps >= 1) are the ones the step keeps
+    seg, s[b, j] = _project(seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, g, x, y)
+    v_along[b, j] = moved_x * seg_cos[g, seg] + moved_y * seg_sin[g, seg]
     xy[b, j, 0], xy[b, j, 1], yaw[b, j] = x, y, heading
     v_body[b, j, 0], v_body[b, j, 1] = vx, vy
-    v_along[b, j], s[b, j] = along_speed, pos
 
 
 @inline_kernel
