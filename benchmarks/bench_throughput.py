@@ -161,7 +161,7 @@ def _ratio(ours: float, theirs: float | None) -> str:
     return f"{ours / theirs:6.1f}x" if theirs else "    -"
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=3.0, help="timed seconds per figure")
     parser.add_argument("--scenario", default="paper-explore", help="uchain scenario (default paper-explore)")
@@ -177,7 +177,7 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3,
                         help="timed windows per figure, alternating between simulators; the best counts "
                         "(default 3)")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.rounds < 1 or args.seconds <= 0:
         parser.error("--rounds must be >= 1 and --seconds > 0")
     batches = [int(b) for b in args.batches.split(",")]

@@ -29,3 +29,10 @@ def test_mpe2_spread_is_found_when_installed():
 def test_mpe2_spread_is_none_without_mpe2(monkeypatch):
     monkeypatch.setitem(sys.modules, "mpe2", None)  # import mpe2 raises ImportError
     assert _load().mpe2_simple_spread() is None
+
+
+def test_throughput_refuses_unknown_dynamics_and_backends():
+    for args in (["--dynamics", "3d"], ["--backends", "cupy"]):
+        with pytest.raises(SystemExit) as exc:
+            _load().main(args)
+        assert exc.value.code == 2
