@@ -127,14 +127,25 @@ def test_ln_and_log10_of_special_inputs_are_numpys():
         np.testing.assert_array_equal(crng.log10(special), np.log10(special))
 
 
-def test_ln_and_log10_of_the_fast_path_are_bit_identical_to_numpys():
+def test_log10_of_the_fast_path_is_bit_identical_to_numpys():
     x = np.concatenate([_log_inputs(), [0.0, -0.0, -2.5, -np.inf, np.inf, np.nan, 1e-310, 5e-324]])
     with np.errstate(divide="ignore", invalid="ignore"):
-        for kernel, reference in ((fastpath.ln_into, crng.ln), (fastpath.log10_into, crng.log10)):
-            got = x.copy()
-            kernel(got, np.empty_like(got))
-            want = reference(x)
-            # bits, where the value is a number (a nan's sign and payload are the C library's)
-            np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
-            number = ~np.isnan(want)
-            np.testing.assert_array_equal(got[number].view(np.uint64), want[number].view(np.uint64))
+        got = x.copy()
+        fastpath.log10_into(got, np.empty_like(got))
+        want = crng.log10(x)
+        # bits, where the value is a number (a nan's sign and payload are the C library's)
+        np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+        number = ~np.isnan(want)
+        np.testing.assert_array_equal(got[number].view(np.uint64), want[number].view(np.uint64))
+
+
+def test_normals_of_the_fast_path_are_bit_identical_to_numpys():
+    """normals_into (rng.ln's logarithm and Box-Muller on SIMD lanes) is rng.normal's formula."""
+    rng = np.random.default_rng(3)
+    # uniforms as rng.uniform makes them: multiples of 2^-53 in [0, 1)
+    u1, u2 = (rng.integers(0, 1 << 53, 4099).astype(np.float64) * 2.0**-53 for _ in range(2))
+    u1[:2] = 0.0, 1.0 - 2.0**-53  # the ends: ln(1) and ln(2^-53)
+    got_ln, got = 1.0 - u1, u2.copy()
+    fastpath.normals_into(got_ln, got, np.empty_like(got))
+    want = np.sqrt(-2.0 * crng.ln(1.0 - u1)) * crng.cos_2pi(u2)
+    np.testing.assert_array_equal(got.view(np.uint64), want.view(np.uint64))

@@ -23,10 +23,10 @@ arrays the kernels read (status, blackouts, sensor flags, loss, speed limits).
 Floating point: the result is bit-identical to the reference: the same IEEE
 operation in the same order. The logarithms (the RSSI's log10, Box-Muller's log) are
 rng.ln and rng.log10, fdlibm's algorithm from additions, multiplications and one
-division, which the kernels ln_into and log10_into run on SIMD lanes between the
-advance and radio kernels (numpy's own float64 log10 and log1p are the C library's
-scalar routines on AVX2 machines, 12-18 ns per
-element, and SVML on AVX-512 ones, which round differently). The Box-Muller cosine
+division, which the kernels log10_into, normals_into and tof_normals run on SIMD lanes
+around the advance and radio kernels (numpy's own float64 log10 and log1p are the C
+library's scalar routines on AVX2 machines, 12-18 ns per element, and SVML on AVX-512
+ones, which round differently). The Box-Muller cosine
 is rng.cos_2pi, a polynomial of additions and multiplications (the C library's
 scalar cos cost about a fifth of a step). ``sin`` and ``cos`` of the 2-D headings are
 the C library's, which is what numpy's float64 sin/cos compute on x86-64
@@ -1026,7 +1026,7 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
                 launches[b] += 1
                 since_launch[b] = 0.0
             # 5. the step's normal draws (rng.normal): the streams' words and the uniforms with
-            # the block's links (_block_draws), their logarithm after the kernel (ln_into)
+            # the block's links (_block_draws), their logarithm after the kernel (normals_into)
             # 6. chain neighbours (a changed neighbour restarts that side's filters)
             front = 0
             for j in range(n):
@@ -1242,30 +1242,18 @@ def _log10_of(m, e):
     return (k * _LOG10_2_LO + _INV_LN10 * (f - (half_f2 - s_r))) + k * _LOG10_2_HI
 
 
-@inline_kernel
-def _log_pass(x, exponent, base10):
-    """rng.log10 (base10) or rng.ln of x in place; ``base10`` is a constant in each caller."""
+@kernel
+def log10_into(x, exponent):
+    """x = rng.log10(x) in place, flat arrays (exponent: scratch of x's size), bit-identical."""
     n = x.shape[0]
     specials = _split_range(x, exponent, 0, n)
     for i in range(n):
         e = exponent[i]
-        value = _log10_of(x[i], e) if base10 else _ln_of(x[i], e)
+        value = _log10_of(x[i], e)
         x[i] = x[i] if np.isnan(e) else value
     for i in range(n if specials else 0):
         if np.isnan(exponent[i]):  # the special inputs, as they were (_split_range)
-            x[i] = math.log10(x[i]) if base10 else math.log(x[i])
-
-
-@kernel
-def ln_into(x, exponent):
-    """x = rng.ln(x) in place, flat arrays (exponent: scratch of x's size), bit-identical."""
-    _log_pass(x, exponent, False)
-
-
-@kernel
-def log10_into(x, exponent):
-    """x = rng.log10(x) in place, flat arrays (exponent: scratch of x's size), bit-identical."""
-    _log_pass(x, exponent, True)
+            x[i] = math.log10(x[i])
 
 
 @inline_kernel
@@ -1513,7 +1501,7 @@ class FastPath:
         #: the ToF noise's 1 - u1 and normals, per environment as many as it reads (2-D only,
         #: see tof_normals)
         self._tof_noise = np.empty((2, b, 4 * self.substeps * n) if self.two_d else (2, 1, 1))
-        #: the exponents of the logarithm passes (ln_into, log10_into, tof_normals), as long as
+        #: the exponents of the logarithm passes (log10_into, normals_into, tof_normals), as long as
         #: the largest
         self._exponents = np.empty(max(self._scratch[3].size, self._tof_noise.shape[2]))
         #: threads that step a batch of at least PARALLEL_MIN_BATCH environments
