@@ -23,14 +23,15 @@ arrays the kernels read (status, blackouts, sensor flags, loss, speed limits).
 Floating point: the result is bit-identical to the reference: the same IEEE
 operation in the same order. The logarithms (the RSSI's log10, Box-Muller's log) are
 rng.ln and rng.log10, fdlibm's algorithm from additions, multiplications and one
-division, which the kernels ln_into and log10_into run on SIMD lanes between the
-advance and radio kernels (numpy's own float64 log10 and log1p are the C library's
-scalar routines on AVX2 machines, 12-18 ns per
-element, and SVML on AVX-512 ones, which round differently). The Box-Muller cosine
+division, which the kernels log10_into, normals_into and tof_normals run on SIMD lanes
+around the advance and radio kernels (numpy's own float64 log10 and log1p are the C
+library's scalar routines on AVX2 machines, 12-18 ns per element, and SVML on AVX-512
+ones, which round differently). The Box-Muller cosine
 is rng.cos_2pi, a polynomial of additions and multiplications (the C library's
-scalar cos cost about a fifth of a step). ``sin`` and ``cos`` of the 2-D headings and
-ToF rays are the C library's, which is what numpy's float64 sin/cos compute on x86-64
-(tests/sim/test_fastpath.py would show a machine where they do not).
+scalar cos cost about a fifth of a step). ``sin`` and ``cos`` of the 2-D headings are
+the C library's, which is what numpy's float64 sin/cos compute on x86-64
+(tests/sim/test_fastpath.py would show a machine where they do not); the ToF rays'
+directions are that pair rotated (common.tof_directions), four multiplications a ray.
 The link pass tests the polygon edges (as padded columns, edge_columns) without
 branches: against a whole block of links when all environments share one tunnel
 (_block_crossings, links on SIMD lanes), one link at a time over its tunnel's columns
@@ -73,7 +74,8 @@ from .common import (
     STREAM_MEAS_NOISE,
     STREAM_TOF,
     SW,
-    TOF_ANGLES_RAD,
+    TOF_COS,
+    TOF_SIN,
     StepResult,
 )
 from .observation import (
@@ -155,9 +157,8 @@ _INV_LN10, _LOG10_2_HI, _LOG10_2_LO = crng.INV_LN10, crng.LOG10_2_HI, crng.LOG10
 #: a float64's fraction bits, and the exponent field of [0.5, 1)
 _FRACTION_BITS = np.uint64(0x000FFFFFFFFFFFFF)
 _HALF_EXPONENT_BITS = np.uint64(1022 << 52)
-#: the ToF rays' body-frame directions, as ChainSim._centering computes them
-_TOF_COS = np.cos(TOF_ANGLES_RAD)
-_TOF_SIN = np.sin(TOF_ANGLES_RAD)
+#: the ToF rays' body-frame directions (common.tof_directions, ChainSim._centering)
+_TOF_COS, _TOF_SIN = TOF_COS, TOF_SIN
 #: the far end of TunnelBatch.inside's parity ray, relative to the point, metres
 _INSIDE_RAY_X_M = INSIDE_RAY_DIRECTION[0] * INSIDE_RAY_LENGTH_M
 _INSIDE_RAY_Y_M = INSIDE_RAY_DIRECTION[1] * INSIDE_RAY_LENGTH_M
@@ -573,13 +574,19 @@ def _centering(nw, ne, sw, se, tof_on, prm):
 
 
 @inline_kernel
-def _tof_rays(edges, g, ox, oy, heading, max_range_m):
-    """TunnelBatch.ray_cast of a drone's four ToF rays: the distances to the first wall,
-    capped. Edge by edge, the ray-independent terms computed once."""
-    dir_x = (math.cos(heading + TOF_ANGLES_RAD[0]), math.cos(heading + TOF_ANGLES_RAD[1]),
-             math.cos(heading + TOF_ANGLES_RAD[2]), math.cos(heading + TOF_ANGLES_RAD[3]))
-    dir_y = (math.sin(heading + TOF_ANGLES_RAD[0]), math.sin(heading + TOF_ANGLES_RAD[1]),
-             math.sin(heading + TOF_ANGLES_RAD[2]), math.sin(heading + TOF_ANGLES_RAD[3]))
+def _tof_direction(cos_yaw, sin_yaw, k):
+    """common.tof_directions of ray k: its world direction (x, y)."""
+    return cos_yaw * _TOF_COS[k] - sin_yaw * _TOF_SIN[k], sin_yaw * _TOF_COS[k] + cos_yaw * _TOF_SIN[k]
+
+
+@inline_kernel
+def _tof_rays(edges, g, ox, oy, cos_yaw, sin_yaw, max_range_m):
+    """TunnelBatch.ray_cast of a drone's four ToF rays (common.tof_directions of the heading's
+    cosine and sine): the distances to the first wall, capped. Edge by edge, the
+    ray-independent terms computed once."""
+    (x0, y0), (x1, y1) = _tof_direction(cos_yaw, sin_yaw, 0), _tof_direction(cos_yaw, sin_yaw, 1)
+    (x2, y2), (x3, y3) = _tof_direction(cos_yaw, sin_yaw, 2), _tof_direction(cos_yaw, sin_yaw, 3)
+    dir_x, dir_y = (x0, x1, x2, x3), (y0, y1, y2, y3)
     # four scalars, not a list (which numba would allocate)
     near_nw, near_ne, near_sw, near_se = np.inf, np.inf, np.inf, np.inf
     for e in range(edges.shape[1]):
@@ -678,19 +685,19 @@ def _project(seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, g, x, y)
 
 @inline_kernel
 def _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, tof_on, limit, tof_noise,
-            seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, seg_cos, seg_sin, edges, prm):
+            tof_at, seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, seg_cos, seg_sin, edges, prm):
     """ChainSim._physics' 2-D branch for slot j, every sub-step (a slot's flight only
-    reads its own state), with the wall slide, the projection and the ToF readings."""
+    reads its own state), with the wall slide and the ToF readings (their noise from
+    tof_noise[b, tof_at:], laid out by tof_normals), then the projection."""
     sub_dt, max_dv, max_lateral = prm[P_SUB_DT], prm[P_MAX_DV], prm[P_MAX_LATERAL]
     x, y, heading = xy[b, j, 0], xy[b, j, 1], yaw[b, j]
     vx, vy = v_body[b, j, 0], v_body[b, j, 1]
-    along_speed, pos = v_along[b, j], s[b, j]
-    # the projection and the noiseless ray casts are functions of the position and heading
-    # alone: a drone that has not moved since the last sub-step (one on the ground, the
-    # base) reuses them (NaN: nothing cached yet)
+    # the noiseless ray casts are functions of the position and heading alone: a drone
+    # that has not moved since the last sub-step (one on the ground, the base) reuses them
+    # (NaN: nothing cached yet)
     cached_x, cached_y, cached_heading = np.nan, np.nan, np.nan
-    seg, ray_nw, ray_ne, ray_sw, ray_se = 0, 0.0, 0.0, 0.0, 0.0
-    trig_heading, c, sn = np.nan, 0.0, 0.0
+    ray_nw, ray_ne, ray_sw, ray_se = 0.0, 0.0, 0.0, 0.0
+    trig_heading, c, sn, moved_x, moved_y = np.nan, 0.0, 0.0, 0.0, 0.0
     for sub in range(substeps):
         # a drone that does not move ignores its centering (its speeds are zeroed, its
         # yaw rate unused), so neither that nor its sub-step ToF readings are computed
@@ -718,35 +725,54 @@ def _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, to
         vx, vy = c * moved_x + sn * moved_y, -sn * moved_x + c * moved_y
         x, y = tx, ty
         if not (_same_bits(x, cached_x) and _same_bits(y, cached_y) and _same_bits(heading, cached_heading)):
-            seg, pos = _project(seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, g, x, y)
-            ray_nw, ray_ne, ray_sw, ray_se = _tof_rays(edges, g, x, y, heading, prm[P_TOF_RANGE])
+            ray_nw, ray_ne, ray_sw, ray_se = _tof_rays(edges, g, x, y, c, sn, prm[P_TOF_RANGE])
             cached_x, cached_y, cached_heading = x, y, heading
-        along_speed = moved_x * seg_cos[g, seg] + moved_y * seg_sin[g, seg]
         if not moving and sub < substeps - 1:
             continue  # only the last sub-step's readings outlive the step
         rays = (ray_nw, ray_ne, ray_sw, ray_se)
         for k in range(4):
-            noise = _box_muller(tof_noise[0, b, sub, 4 * j + k], tof_noise[1, b, sub, 4 * j + k])
+            noise = tof_noise[b, tof_at + 4 * (sub if moving else 0) + k]
             dist = _clip(rays[k] + noise * prm[P_TOF_NOISE], 0.0, prm[P_TOF_RANGE])
             # a failed sensor deck reads its maximum range on every ray
             tof[b, j, k] = dist if tof_on else prm[P_TOF_RANGE]
+    # the sub-steps read neither the abscissa nor the speed along the centerline: the last
+    # sub-step's (physics_substeps >= 1) are the ones the step keeps
+    seg, s[b, j] = _project(seg_start, seg_tangent, seg_length, seg_mask, cum_s, nseg, g, x, y)
+    v_along[b, j] = moved_x * seg_cos[g, seg] + moved_y * seg_sin[g, seg]
     xy[b, j, 0], xy[b, j, 1], yaw[b, j] = x, y, heading
     v_body[b, j, 0], v_body[b, j, 1] = vx, vy
-    v_along[b, j], s[b, j] = along_speed, pos
+
+
+@inline_kernel
+def _moves(status, b, j, n):
+    """Whether slot j of environment b flies this step: the head and the flying relays."""
+    return j == 0 or (j < n - 1 and status[b, j - 1] == FLYING)
 
 
 @kernel
-def _tof_draws(keys, step_count, substeps, n_slots, out):
-    """The uniforms of this step's ToF noise (rng.normal, stream STREAM_TOF, counted per
-    sub-step): out[0] = 1 - u1 (exact), out[1] = u2, (B, sub-steps, 4 slots) each."""
+def tof_normals(keys, step_count, substeps, status, one_minus_u1, normals, exponent):
+    """This step's ToF noise (rng.normal, stream STREAM_TOF, counted per sub-step, element
+    4 slot + ray), only where a reading uses it: every sub-step's of a drone that moves, the
+    last sub-step's of one that does not (_fly_2d reads no other). Row b of ``normals``
+    (B, 4 sub-steps slots) gets environment b's slot by slot, a moving slot's sub-step by
+    sub-step, four rays each; one_minus_u1 (the same shape) and exponent (a row's length)
+    are scratch. Each row's uniforms are drawn, then made normals on SIMD lanes
+    (_normals_range)."""
+    n = status.shape[1] + 2
+    bases = np.empty((2, substeps), dtype=np.uint64)
     for b in range(keys.shape[0]):
         for sub in range(substeps):
             counter = step_count[b] * MAX_SUBSTEPS + sub + 1
-            base1 = stream_base(keys[b], counter, _NORMAL_BASE + 2 * STREAM_TOF)
-            base2 = stream_base(keys[b], counter, _NORMAL_BASE + 2 * STREAM_TOF + 1)
-            for e in range(4 * n_slots):
-                out[0, b, sub, e] = 1.0 - uniform_at(base1, e)
-                out[1, b, sub, e] = uniform_at(base2, e)
+            bases[0, sub] = stream_base(keys[b], counter, _NORMAL_BASE + 2 * STREAM_TOF)
+            bases[1, sub] = stream_base(keys[b], counter, _NORMAL_BASE + 2 * STREAM_TOF + 1)
+        count = 0
+        for j in range(n):
+            for sub in range(0 if _moves(status, b, j, n) else substeps - 1, substeps):
+                for k in range(4):
+                    one_minus_u1[b, count + k] = 1.0 - uniform_at(bases[0, sub], 4 * j + k)
+                    normals[b, count + k] = uniform_at(bases[1, sub], 4 * j + k)
+                count += 4
+        _normals_range(one_minus_u1[b], normals[b], exponent, count)
 
 
 @inline_kernel
@@ -936,8 +962,9 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
                 relays_left |= status[b, i] == GROUND or status[b, i] == ARMING
             # every slot on its own: command, onboard rules, physics sub-steps, centerline point
             # (slots do not interact within a step's motion, so this is the reference's order per slot)
+            tof_at = 0  # where slot j's ToF noise starts in tof_noise[b] (tof_normals)
             for j in range(n):
-                moving = j == 0 or (j < n - 1 and status[b, j - 1] == FLYING)
+                moving = _moves(status, b, j, n)
                 if not moving:
                     cmd = 0.0  # whatever the rules say (a pure function, so not evaluated)
                 else:
@@ -955,8 +982,9 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
                 if two_d:
                     # 3. physics sub-steps in the plane, with the ToF centering
                     _fly_2d(b, j, g, cmd, moving, substeps, xy, yaw, v_body, v_along, s, tof, tof_ok[b, j],
-                            speed_limit[b, j], tof_noise, seg_start, seg_tangent, seg_length, seg_mask, cum_s,
-                            nseg, seg_cos, seg_sin, edges, prm)
+                            speed_limit[b, j], tof_noise, tof_at, seg_start, seg_tangent, seg_length,
+                            seg_mask, cum_s, nseg, seg_cos, seg_sin, edges, prm)
+                    tof_at += 4 * (substeps if moving else 1)
                     continue
                 # 3. the centerline physics of the chunk's slots in one pass, below (the base never moves)
                 lane = (b - chunk) * n + j
@@ -1011,7 +1039,7 @@ def _advance_envs(first, stop, slots, action, state, geometry, prm, config, rati
                 launches[b] += 1
                 since_launch[b] = 0.0
             # 5. the step's normal draws (rng.normal): the streams' words and the uniforms with
-            # the block's links (_block_draws), their logarithm after the kernel (ln_into)
+            # the block's links (_block_draws), their logarithm after the kernel (normals_into)
             # 6. chain neighbours (a changed neighbour restarts that side's filters)
             front = 0
             for j in range(n):
@@ -1241,30 +1269,18 @@ def _log10_of(m, e):
     return (k * _LOG10_2_LO + _INV_LN10 * (f - (half_f2 - s_r))) + k * _LOG10_2_HI
 
 
-@inline_kernel
-def _log_pass(x, exponent, base10):
-    """rng.log10 (base10) or rng.ln of x in place; ``base10`` is a constant in each caller."""
+@kernel
+def log10_into(x, exponent):
+    """x = rng.log10(x) in place, flat arrays (exponent: scratch of x's size), bit-identical."""
     n = x.shape[0]
     specials = _split_range(x, exponent, 0, n)
     for i in range(n):
         e = exponent[i]
-        value = _log10_of(x[i], e) if base10 else _ln_of(x[i], e)
+        value = _log10_of(x[i], e)
         x[i] = x[i] if np.isnan(e) else value
     for i in range(n if specials else 0):
         if np.isnan(exponent[i]):  # the special inputs, as they were (_split_range)
-            x[i] = math.log10(x[i]) if base10 else math.log(x[i])
-
-
-@kernel
-def ln_into(x, exponent):
-    """x = rng.ln(x) in place, flat arrays (exponent: scratch of x's size), bit-identical."""
-    _log_pass(x, exponent, False)
-
-
-@kernel
-def log10_into(x, exponent):
-    """x = rng.log10(x) in place, flat arrays (exponent: scratch of x's size), bit-identical."""
-    _log_pass(x, exponent, True)
+            x[i] = math.log10(x[i])
 
 
 @inline_kernel
@@ -1291,7 +1307,12 @@ def normals_into(one_minus_u1, u2, exponent):
     A serial call of its own, in the parallel path too: inlined into the radio kernel, or
     spread over numba's thread pool, it makes a step slower (by about 150 and 50 us at
     1,024 environments on two cores)."""
-    n = u2.shape[0]
+    _normals_range(one_minus_u1, u2, exponent, u2.shape[0])
+
+
+@inline_kernel
+def _normals_range(one_minus_u1, u2, exponent, n):
+    """normals_into of the first n elements."""
     _split_range(one_minus_u1, exponent, 0, n)
     for i in range(n):
         u2[i] = _box_muller(_ln_of(one_minus_u1[i], exponent[i]), u2[i])
@@ -1515,10 +1536,12 @@ class FastPath:
         #: environments; see _block_draws)
         self._scratch = (np.empty((b, n - 1)), np.empty((b, n - 1)), np.empty((b, n - 1)),
                          np.empty((3 * n - 3, b)), np.empty((3 * n - 3, b)))
-        #: the ToF noise's 1 - u1 (then its log) and phases, per sub-step (2-D only)
-        self._tof_noise = np.empty((2, b, self.substeps, 4 * n) if self.two_d else (2, 1, 1, 1))
-        #: the exponents of the logarithm passes (ln_into, log10_into), as long as the largest
-        self._exponents = np.empty(max(self._scratch[3].size, self._tof_noise[0].size))
+        #: the ToF noise's 1 - u1 and normals, per environment as many as it reads (2-D only,
+        #: see tof_normals)
+        self._tof_noise = np.empty((2, b, 4 * self.substeps * n) if self.two_d else (2, 1, 1))
+        #: the exponents of the logarithm passes (log10_into, normals_into, tof_normals), as long as
+        #: the largest
+        self._exponents = np.empty(max(self._scratch[3].size, self._tof_noise.shape[2]))
         #: threads that step a batch of at least PARALLEL_MIN_BATCH environments
         self.threads = _threads_from_env()
         #: the fading draws' stand-in while the fading is off (the kernel reads none)
@@ -1563,10 +1586,10 @@ class FastPath:
         joined = np.empty((b, n - 2), dtype=bool)
         tof_noise = self._tof_noise
         if self.two_d:
-            _tof_draws(sim.keys, sim.step_count, self.substeps, n, tof_noise)
-            ln_into(tof_noise[0].reshape(-1), self._exponents[:tof_noise[0].size])
+            tof_normals(sim.keys, sim.step_count, self.substeps, sim.status, tof_noise[0], tof_noise[1],
+                        self._exponents)
         args = (self.slots, action, self._advance_state(sim), geometry, self.prm, self.config, ratio,
-                ten_alpha, wall_db, one_minus_u1, phase, tof_noise, joined)
+                ten_alpha, wall_db, one_minus_u1, phase, tof_noise[1], joined)
         if parallel:
             _advance_parallel(*args)
         elif self.two_d:
