@@ -43,7 +43,7 @@ import math
 
 import numpy as np
 
-from ..sim.common import FLYING
+from ..sim.common import BACK, FLYING, chain_neighbours
 from ..trace import Trace, in_air, relays_flown
 from .oracle import MapOracle, oracle_bottleneck_series_db, trace_oracle
 
@@ -141,23 +141,11 @@ def judged_spread_db(trace: Trace, window_s: float = CONVERGENCE_WINDOW_S) -> np
     return out
 
 
-def back_neighbours(status: np.ndarray) -> np.ndarray:
-    """(T, R + 1): each front slot's back neighbour (slots: head 0, relays 1..R, base R + 1),
-    from the relays' status (T, R); a slot that is not a member gets its own index."""
-    steps, relays = status.shape
-    member = np.ones((steps, relays + 2), dtype=bool)
-    member[:, 1:-1] = status == FLYING
-    slots = np.arange(relays + 2)
-    first_at_or_after = np.minimum.accumulate(np.where(member, slots, relays + 1)[:, ::-1], axis=1)[:, ::-1]
-    back = np.concatenate([first_at_or_after[:, 1:], np.full((steps, 1), relays + 1)], axis=1)[:, :-1]
-    return np.where(member[:, :-1], back, slots[:-1])
-
-
 def centred_links_db(trace: Trace, map_oracle: MapOracle) -> np.ndarray:
     """The chain's links (T, R + 1, laid out as ``link_true_db``) with every drone on the
     centerline at its abscissa: the links the oracle's placements are judged on."""
     pos = trace["position_m"]
-    back = back_neighbours(trace["status"])
+    back = chain_neighbours(trace["status"])[:, :-1, BACK]
     front = np.broadcast_to(np.arange(back.shape[1]), back.shape)
     links = map_oracle.link_db(np.take_along_axis(pos, front, 1), np.take_along_axis(pos, back, 1))
     return np.where(np.isnan(trace["link_true_db"]), np.nan, links)

@@ -1,6 +1,6 @@
 """What the numpy core (sim/core.py) and the numba fast path (sim/fastpath.py) share.
 
-Drone status codes, link sides, ToF directions, the ids of the counter-based
+Drone status codes, link sides, the chain's neighbours, ToF directions, the ids of the counter-based
 random streams, the clearances and tolerances of a step, and the step's result.
 Both steppers import them from here, so neither depends on the other and the
 two stay bit-identical by construction.
@@ -58,3 +58,19 @@ def tof_directions(cos_yaw: np.ndarray, sin_yaw: np.ndarray) -> np.ndarray:
     path's kernels do the same operations on scalars)."""
     c, s = np.asarray(cos_yaw)[..., None], np.asarray(sin_yaw)[..., None]
     return np.stack([c * TOF_COS - s * TOF_SIN, s * TOF_COS + c * TOF_SIN], axis=-1)
+
+
+def chain_neighbours(status: np.ndarray) -> np.ndarray:
+    """Front and back neighbour slot of every slot, (..., R + 2, 2), from the relays' status
+    (..., R): slots are head 0, relays 1..R, base R + 1, and the members are the head, the
+    flying relays and the base. Works on a batch's status (B, R) and on a trace's (T, R)."""
+    lead = status.shape[:-1]
+    n = status.shape[-1] + 2
+    member = np.ones(lead + (n,), dtype=bool)
+    member[..., 1:-1] = status == FLYING
+    ar = np.arange(n)
+    front = np.maximum.accumulate(np.where(member, ar, -1), axis=-1)
+    front = np.concatenate([np.zeros(lead + (1,), dtype=np.int64), front[..., :-1]], -1)
+    back = np.flip(np.minimum.accumulate(np.flip(np.where(member, ar, n), -1), axis=-1), -1)
+    back = np.concatenate([back[..., 1:], np.full(lead + (1,), n - 1)], -1)
+    return np.stack([front, back], axis=-1).astype(np.int64)

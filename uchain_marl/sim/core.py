@@ -56,6 +56,7 @@ from .common import (
     TOF_COS,
     TOF_SIN,
     StepResult,
+    chain_neighbours,
     tof_directions,
 )
 from .faults import FaultInjector
@@ -321,16 +322,7 @@ class ChainSim:
 
     def _chain_neighbours(self) -> np.ndarray:
         """Front and back neighbour slot of every slot, (B, slots, 2)."""
-        member = self.members
-        n = self.n_slots
-        ar = np.arange(n)
-        prev_member = np.where(member, ar, -1)
-        front = np.maximum.accumulate(prev_member, axis=1)
-        front = np.concatenate([np.zeros((self.batch_size, 1), dtype=np.int64), front[:, :-1]], 1)
-        next_member = np.where(member, ar, n)
-        back = np.minimum.accumulate(next_member[:, ::-1], axis=1)[:, ::-1]
-        back = np.concatenate([back[:, 1:], np.full((self.batch_size, 1), n - 1)], 1)
-        return np.stack([front, back], axis=-1).astype(np.int64)
+        return chain_neighbours(self.status)
 
     def link_true_db(self) -> np.ndarray:
         """True RSSI of each member's back link, (B, R + 1), NaN where not a member."""
